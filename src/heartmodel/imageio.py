@@ -1,0 +1,163 @@
+"""Reading and writing images with their physical geometry (ITK / LPS millimetres)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import SimpleITK as sitk
+
+from .atomic import atomic_path
+from .errors import InputError
+
+IMAGE_SUFFIXES = (".nii.gz", ".nii", ".mha", ".mhd", ".nrrd", ".nhdr")
+
+
+def is_image_file(path: str | os.PathLike) -> bool:
+    name = Path(path).name.lower()
+    return any(name.endswith(s) for s in IMAGE_SUFFIXES) and not name.startswith(".")
+
+
+def dicom_series_ids(folder: str | os.PathLike) -> list[str]:
+    return list(sitk.ImageSeriesReader.GetGDCMSeriesIDs(str(folder)) or [])
+
+
+def read_dicom_series(folder: str | os.PathLike) -> sitk.Image:
+    folder = str(folder)
+    ids = dicom_series_ids(folder)
+    if not ids:
+        raise InputError(f"{folder}: no DICOM series found")
+    if len(ids) > 1:
+        raise InputError(f"{folder}: holds {len(ids)} DICOM series ({', '.join(ids)}); put one series per folder")
+    files = sitk.ImageSeriesReader.GetGDCMSeriesFileNames(folder, ids[0])
+    if len(files) < 2:
+        raise InputError(f"{folder}: DICOM series has a single slice; a 3D volume is needed")
+    reader = sitk.ImageSeriesReader()
+    reader.SetFileNames(files)
+    reader.MetaDataDictionaryArrayUpdateOn()
+    try:
+        image = reader.Execute()
+    except RuntimeError as exc:
+        raise InputError(f"{folder}: cannot read DICOM series: {_first_line(exc)}") from None
+    _check_dicom_spacing(files, folder)
+    return image
+
+
+def _check_dicom_spacing(files: list[str], folder: str) -> None:
+    """A series with missing slices reads fine but has uneven slice positions: refuse it."""
+    positions = []
+    for f in files:
+        r = sitk.ImageFileReader()
+        r.SetFileName(f)
+        r.ReadImageInformation()
+        if r.HasMetaDataKey("0020|0032"):
+            positions.append([float(v) for v in r.GetMetaData("0020|0032").split("\\")])
+    if len(positions) < 3:
+        return
+    p = np.asarray(positions)
+    steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    if steps.min() <= 0 or steps.max() > 1.5 * np.median(steps):
+        raise InputError(f"{folder}: DICOM series is incomplete or mixed (slice gaps "
+                         f"{steps.min():.2f}-{steps.max():.2f} mm)")
+
+
+def dicom_modality(folder: str | os.PathLike) -> str | None:
+    """The Modality tag (0008|0060) of the first file of the series in `folder`, if any."""
+    ids = dicom_series_ids(folder)
+    if not ids:
+        return None
+    files = sitk.ImageSeriesReader.GetGDCMSeriesFileNames(str(folder), ids[0])
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(files[0])
+    reader.ReadImageInformation()
+    return reader.GetMetaData("0008|0060").strip() if reader.HasMetaDataKey("0008|0060") else None
+
+
+def read_image(path: str | os.PathLike) -> sitk.Image:
+    """Read a 3D or 4D image file or a DICOM series folder, geometry kept."""
+    path = Path(path)
+    if path.is_dir():
+        return read_dicom_series(path)
+    if not path.exists():
+        raise InputError(f"{path}: file does not exist")
+    try:
+        return sitk.ReadImage(str(path))
+    except RuntimeError as exc:
+        raise InputError(f"{path}: unreadable or truncated image file ({_first_line(exc)})") from None
+
+
+def image_frame_count(path: str | os.PathLike) -> int:
+    """Number of time frames: 4th dimension of a 4D file, else 1 (header only)."""
+    path = Path(path)
+    if path.is_dir():
+        return 1
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(str(path))
+    try:
+        reader.ReadImageInformation()
+    except RuntimeError as exc:
+        raise InputError(f"{path}: unreadable image header ({_first_line(exc)})") from None
+    size = reader.GetSize()
+    return int(size[3]) if len(size) == 4 else 1
+
+
+def extract_frame(image: sitk.Image, index: int) -> sitk.Image:
+    """Frame `index` of a 4D image as a 3D image, or the image itself when 3D."""
+    if image.GetDimension() == 3:
+        if index != 0:
+            raise InputError(f"frame {index} requested from a 3D image")
+        return image
+    if image.GetDimension() != 4:
+        raise InputError(f"image has {image.GetDimension()} dimensions; 3D or 4D expected")
+    size = list(image.GetSize())
+    if index >= size[3]:
+        raise InputError(f"frame {index} requested, 4D image has {size[3]} frames")
+    size[3] = 0
+    return sitk.Extract(image, size, [0, 0, 0, index])
+
+
+def validate_volume(image: sitk.Image, what: str,
+                    min_size: int = 8, spacing_range_mm: tuple[float, float] = (0.05, 20.0),
+                    max_voxels: int = 2_000_000_000) -> None:
+    """Refuse 2D images, single slices, absurd spacings/sizes and non-finite values."""
+    if image.GetDimension() != 3:
+        raise InputError(f"{what}: image is {image.GetDimension()}D; a 3D volume is needed")
+    size = image.GetSize()
+    if min(size) < min_size:
+        raise InputError(f"{what}: image size {size} is too thin (a single slice or 2D image?); "
+                         f"at least {min_size} voxels per axis are needed")
+    if int(np.prod(size)) > max_voxels:
+        raise InputError(f"{what}: image size {size} is absurdly large")
+    spacing = image.GetSpacing()
+    lo, hi = spacing_range_mm
+    if not all(lo <= s <= hi for s in spacing):
+        raise InputError(f"{what}: voxel spacing {tuple(round(s, 4) for s in spacing)} mm is outside "
+                         f"the plausible range [{lo}, {hi}] mm")
+    direction = np.asarray(image.GetDirection()).reshape(3, 3)
+    if abs(abs(np.linalg.det(direction)) - 1.0) > 1e-3:
+        raise InputError(f"{what}: direction matrix is not orthonormal")
+    array = sitk.GetArrayViewFromImage(image)
+    if array.dtype.kind == "f" and not np.isfinite(array).all():
+        raise InputError(f"{what}: image contains NaN or infinite values")
+
+
+def write_image(image: sitk.Image, path: str | os.PathLike, compress: bool = True) -> None:
+    with atomic_path(path) as tmp:
+        sitk.WriteImage(image, str(tmp), compress)
+
+
+def same_grid(a: sitk.Image, b: sitk.Image, tol: float = 1e-4) -> bool:
+    return (a.GetSize() == b.GetSize()
+            and np.allclose(a.GetSpacing(), b.GetSpacing(), atol=tol)
+            and np.allclose(a.GetOrigin(), b.GetOrigin(), atol=tol * 10)
+            and np.allclose(a.GetDirection(), b.GetDirection(), atol=tol))
+
+
+def _first_line(exc: Exception) -> str:
+    lines = [l.strip() for l in str(exc).splitlines() if l.strip()]
+    # ITK messages put the useful part after 'Description:' or at the end
+    for line in lines:
+        if "description" in line.lower():
+            return line.split(":", 1)[-1].strip()
+    return lines[-1] if lines else type(exc).__name__
