@@ -1,0 +1,205 @@
+"""Cohort discovery: which cases there are, their frames, label maps and modality.
+
+Each sub-folder of the cohort folder is a case. A case holds one of: a single 3D image; several
+3D images (time frames, natural sort order); one 4D NIfTI (4th axis = time); sub-folders that are
+DICOM series (one per frame); or one DICOM series. Image files whose name matches the label
+pattern are label maps to import instead of predicting. An optional samples sheet (TSV) defines
+the cases and beats auto-discovery. Problems are collected per case, never raised, so one bad
+case does not stop the others.
+"""
+
+from __future__ import annotations
+
+import csv
+import fnmatch
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import InputError
+from .imageio import dicom_modality, dicom_series_ids, image_frame_count, is_image_file
+
+CASE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+MODALITIES = ("CT", "MR")
+SHEET_COLUMNS = ("case", "modality", "reference_frame", "label_map", "cycle_duration_s", "path")
+
+
+@dataclass(frozen=True)
+class FrameSource:
+    """Where one 3D frame comes from: a file (with a time index for 4D files) or a DICOM folder."""
+
+    path: str
+    index: int = 0
+
+    def __str__(self) -> str:
+        return f"{self.path}[{self.index}]" if self.index else self.path
+
+
+@dataclass
+class Case:
+    name: str
+    folder: str
+    modality: str
+    images: list[FrameSource]
+    label_maps: list[FrameSource] = field(default_factory=list)
+    reference_frame: str | None = None
+    cycle_duration_s: float = 1.0
+    overrides: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def frames(self) -> list[str]:
+        return [frame_id(i) for i in range(len(self.images))]
+
+    @property
+    def is_time_series(self) -> bool:
+        return len(self.images) > 1
+
+    @property
+    def has_label_maps(self) -> bool:
+        return bool(self.label_maps)
+
+
+@dataclass(frozen=True)
+class CohortProblem:
+    case: str
+    path: str
+    message: str
+
+    def __str__(self) -> str:
+        return f"case '{self.case}' ({self.path}): {self.message}"
+
+
+def frame_id(index: int) -> str:
+    return f"{index:02d}"
+
+
+def natural_key(text: str) -> list:
+    """Sort key so that 'phase2' comes before 'phase10'."""
+    return [int(tok) if tok.isdigit() else tok.lower() for tok in re.split(r"(\d+)", text)]
+
+
+def natural_sorted(items, key=lambda x: x):
+    return sorted(items, key=lambda x: natural_key(key(x)))
+
+
+def discover_cohort(cohort_dir: str | Path, samples: str | Path | None = None,
+                    label_pattern: str = "*label*", default_modality: str = "CT",
+                    cycle_duration_s: float = 1.0) -> tuple[dict[str, Case], list[CohortProblem]]:
+    """Return the valid cases (by name) and the problems found with the others."""
+    cohort_dir = Path(cohort_dir)
+    cases: dict[str, Case] = {}
+    problems: list[CohortProblem] = []
+    if samples:
+        rows = read_samples_sheet(samples)
+        entries = [(row["case"], Path(row.get("path") or cohort_dir / row["case"]), row) for row in rows]
+    else:
+        if not cohort_dir.is_dir():
+            return {}, [CohortProblem("*", str(cohort_dir), "cohort folder does not exist")]
+        entries = [(p.name, p, {}) for p in natural_sorted(cohort_dir.iterdir(), key=lambda p: p.name)
+                   if p.is_dir() and not p.name.startswith(".")]
+    for name, folder, row in entries:
+        try:
+            cases[name] = discover_case(name, folder, row, label_pattern, default_modality, cycle_duration_s)
+        except InputError as exc:
+            problems.append(CohortProblem(name, str(folder), exc.reason))
+    return cases, problems
+
+
+def read_samples_sheet(path: str | Path) -> list[dict[str, str]]:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"samples sheet {path} does not exist")
+    with path.open(newline="") as fh:
+        reader = csv.DictReader((line for line in fh if line.strip() and not line.startswith("#")),
+                                delimiter="\t")
+        if not reader.fieldnames or "case" not in reader.fieldnames:
+            raise InputError(f"samples sheet {path}: needs a tab-separated header with a 'case' column")
+        rows = [{k.strip(): (v or "").strip() for k, v in row.items() if k} for row in reader]
+    seen = set()
+    for row in rows:
+        if row["case"] in seen:
+            raise InputError(f"samples sheet {path}: case '{row['case']}' is listed twice")
+        seen.add(row["case"])
+    return rows
+
+
+def discover_case(name: str, folder: Path, row: dict[str, str], label_pattern: str,
+                  default_modality: str, cycle_duration_s: float) -> Case:
+    if not CASE_NAME.match(name):
+        raise InputError("illegal case name: use letters, digits, '_', '-' or '.', starting with a letter or digit")
+    if not folder.is_dir():
+        raise InputError("case folder does not exist")
+    images, labels = _find_frames(folder, label_pattern)
+    if row.get("label_map"):
+        labels = _label_sources([Path(p) if Path(p).is_absolute() else folder / p
+                                 for p in row["label_map"].split(",")])
+    if labels and len(labels) not in (len(images),):
+        raise InputError(f"{len(labels)} label map frame(s) for {len(images)} image frame(s); "
+                         "give one label map per frame")
+    modality = (row.get("modality") or _dicom_modality_of(images) or default_modality).upper()
+    if modality not in MODALITIES:
+        raise InputError(f"modality '{modality}' is not one of {', '.join(MODALITIES)}")
+    reference = row.get("reference_frame") or None
+    if reference is not None:
+        if not reference.isdigit() or int(reference) >= len(images):
+            raise InputError(f"reference_frame '{reference}' is not a frame index below {len(images)}")
+        reference = frame_id(int(reference))
+    duration = float(row["cycle_duration_s"]) if row.get("cycle_duration_s") else cycle_duration_s
+    if not duration > 0:
+        raise InputError(f"cycle_duration_s must be positive, got {duration}")
+    overrides = {k: v for k, v in row.items() if k not in SHEET_COLUMNS and v}
+    return Case(name=name, folder=str(folder), modality=modality, images=images, label_maps=labels,
+                reference_frame=reference, cycle_duration_s=duration, overrides=overrides)
+
+
+def _find_frames(folder: Path, label_pattern: str) -> tuple[list[FrameSource], list[FrameSource]]:
+    entries = [p for p in natural_sorted(folder.iterdir(), key=lambda p: p.name) if not p.name.startswith(".")]
+    files = [p for p in entries if p.is_file() and is_image_file(p)]
+    label_files = [p for p in files if fnmatch.fnmatch(p.name.lower(), label_pattern.lower())]
+    image_files = [p for p in files if p not in label_files]
+    series_dirs = [p for p in entries if p.is_dir() and dicom_series_ids(p)]
+    if image_files and series_dirs:
+        raise InputError("holds both image files and DICOM series folders; keep one kind per case")
+    if image_files:
+        images = _image_sources(image_files)
+    elif series_dirs:
+        images = [FrameSource(str(p)) for p in series_dirs]
+    elif dicom_series_ids(folder):
+        images = [FrameSource(str(folder))]
+    else:
+        raise InputError("no readable image (.nii, .nii.gz, .mha, .mhd, .nrrd or DICOM series) found")
+    return images, _label_sources(label_files)
+
+
+def _image_sources(files: list[Path]) -> list[FrameSource]:
+    counts = [image_frame_count(p) for p in files]
+    if len(files) == 1:
+        return [FrameSource(str(files[0]), i) for i in range(counts[0])]
+    if any(c > 1 for c in counts):
+        raise InputError("several image files, some of them 4D; give one 4D file or several 3D files")
+    return [FrameSource(str(p)) for p in files]
+
+
+def _label_sources(files: list[Path]) -> list[FrameSource]:
+    if not files:
+        return []
+    for p in files:
+        if not p.exists():
+            raise InputError(f"label map {p} does not exist")
+    return _image_sources(files)
+
+
+def _dicom_modality_of(images: list[FrameSource]) -> str | None:
+    first = Path(images[0].path)
+    if not first.is_dir():
+        return None
+    modality = dicom_modality(first)
+    return {"CT": "CT", "MR": "MR", "MRI": "MR"}.get((modality or "").upper())
+
+
+def write_problems(problems: list[CohortProblem], path: str | Path) -> None:
+    """A TSV of cases that could not be set up, for the cohort summary."""
+    from .atomic import write_text
+
+    lines = ["case\tpath\treason"] + [f"{p.case}\t{p.path}\t{p.message}" for p in problems]
+    write_text(path, "\n".join(lines) + "\n")

@@ -1,0 +1,105 @@
+"""Stage 1: read a frame with its geometry, normalise intensities, resample to the network grid."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import SimpleITK as sitk
+
+from .cohort import FrameSource
+from .errors import InputError
+from .imageio import extract_frame, read_image, same_grid, validate_volume
+
+
+@dataclass(frozen=True)
+class PreprocessParams:
+    network_size: int = 256
+    network_spacing: str = "max_extent"      # or "mean_extent"
+    ct_clip_hu: tuple[float, float] = (-750.0, 750.0)
+    mr_percentiles: tuple[float, float] = (20.0, 99.0)
+    max_voxels: int = 1_000_000_000
+    spacing_range_mm: tuple[float, float] = (0.05, 20.0)
+
+    @classmethod
+    def from_config(cls, section: dict) -> "PreprocessParams":
+        known = {k: (tuple(v) if isinstance(v, list) else v) for k, v in section.items()
+                 if k in cls.__dataclass_fields__}
+        return cls(**known)
+
+
+def load_frame(source: FrameSource, params: PreprocessParams = PreprocessParams()) -> sitk.Image:
+    """The frame as a float32 3D image with origin, spacing and direction of the input."""
+    image = extract_frame(read_image(source.path), source.index)
+    if image.GetNumberOfComponentsPerPixel() != 1:
+        raise InputError(f"{source}: image has {image.GetNumberOfComponentsPerPixel()} components per voxel; "
+                         "a scalar (grey-value) image is needed")
+    image = sitk.Cast(image, sitk.sitkFloat32)
+    validate_volume(image, str(source), spacing_range_mm=params.spacing_range_mm, max_voxels=params.max_voxels)
+    return image
+
+
+def check_same_grid(image: sitk.Image, reference: sitk.Image, what: str) -> None:
+    """All frames of one case must share one grid (a mixed-up series would silently misalign)."""
+    if not same_grid(image, reference, tol=1e-3):
+        raise InputError(f"{what}: grid (size {image.GetSize()}, spacing "
+                         f"{tuple(round(s, 3) for s in image.GetSpacing())}) differs from frame 00 "
+                         f"(size {reference.GetSize()}, spacing {tuple(round(s, 3) for s in reference.GetSpacing())})")
+
+
+def normalise_intensity(array: np.ndarray, modality: str, ct_clip=(-750.0, 750.0),
+                        mr_percentiles=(20.0, 99.0)) -> np.ndarray:
+    """Map intensities to [-1, 1]: CT clip to a HU window and divide by its larger magnitude;
+    MR clip to the given percentiles and rescale linearly."""
+    array = np.asarray(array, dtype=np.float32)
+    if modality == "CT":
+        lo, hi = ct_clip
+        return (np.clip(array, lo, hi) / max(abs(lo), abs(hi))).astype(np.float32)
+    if modality == "MR":
+        lo, hi = np.percentile(array, mr_percentiles)
+        if hi <= lo:
+            raise InputError(f"MR intensities are constant between the {mr_percentiles} percentiles")
+        return (2.0 * (np.clip(array, lo, hi) - lo) / (hi - lo) - 1.0).astype(np.float32)
+    raise InputError(f"unknown modality '{modality}'")
+
+
+def network_grid(image: sitk.Image, size: int = 256, spacing_mode: str = "max_extent") -> sitk.Image:
+    """An empty isotropic size³ grid with the image's direction, centred on the image.
+
+    Spacing = the largest (or mean) physical extent / size, so the whole field of view fits.
+    """
+    extent = np.asarray(image.GetSize(), float) * np.asarray(image.GetSpacing(), float)
+    if spacing_mode == "max_extent":
+        spacing = float(extent.max()) / size
+    elif spacing_mode == "mean_extent":
+        spacing = float(extent.mean()) / size
+    else:
+        raise ValueError(f"network_spacing must be max_extent or mean_extent, not {spacing_mode!r}")
+    direction = np.asarray(image.GetDirection(), float).reshape(3, 3)
+    centre_index = (np.asarray(image.GetSize(), float) - 1.0) / 2.0
+    centre = np.asarray(image.TransformContinuousIndexToPhysicalPoint(centre_index.tolist()))
+    origin = centre - direction @ np.full(3, spacing * (size - 1) / 2.0)
+    grid = sitk.Image([size] * 3, sitk.sitkFloat32)
+    grid.SetSpacing([spacing] * 3)
+    grid.SetDirection(direction.ravel().tolist())
+    grid.SetOrigin(origin.tolist())
+    return grid
+
+
+def to_network_grid(image: sitk.Image, size: int = 256, spacing_mode: str = "max_extent",
+                    interpolator=sitk.sitkLinear, default_value: float = -1.0) -> sitk.Image:
+    grid = network_grid(image, size, spacing_mode)
+    return sitk.Resample(image, grid, sitk.Transform(), interpolator, default_value, image.GetPixelID())
+
+
+def network_input(frame: sitk.Image, modality: str, params: PreprocessParams = PreprocessParams()) -> sitk.Image:
+    """The normalised frame on the isotropic network grid (outside the field of view: -1)."""
+    normalised = sitk.GetImageFromArray(normalise_intensity(
+        sitk.GetArrayViewFromImage(frame), modality, params.ct_clip_hu, params.mr_percentiles))
+    normalised.CopyInformation(frame)
+    return to_network_grid(normalised, params.network_size, params.network_spacing)
+
+
+def to_frame_grid(volume: sitk.Image, frame: sitk.Image, interpolator=sitk.sitkNearestNeighbor) -> sitk.Image:
+    """Map a network-grid result (labels or probabilities) back onto the frame's own grid."""
+    return sitk.Resample(volume, frame, sitk.Transform(), interpolator, 0, volume.GetPixelID())

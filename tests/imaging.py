@@ -1,0 +1,59 @@
+"""Small test images: oblique, anisotropic volumes and DICOM series written from them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import SimpleITK as sitk
+
+
+def rotation(axis, angle_deg) -> np.ndarray:
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    a = np.radians(angle_deg)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
+
+
+def oblique_image(size=(40, 32, 20), spacing=(0.8, 1.1, 2.5), origin=(-12.0, 30.5, 101.0),
+                  angle_deg=27.0, seed=0, dtype=np.float32, low=-1000, high=1200) -> sitk.Image:
+    """A random-valued, smooth-ish volume on an oblique, anisotropic grid."""
+    rng = np.random.default_rng(seed)
+    array = rng.uniform(low, high, size=size[::-1]).astype(dtype)
+    image = sitk.GetImageFromArray(array)
+    image.SetSpacing(spacing)
+    image.SetOrigin(origin)
+    image.SetDirection(rotation((1, 2, 3), angle_deg).ravel().tolist())
+    return image
+
+
+def write_dicom_series(image: sitk.Image, folder: Path, modality: str = "CT",
+                       series_uid: str | None = None) -> Path:
+    """Write a 3D image as a DICOM series (one file per slice) with position/orientation tags."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    image = sitk.Cast(image, sitk.sitkInt16)
+    series_uid = series_uid or "1.2.826.0.1.3680043.2.1125." + str(abs(hash(str(folder))) % 10**12)
+    direction = image.GetDirection()
+    writer = sitk.ImageFileWriter()
+    writer.KeepOriginalImageUIDOn()
+    for k in range(image.GetDepth()):
+        slice_ = image[:, :, k]
+        position = image.TransformIndexToPhysicalPoint((0, 0, k))
+        tags = {
+            "0008|0060": modality,
+            "0020|000e": series_uid,
+            "0020|000d": series_uid + ".1",
+            "0008|0018": f"{series_uid}.{k + 1}",
+            "0020|0013": str(k + 1),
+            "0020|0032": "\\".join(f"{v:.6f}" for v in position),
+            "0020|0037": "\\".join(f"{v:.9f}" for v in (direction[0], direction[3], direction[6],
+                                                        direction[1], direction[4], direction[7])),
+            "0018|0050": f"{image.GetSpacing()[2]:.6f}",
+            "0028|0030": f"{image.GetSpacing()[1]:.6f}\\{image.GetSpacing()[0]:.6f}",
+        }
+        for key, value in tags.items():
+            slice_.SetMetaData(key, value)
+        writer.SetFileName(str(folder / f"slice{k:04d}.dcm"))
+        writer.Execute(slice_)
+    return folder

@@ -1,0 +1,132 @@
+"""Stage 1: geometry is kept exactly; the network input has the documented range and grid."""
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+
+from heartmodel.cohort import FrameSource
+from heartmodel.errors import InputError
+from heartmodel.preprocess import (PreprocessParams, check_same_grid, load_frame, network_grid,
+                                   network_input, normalise_intensity, to_frame_grid)
+from imaging import oblique_image, write_dicom_series
+
+
+def sample(image, point):
+    """Value of the voxel that contains physical `point`."""
+    return image[image.TransformPhysicalPointToIndex(point)]
+
+
+@pytest.mark.parametrize("suffix", [".nii.gz", ".mha", ".nrrd", "dicom"])
+def test_written_frame_overlays_input(tmp_path, suffix):
+    original = oblique_image(size=(30, 24, 14), low=-900, high=900)
+    original = sitk.Cast(original, sitk.sitkInt16)
+    path = tmp_path / ("in" if suffix == "dicom" else f"in{suffix}")
+    if suffix == "dicom":
+        write_dicom_series(original, path)
+    else:
+        sitk.WriteImage(original, str(path))
+    frame = load_frame(FrameSource(str(path)))
+    out = tmp_path / "frame00.nii.gz"
+    sitk.WriteImage(frame, str(out))
+    written = sitk.ReadImage(str(out))
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        idx = [int(rng.integers(0, s)) for s in original.GetSize()]
+        point = original.TransformIndexToPhysicalPoint(idx)
+        assert sample(written, point) == pytest.approx(original[idx], abs=1e-3)
+    np.testing.assert_allclose(written.GetDirection(), original.GetDirection(), atol=1e-5)
+    assert not np.allclose(written.GetDirection(), np.eye(3).ravel())   # the test image is oblique
+
+
+def test_4d_frame_extraction_keeps_geometry(tmp_path):
+    frames = [oblique_image(size=(10, 9, 8), seed=s) for s in range(3)]
+    four_d = sitk.JoinSeries(frames)
+    path = tmp_path / "cine.nii.gz"
+    sitk.WriteImage(four_d, str(path))
+    frame = load_frame(FrameSource(str(path), 2))
+    np.testing.assert_allclose(sitk.GetArrayFromImage(frame), sitk.GetArrayFromImage(frames[2]), atol=1e-3)
+    np.testing.assert_allclose(frame.GetOrigin(), frames[2].GetOrigin(), atol=1e-4)
+    np.testing.assert_allclose(frame.GetDirection(), frames[2].GetDirection(), atol=1e-5)
+
+
+def test_network_input_range_and_grid():
+    frame = oblique_image(size=(40, 30, 16), spacing=(0.7, 0.9, 2.2), low=-1500, high=2000)
+    params = PreprocessParams(network_size=64)
+    net = network_input(frame, "CT", params)
+    array = sitk.GetArrayFromImage(net)
+    assert net.GetSize() == (64, 64, 64)
+    assert array.min() >= -1.0 and array.max() <= 1.0
+    assert array.max() == pytest.approx(1.0) and array.min() == pytest.approx(-1.0)
+    extent = np.array(frame.GetSize()) * np.array(frame.GetSpacing())
+    np.testing.assert_allclose(net.GetSpacing(), [extent.max() / 64] * 3)
+    np.testing.assert_allclose(net.GetDirection(), frame.GetDirection())
+    # same physical centre
+    centre = lambda im: np.array(im.TransformContinuousIndexToPhysicalPoint([(s - 1) / 2 for s in im.GetSize()]))
+    np.testing.assert_allclose(centre(net), centre(frame), atol=1e-6)
+
+
+def test_network_grid_maps_back_exactly():
+    """A label volume on the network grid resampled back lands on the frame's voxels."""
+    frame = oblique_image(size=(30, 20, 12), spacing=(1.0, 1.0, 2.0))
+    grid = network_grid(frame, 48)
+    # label = 1 on the half-space x_phys > centre x, drawn on the network grid
+    idx = np.stack(np.meshgrid(*[np.arange(48)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    pts = np.asarray(grid.GetOrigin()) + (np.asarray(grid.GetDirection()).reshape(3, 3) @ (idx * grid.GetSpacing()[0]).T).T
+    cx = np.asarray(frame.TransformContinuousIndexToPhysicalPoint([14.5, 9.5, 5.5]))[0]
+    labels = (pts[:, 0] > cx).reshape(48, 48, 48).transpose(2, 1, 0).astype(np.uint8)
+    label_img = sitk.GetImageFromArray(labels)
+    label_img.CopyInformation(grid)
+    back = to_frame_grid(label_img, frame)
+    assert back.GetSize() == frame.GetSize() and back.GetOrigin() == frame.GetOrigin()
+    fidx = np.stack(np.meshgrid(*[np.arange(s) for s in frame.GetSize()], indexing="ij"), -1).reshape(-1, 3)
+    fpts = np.array([frame.TransformIndexToPhysicalPoint(i.tolist()) for i in fidx])
+    expected = fpts[:, 0] > cx
+    got = np.array([back[i.tolist()] for i in fidx]).astype(bool)
+    # only voxels within one network voxel of the boundary may differ
+    near = np.abs(fpts[:, 0] - cx) < grid.GetSpacing()[0]
+    assert np.all(got[~near] == expected[~near])
+
+
+def test_mr_normalisation_uses_percentiles():
+    rng = np.random.default_rng(0)
+    array = rng.gamma(2.0, 100.0, size=(20, 20, 20))
+    out = normalise_intensity(array, "MR", mr_percentiles=(20, 99))
+    lo, hi = np.percentile(array, [20, 99])
+    assert out.min() == pytest.approx(-1) and out.max() == pytest.approx(1)
+    assert np.mean(out == -1) == pytest.approx(0.2, abs=0.01)
+    mid = (lo + hi) / 2
+    assert normalise_intensity(np.array([lo, mid, hi, array.max()]), "CT").shape == (4,)
+    assert out[np.unravel_index(np.argmin(np.abs(array - mid)), array.shape)] == pytest.approx(0, abs=0.01)
+
+
+def test_ct_normalisation_window():
+    out = normalise_intensity(np.array([-2000, -750, 0, 375, 750, 3000]), "CT")
+    np.testing.assert_allclose(out, [-1, -1, 0, 0.5, 1, 1])
+
+
+@pytest.mark.parametrize("size,spacing,message", [
+    ((20, 20, 1), (1, 1, 1), "too thin"),
+    ((20, 20, 20), (1, 1, 50), "spacing"),
+])
+def test_bad_volumes_are_refused(tmp_path, size, spacing, message):
+    img = oblique_image(size=size, spacing=spacing)
+    path = tmp_path / "x.nii.gz"
+    sitk.WriteImage(img, str(path))
+    with pytest.raises(InputError, match=message):
+        load_frame(FrameSource(str(path)))
+
+
+def test_non_finite_values_are_refused(tmp_path):
+    img = oblique_image(size=(10, 10, 10))
+    img[3, 3, 3] = float("nan")
+    path = tmp_path / "nan.mha"
+    sitk.WriteImage(img, str(path))
+    with pytest.raises(InputError, match="NaN"):
+        load_frame(FrameSource(str(path)))
+
+
+def test_frames_on_different_grids_are_refused():
+    a = oblique_image(size=(10, 10, 10))
+    b = oblique_image(size=(10, 10, 11))
+    with pytest.raises(InputError, match="differs from frame 00"):
+        check_same_grid(b, a, "frame 01")

@@ -1,0 +1,32 @@
+"""The Snakemake workflow itself: lint, planning over every input kind, a real preprocessing run."""
+
+import numpy as np
+import SimpleITK as sitk
+
+from test_cohort import mixed_cohort  # noqa: F401  (fixture)
+from workflow_runner import planned_jobs, snakemake
+
+
+def test_lint_is_clean(tmp_path, mixed_cohort):  # noqa: F811
+    proc = snakemake("--lint", tmp=tmp_path, config={"cohort": str(mixed_cohort)}, check=False)
+    output = proc.stdout + proc.stderr
+    assert proc.returncode == 0 and "Lints for" not in output, output[-3000:]
+
+
+def test_dry_run_plans_every_frame(tmp_path, mixed_cohort):  # noqa: F811
+    proc = snakemake("-n", "--forceall", "--rerun-triggers", "mtime", tmp=tmp_path,
+                     config={"cohort": str(mixed_cohort)})
+    jobs = planned_jobs(proc.stdout)
+    # 4 single-file cases + 3 frames + 4D with 4 + 3 DICOM frames + 1 DICOM + 1 labelled = 16 frames
+    assert jobs.get("preprocess_frame") == 16, proc.stdout[-3000:]
+    assert "skipping case 'bad name!'" in proc.stderr and "skipping case 'empty'" in proc.stderr
+
+
+def test_preprocess_run_writes_frames_in_physical_space(tmp_path, mixed_cohort):  # noqa: F811
+    snakemake("--until", "preprocess_frame", tmp=tmp_path, config={"cohort": str(mixed_cohort)})
+    written = sitk.ReadImage(str(tmp_path / "results" / "dicom_frames" / "images" / "frame02.nii.gz"))
+    original = sitk.ReadImage(str(mixed_cohort / "dicom_frames" / "t3" / "slice0000.dcm"))
+    assert written.GetSize()[:2] == original.GetSize()[:2]
+    np.testing.assert_allclose(written.GetOrigin(), original.GetOrigin(), atol=1e-3)
+    assert (tmp_path / "logs" / "four_d" / "preprocess_frame03.log").exists()
+    assert len(list((tmp_path / "results").glob("*/images/frame*.nii.gz"))) == 16

@@ -1,0 +1,37 @@
+"""Run the real workflow from the repository root with results and logs in a temporary folder."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def snakemake(*args: str, tmp: Path, config: dict | None = None, check: bool = True,
+              timeout: float = 900) -> subprocess.CompletedProcess:
+    settings = {"results": str(tmp / "results"), "logs": str(tmp / "logs")}
+    settings.update(config or {})
+    cmd = [sys.executable, "-m", "snakemake", "--cores", "2", "--config",
+           *[f"{k}={v}" for k, v in settings.items()], *args]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"snakemake {' '.join(args)} failed ({proc.returncode}):\n"
+                             f"{proc.stdout[-4000:]}\n{proc.stderr[-8000:]}")
+    return proc
+
+
+def planned_jobs(stdout: str) -> dict[str, int]:
+    """Parse the 'Job stats' table of a dry run."""
+    jobs: dict[str, int] = {}
+    lines = stdout.splitlines()
+    for i, line in enumerate(lines):
+        if line.startswith("Job stats"):
+            for row in lines[i + 3:]:
+                parts = row.split()
+                if len(parts) != 2 or not parts[1].isdigit():
+                    break
+                jobs[parts[0]] = int(parts[1])
+            break
+    return jobs

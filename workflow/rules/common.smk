@@ -1,0 +1,66 @@
+# Cohort discovery and helpers shared by all rule files.
+import sys
+from pathlib import Path
+
+# The package in src/ imports without installation (scripts do the same via _srcpath.py).
+sys.path.insert(0, str(Path(workflow.basedir) / "src"))
+
+from heartmodel.cohort import discover_cohort
+
+RESULTS = config["results"]
+LOGS = config.get("logs", "logs")
+DEMO_COHORT = "resources/demo_cohort"
+
+
+def _ensure_demo_cohort():
+    """The bundled demo cohort is generated from a seed the first time it is needed."""
+    if config["cohort"] != DEMO_COHORT or Path(DEMO_COHORT).is_dir() or config.get("samples"):
+        return
+    from heartmodel.phantom import make_demo_cohort
+
+    print(f"Generating the demo cohort in {DEMO_COHORT} (seed {config['demo']['seed']}) ...", file=sys.stderr)
+    make_demo_cohort(DEMO_COHORT, config["demo"]["truth_dir"], seed=config["demo"]["seed"])
+
+
+_ensure_demo_cohort()
+CASES, COHORT_PROBLEMS = discover_cohort(
+    config["cohort"],
+    samples=config.get("samples") or None,
+    label_pattern=config["label_pattern"],
+    default_modality=config["default_modality"],
+    cycle_duration_s=config["cycle_duration_s"],
+)
+for _problem in COHORT_PROBLEMS:
+    print(f"WARNING: skipping {_problem}", file=sys.stderr)
+if not CASES:
+    print(f"WARNING: no usable case found in cohort '{config['cohort']}'", file=sys.stderr)
+
+
+wildcard_constraints:
+    case="|".join(map(re.escape, CASES)) or "NO_CASE",
+    frame=r"\d\d",
+
+
+def case_frames(wildcards):
+    return CASES[wildcards.case].frames
+
+
+def is_time_series(case):
+    return CASES[case].is_time_series
+
+
+def has_label_maps(case):
+    return CASES[case].has_label_maps
+
+
+def frame_source(wildcards):
+    return CASES[wildcards.case].images[int(wildcards.frame)]
+
+
+def label_source(wildcards):
+    return CASES[wildcards.case].label_maps[int(wildcards.frame)]
+
+
+def case_log(name):
+    """Log path for a per-case rule; per-frame rules pass a name ending in `_frame{frame}`."""
+    return f"{LOGS}/{{case}}/{name}.log"
