@@ -28,7 +28,7 @@ def oblique_image(size=(40, 32, 20), spacing=(0.8, 1.1, 2.5), origin=(-12.0, 30.
 
 
 def write_dicom_series(image: sitk.Image, folder: Path, modality: str = "CT",
-                       series_uid: str | None = None) -> Path:
+                       series_uid: str | None = None, prefix: str = "slice") -> Path:
     """Write a 3D image as a DICOM series (one file per slice) with position/orientation tags."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -54,6 +54,6 @@ def write_dicom_series(image: sitk.Image, folder: Path, modality: str = "CT",
         }
         for key, value in tags.items():
             slice_.SetMetaData(key, value)
-        writer.SetFileName(str(folder / f"slice{k:04d}.dcm"))
+        writer.SetFileName(str(folder / f"{prefix}{k:04d}.dcm"))
         writer.Execute(slice_)
     return folder

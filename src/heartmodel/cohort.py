@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import InputError
-from .imageio import dicom_modality, dicom_series_ids, image_frame_count, is_image_file
+from .imageio import dicom_modality, dicom_series_ids, image_frame_count, is_image_file, nifti_time_points
 
 CASE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 MODALITIES = ("CT", "MR")
@@ -173,11 +173,18 @@ def _find_frames(folder: Path, label_pattern: str) -> tuple[list[FrameSource], l
 
 def _image_sources(files: list[Path]) -> list[FrameSource]:
     counts = [image_frame_count(p) for p in files]
+    if len(files) == 1 and counts[0] == 1 and _is_4d(files[0]):
+        raise InputError(f"{files[0].name} is a 4D image with a single time frame; "
+                         "save it as a 3D volume or add the missing frames")
     if len(files) == 1:
         return [FrameSource(str(files[0]), i) for i in range(counts[0])]
     if any(c > 1 for c in counts):
         raise InputError("several image files, some of them 4D; give one 4D file or several 3D files")
     return [FrameSource(str(p)) for p in files]
+
+
+def _is_4d(path: Path) -> bool:
+    return nifti_time_points(path) is not None
 
 
 def _label_sources(files: list[Path]) -> list[FrameSource]:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import gzip
 import os
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -81,10 +83,34 @@ def read_image(path: str | os.PathLike) -> sitk.Image:
         return read_dicom_series(path)
     if not path.exists():
         raise InputError(f"{path}: file does not exist")
+    if path.name.lower().endswith(".gz"):
+        _check_gzip_complete(path)
     try:
         return sitk.ReadImage(str(path))
     except RuntimeError as exc:
         raise InputError(f"{path}: unreadable or truncated image file ({_first_line(exc)})") from None
+
+
+def _check_gzip_complete(path: Path) -> None:
+    """ITK pads a truncated .gz stream with zeros instead of failing: check the stream ends."""
+    try:
+        with gzip.open(path, "rb") as stream:
+            while stream.read(1 << 24):
+                pass
+    except (EOFError, OSError, zlib.error) as exc:
+        raise InputError(f"{path}: unreadable or truncated compressed file ({exc})") from None
+
+
+def nifti_time_points(path: str | os.PathLike) -> int | None:
+    """Length of the 4th axis of a NIfTI file from its header (ITK hides a singleton 4th axis)."""
+    name = Path(path).name.lower()
+    if not (name.endswith(".nii") or name.endswith(".nii.gz")):
+        return None
+    import nibabel
+
+    header = nibabel.load(str(path)).header
+    ndim = int(header["dim"][0])
+    return int(header["dim"][4]) if ndim >= 4 else None
 
 
 def image_frame_count(path: str | os.PathLike) -> int:
@@ -109,7 +135,7 @@ def extract_frame(image: sitk.Image, index: int) -> sitk.Image:
             raise InputError(f"frame {index} requested from a 3D image")
         return image
     if image.GetDimension() != 4:
-        raise InputError(f"image has {image.GetDimension()} dimensions; 3D or 4D expected")
+        raise InputError(f"image is {image.GetDimension()}D; a 3D volume (or a 4D time series) is needed")
     size = list(image.GetSize())
     if index >= size[3]:
         raise InputError(f"frame {index} requested, 4D image has {size[3]} frames")

@@ -1,0 +1,296 @@
+"""End-diastolic anatomy of the phantom: heart chambers, great vessels and thorax as implicit shapes.
+
+Coordinates are body LPS millimetres (x: patient left, y: posterior, z: superior). The LV is
+described in its own frame (`LVGeometry`): origin at the endocardial apex, z along the long
+axis towards the base. The blood pool is the half ellipsoid {x²+y² ≤ a²(1-((z-L)/L)²), z ≤ L}
+so its volume is 2/3·π·a²·L exactly, and the base plane z = L holds the mitral and aortic
+openings.
+
+`Anatomy.classify(points)` gives a tissue code per point, in a fixed priority so that every
+point has exactly one code: codes 1-7 are the heart labels in `labels.CLASS_TO_LABEL` order
+(1 LV myocardium, 2 LA, 3 LV, 4 RA, 5 RV, 6 Ao, 7 PA), the rest are thorax tissues.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .params import PhantomParams
+from .shapes import Ellipsoid, Tube, in_box
+
+# tissue codes beyond the heart labels (1-7 follow labels.CLASS_TO_LABEL)
+AIR, MYO, LA, LV, RA, RV, AO, PA = 0, 1, 2, 3, 4, 5, 6, 7
+SOFT, FAT, LUNG, BONE, WALL, MARROW = 8, 9, 10, 11, 12, 13
+TISSUE_NAMES = {AIR: "air", MYO: "lv_myocardium", LA: "la", LV: "lv", RA: "ra", RV: "rv", AO: "ao",
+                PA: "pa", SOFT: "soft_tissue", FAT: "fat", LUNG: "lung", BONE: "bone", WALL: "heart_wall",
+                MARROW: "marrow"}
+HEART_CODES = (MYO, LA, LV, RA, RV, AO, PA)
+
+BASAL_CAP_MM = 3.0      # myocardial roof over the base outside the two openings
+WALL_MM = 2.5           # unlabelled chamber walls (RV free wall, atrial walls)
+EPICARDIAL_FAT_MM = 7.0  # fat layer around the heart before the lungs start
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v)
+
+
+@dataclass
+class LVGeometry:
+    """The LV in its own frame: `frame` columns are the local x (septum), y, z (apex->base) in body."""
+    apex: np.ndarray
+    frame: np.ndarray
+    length: float          # L: apex to base plane (endocardium)
+    radius: float          # a: blood-pool radius at the base
+    thickness: float       # myocardial wall at ED
+
+    def to_local(self, points: np.ndarray) -> np.ndarray:
+        return (points - self.apex) @ self.frame
+
+    def to_body(self, local: np.ndarray) -> np.ndarray:
+        return local @ self.frame.T + self.apex
+
+    def blood_inside(self, local: np.ndarray) -> np.ndarray:
+        a, L = self.radius, self.length
+        q = local[:, 0] ** 2 + local[:, 1] ** 2
+        return (q / a**2 + (local[:, 2] - L) ** 2 / L**2 <= 1.0) & (local[:, 2] <= L)
+
+    def outer_inside(self, local: np.ndarray, grow: float = 0.0, top: float = 0.0) -> np.ndarray:
+        """Inside the epicardial half ellipsoid (enlarged by `grow`), up to `top` mm above the base."""
+        a, L, t = self.radius + self.thickness + grow, self.length, self.thickness + grow
+        q = local[:, 0] ** 2 + local[:, 1] ** 2
+        z = local[:, 2]
+        below = (q / a**2 + (z - L) ** 2 / (L + t) ** 2 <= 1.0) & (z <= L)
+        roof = (z > L) & (z <= L + top) & (q <= a**2)
+        return below | roof
+
+
+class Anatomy:
+    def __init__(self, lv: LVGeometry, shapes: dict, landmarks: dict, thorax: dict):
+        self.lv = lv
+        self.shapes = shapes          # name -> Ellipsoid | Tube (heart chambers and vessels)
+        self.landmarks = landmarks    # name -> point or vector (body mm)
+        self.thorax = thorax
+
+    # ------------------------------------------------------------------ classification
+    def heart_codes(self, points: np.ndarray, grow: float = 0.0) -> np.ndarray:
+        """Heart label code per point (0 where none), chambers enlarged by `grow` mm."""
+        codes = np.zeros(len(points), np.uint8)
+        free = np.ones(len(points), bool)
+        local = self.lv.to_local(points)
+        s = self.shapes
+
+        def claim(mask, code):
+            take = mask & free
+            codes[take] = code
+            free[take] = False
+
+        if grow == 0.0:
+            claim(self.lv.blood_inside(local), LV)
+            openings = s["ao"].inside(points) | s["la_neck"].inside(points)
+            roof = self.lv.outer_inside(local, top=BASAL_CAP_MM) & ~(openings & (local[:, 2] > self.lv.length))
+            claim(roof, MYO)
+        else:
+            claim(self.lv.outer_inside(local, grow=grow, top=BASAL_CAP_MM + grow), MYO)
+        claim(s["ao"].inside(points, grow), AO)
+        claim(s["la"].inside(points, grow) | s["la_neck"].inside(points, grow)
+              | _any(s, "pv", points, grow), LA)
+        claim(s["rv"].inside(points, grow), RV)
+        claim(_any(s, "pa", points, grow), PA)
+        claim(s["ra"].inside(points, grow) | _any(s, "cava", points, grow), RA)
+        return codes
+
+    def classify(self, points: np.ndarray) -> np.ndarray:
+        """Tissue code per point (heart labels first, then walls, fat, lungs, bone, body)."""
+        codes = np.full(len(points), AIR, np.uint8)
+        near = in_box(points, *self.heart_bounds(EPICARDIAL_FAT_MM + 1.0))
+        heart = np.zeros(len(points), np.uint8)
+        heart[near] = self.heart_codes(points[near])
+        wall = np.zeros(len(points), bool)
+        fat = np.zeros(len(points), bool)
+        sub = points[near]
+        wall[near] = self.heart_codes(sub, WALL_MM) > 0
+        fat[near] = self.heart_codes(sub, EPICARDIAL_FAT_MM) > 0
+
+        th = self.thorax
+        xy = points[:, :2] - th["body_center"]
+        body_r = np.sqrt((xy[:, 0] / th["body_semi"][0]) ** 2 + (xy[:, 1] / th["body_semi"][1]) ** 2)
+        in_body = body_r <= 1.0
+        codes[in_body] = SOFT
+        codes[in_body & (body_r > 1.0 - th["subcut_fat_mm"] / th["body_semi"].min())] = FAT
+        for lung in th["lungs"]:
+            codes[lung.inside(points) & in_body] = LUNG
+        codes[fat] = FAT
+        spine_xy = points[:, :2] - th["spine_center"]
+        spine_r = np.hypot(spine_xy[:, 0], spine_xy[:, 1])
+        codes[spine_r <= th["spine_radius"]] = BONE
+        codes[spine_r <= th["spine_radius"] - th["cortex_mm"]] = MARROW
+        codes[th["sternum"].inside(points)] = BONE
+        codes[wall] = WALL
+        codes[heart > 0] = heart[heart > 0]
+        return codes
+
+    def heart_bounds(self, grow: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        los, his = [], []
+        for shape in self.shapes.values():
+            lo, hi = shape.bounds(grow)
+            los.append(lo)
+            his.append(hi)
+        lv_lo, lv_hi = self._lv_bounds(grow)
+        return np.minimum(np.min(los, axis=0), lv_lo), np.maximum(np.max(his, axis=0), lv_hi)
+
+    def _lv_bounds(self, grow: float):
+        lv = self.lv
+        r = lv.radius + lv.thickness + grow
+        corners = np.array([[x, y, z] for x in (-r, r) for y in (-r, r)
+                            for z in (-lv.thickness - grow, lv.length + BASAL_CAP_MM + grow)])
+        body = lv.to_body(corners)
+        return body.min(axis=0), body.max(axis=0)
+
+    def focus_center(self) -> np.ndarray:
+        """Centre of the heart with the ascending aorta and arch (the descending part excluded)."""
+        pts = [self.lv.apex - self.lv.thickness * self.lv.frame[:, 2], self.landmarks["arch_top"]]
+        for name in ("la", "rv", "ra"):
+            lo, hi = self.shapes[name].bounds()
+            pts += [lo, hi]
+        pts = np.asarray(pts)
+        return 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+
+
+def _any(shapes: dict, prefix: str, points: np.ndarray, grow: float) -> np.ndarray:
+    out = np.zeros(len(points), bool)
+    for name, shape in shapes.items():
+        if name.startswith(prefix + "_"):
+            out |= shape.inside(points, grow)
+    return out
+
+
+def _ellipsoid(center, axes_rows, semi) -> Ellipsoid:
+    axes = np.asarray(axes_rows, float)
+    # orthonormalise (Gram-Schmidt) so that sloppy directions still give a true ellipsoid
+    q, _ = np.linalg.qr(axes.T)
+    q = q * np.sign(np.diag(q.T @ axes.T))
+    return Ellipsoid(np.asarray(center, float), q.T, np.asarray(semi, float))
+
+
+def build_anatomy(params: PhantomParams, rng: np.random.Generator) -> Anatomy:
+    """The end-diastolic anatomy for `params`, with seeded jitter of the non-LV structures."""
+    s = params.scale
+    jit = params.anatomy_jitter
+
+    def j(value, rel=1.0):   # seeded relative jitter of a size
+        return value * (1.0 + jit * rel * rng.uniform(-1.0, 1.0))
+
+    def jv(scale_mm):        # seeded jitter of a position (mm)
+        return rng.uniform(-1.0, 1.0, 3) * jit * 50.0 * scale_mm
+
+    # --- LV frame: long axis from apex (anterior-left-inferior) to base (posterior-right-superior)
+    tilt = Rotation.from_euler("xyz", params.heart_rotation_deg, degrees=True).as_matrix()
+    ez = tilt @ _unit([-0.6, 0.6, 0.45])
+    ex = tilt @ _unit([-0.707, -0.707, 0.0])     # towards the septum / RV (right-anterior)
+    ex = _unit(ex - ex.dot(ez) * ez)
+    ey = np.cross(ez, ex)
+    frame = np.stack([ex, ey, ez], axis=1)
+    L = params.lv_long_axis_mm * s
+    a = float(np.sqrt(3.0 * params.edv_ml * 1000.0 / (2.0 * np.pi * L)))
+    t = params.myo_thickness_mm * s
+    base_center = np.array([-5.0, 5.0, 10.0])
+    apex = base_center - L * ez
+    lv = LVGeometry(apex=apex, frame=frame, length=L, radius=a, thickness=t)
+
+    def at_base(angle_deg, dist, height=0.0):
+        th = np.deg2rad(angle_deg)
+        return lv.to_body(np.array([[dist * np.cos(th), dist * np.sin(th), L + height]]))[0]
+
+    # --- openings on the base plane: mitral (posterior-lateral) and aortic (antero-septal)
+    r_m = 0.5 * params.mitral_diameter_mm * s
+    r_v = 0.5 * params.aortic_diameter_mm * s
+    rim = 1.5
+    mitral = at_base(195.0, a - r_m - rim)
+    aortic = at_base(45.0, a - r_v - rim)
+    gap = np.linalg.norm(mitral - aortic) - r_m - r_v
+    if gap < 0.5:
+        raise ValueError(f"mitral and aortic openings overlap (gap {gap:.1f} mm): LV radius {a:.1f} mm is "
+                         f"too small for their diameters; raise edv_ml or shorten lv_long_axis_mm")
+
+    posterior, superior, left = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
+
+    # --- aorta: valve -> sinus -> ascending -> arch -> descending along the spine
+    r_asc = 0.5 * params.aorta_diameter_mm * s
+    outward = _unit(aortic - base_center - (aortic - base_center).dot(ez) * ez)
+    root_dir = _unit(ez + 0.35 * outward)
+    asc_dir = _unit([-0.2, -0.25, 1.0])
+    asc_len = params.aorta_length_mm * s
+    sinus = aortic + 14.0 * s * root_dir
+    asc_mid = sinus + 0.45 * asc_len * _unit(root_dir + 2.0 * asc_dir)
+    asc_top = aortic + asc_len * asc_dir + 10.0 * s * root_dir
+    spine_center = np.array([0.0, 78.0 * s])
+    desc_xy = np.array([26.0 * s, 62.0 * s])
+    arch_top = 0.5 * (asc_top + np.r_[desc_xy, asc_top[2]]) + np.array([0.0, 0.0, 22.0 * s])
+    desc_top = np.r_[desc_xy, asc_top[2] - 5.0 * s]
+    ao_points = [aortic - 3.0 * ez, aortic + 3.0 * s * ez, sinus, asc_mid, asc_top, arch_top, desc_top,
+                 np.r_[desc_xy + [1.0, 2.0], asc_top[2] - 70.0 * s],
+                 np.r_[desc_xy + [2.0, 3.0], asc_top[2] - 400.0]]
+    ao_radii = [r_v, r_v, 1.12 * r_asc, r_asc, r_asc, 0.93 * r_asc, 0.85 * r_asc, 0.82 * r_asc, 0.8 * r_asc]
+    aorta = Tube(ao_points, ao_radii)
+
+    # --- left atrium: body posterior-superior of the mitral valve, neck through the opening
+    post_perp = _unit(posterior - posterior.dot(ez) * ez)
+    la_dir = _unit(ez + 0.9 * post_perp)
+    la_center = mitral + 27.0 * s * la_dir + jv(s) * 0.5
+    la_semi = np.array([j(29.0 * s), j(19.0 * s), j(21.0 * s)])
+    la = _ellipsoid(la_center, [left, posterior, superior], la_semi)
+    la_neck = Tube([mitral - 3.0 * ez, mitral + 5.0 * s * ez, mitral + 10.0 * s * ez + 6.0 * s * la_dir,
+                    la_center], [r_m, r_m, 1.05 * r_m, 1.2 * r_m])
+    pvs = {}
+    for k, (side, up) in enumerate(((-1, 1), (-1, -1), (1, 1), (1, -1))):
+        start = la_center + side * 0.75 * la_semi[0] * left + up * 0.45 * la_semi[2] * superior
+        end = start + 26.0 * s * _unit(side * 0.8 * left + 0.8 * posterior + up * 0.3 * superior)
+        pvs[f"pv_{k}"] = Tube([start, end], [j(6.5 * s), j(5.5 * s)])
+
+    # --- right ventricle: crescent on the septal side (carved by the LV)
+    rv_center = lv.to_body(np.array([[a + t - 7.0 * s, -4.0 * s, 0.47 * L]]))[0] + jv(s) * 0.3
+    rv = _ellipsoid(rv_center, [ex, ey, ez], [j(31.0 * s), j(45.0 * s), j(49.0 * s)])
+
+    # --- right atrium: right of the LA, above the RV inflow; the venae cavae enter it
+    ra_center = la_center + s * np.array([-42.0, -14.0, -12.0]) + jv(s) * 0.5
+    ra = _ellipsoid(ra_center, [superior, left, posterior], [j(28.0 * s), j(22.0 * s), j(21.0 * s)])
+    cava = {"cava_svc": Tube([ra_center + 18.0 * s * superior, ra_center + 70.0 * s * superior + 6.0 * s * posterior],
+                             [10.0 * s, 9.5 * s]),
+            "cava_ivc": Tube([ra_center - 18.0 * s * superior, ra_center - 60.0 * s * superior + 10.0 * s * posterior
+                              + 5.0 * s * left], [12.0 * s, 11.0 * s])}
+
+    # --- pulmonary artery: from the RV outflow (anterior, superior) to the left of the aorta
+    anterior = -posterior
+    rvot = rv_center + 0.8 * rv.semi[2] * ez + 6.0 * s * anterior + 8.0 * s * left
+    pa_trunk_end = rvot + s * (30.0 * superior + 22.0 * left + 25.0 * posterior)
+    r_pa = j(12.5 * s)
+    pa = {"pa_trunk": Tube([rvot - 6.0 * s * ez, rvot + 16.0 * s * _unit(superior + 0.5 * left),
+                            pa_trunk_end], [r_pa, r_pa, r_pa]),
+          "pa_left": Tube([pa_trunk_end, pa_trunk_end + s * (30.0 * left + 18.0 * posterior + 5.0 * superior)],
+                          [0.8 * r_pa, 0.65 * r_pa]),
+          "pa_right": Tube([pa_trunk_end, pa_trunk_end + s * (-20.0 * left + 12.0 * posterior - 4.0 * superior),
+                            pa_trunk_end + s * (-55.0 * left + 24.0 * posterior - 6.0 * superior)],
+                           [0.8 * r_pa, 0.72 * r_pa, 0.65 * r_pa])}
+
+    shapes = {"ao": aorta, "la": la, "la_neck": la_neck, **pvs, "rv": rv, "ra": ra, **cava, **pa}
+
+    thorax = {
+        "body_center": np.array([0.0, 10.0 * s]),
+        "body_semi": np.array([165.0 * s, 118.0 * s]),
+        "subcut_fat_mm": 14.0 * s,
+        "lungs": [_ellipsoid([-78.0 * s, 22.0 * s, 20.0], [left, posterior, superior], [68.0 * s, 88.0 * s, 140.0]),
+                  _ellipsoid([82.0 * s, 26.0 * s, 20.0], [left, posterior, superior], [64.0 * s, 84.0 * s, 140.0])],
+        "spine_center": spine_center,
+        "spine_radius": 17.0 * s,
+        "cortex_mm": 2.5,
+        "sternum": _ellipsoid([0.0, -96.0 * s, 0.0], [left, posterior, superior], [13.0 * s, 6.0 * s, 400.0]),
+    }
+    landmarks = {"mitral_center": mitral, "aortic_center": aortic, "base_center": base_center,
+                 "apex": apex.copy(), "arch_top": aorta.centerline[np.argmax(aorta.centerline[:, 2])],
+                 "mitral_radius": r_m, "aortic_radius": r_v}
+    return Anatomy(lv, shapes, landmarks, thorax)
