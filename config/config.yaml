@@ -25,7 +25,66 @@ preprocess:
   spacing_range_mm: [0.05, 20.0]  # plausible voxel spacings
 
 # --- segmentation (stage 2) ----------------------------------------------------
-segmentation: {}
+segmentation:
+  weights_dir: resources/models   # unet_{axial,coronal,sagittal}.pt (see resources/models/README.md)
+  views: [axial, coronal, sagittal]  # ensemble members (softmax averaged)
+  threads: 2                      # torch/ITK threads of one `segment` job
+  batch_size: 16                  # slices per forward pass
+  input_size: 0                   # network input side in voxels; 0 = the size the weights were trained at
+  skip_empty_slices: true         # slices wholly outside the scan (all -1) are background, not run
+  channels_last: false            # convolution memory layout (measured slower at 128 px on 2 CPU cores)
+  import:                         # label maps given with a case (import_labels rule)
+    table: auto                   # auto | mmwhs | mmwhs_1to7 | totalseg_heartchambers_highres | {value: LV/500, ...}
+    unknown_values: error         # error | ignore (unknown values become background)
+    required: [LV, LA, Ao]        # structures an imported map must contain
+    coverage_tolerance_mm: 2.0    # how far the image may reach beyond the label map's grid
+  training:                       # `snakemake train_segmentation --cores 2` (not part of the default target)
+    out: results/_training/segmentation  # weights, checkpoints, training_log.tsv
+    cache: results/_training/segmentation/cache  # generated phantom sources (reused)
+    phantom_cases: 20             # training phantoms (random anatomy, phase, grid, CT/MR alternating)
+    phantom_seed: 10000           # seed of the first training phantom
+    phantom_frames: 2             # cardiac phases per phantom (ED and mid-cycle)
+    val_cases: 3                  # validation phantoms (best-checkpoint selection, LR schedule)
+    val_seed: 20000
+    label_dirs: []                # extra folders of label maps (shapes only; images synthesised)
+    label_table: auto             # label table of those maps
+    base_filters: 12              # U-Net width (paper: 32)
+    depth: 5                      # resolution levels incl. bottleneck (paper: 32->512 + 1024 = 6)
+    norm: batch                   # batch | group | none
+    batch_size: 10
+    learning_rate: 1.0e-4         # Adam (SPEC); the shipped weights used 1e-3, see the model card
+    lr_factor: 0.8                # learning rate x this ...
+    lr_patience: 5                # ... after this many epochs without a validation-Dice gain
+    lr_min: 5.0e-6                # floor
+    steps_per_epoch: 50
+    shared_epochs: 40             # all-views network the view networks start from (0: none)
+    view_epochs: 8                # fine-tuning epochs per view
+    validation_slices: 48         # per view
+    seed: 0
+    threads: 1                    # torch threads of the training process
+    workers: 1                    # sample-drawing processes beside it (0: inline)
+    sample:                       # geometric augmentation of the training slices
+      size: 128                   # slice side = network input size at inference
+      spacing_mm: [0.9, 2.0]      # scaling: voxel size range (log-uniform)
+      shift_mm: 25.0              # in-plane shift
+      rotation_deg: 25.0          # random 3D rotation of the slice plane
+      flip_probability: 0.0       # per in-plane axis; 0 keeps the left/right cues (LV vs RV, LA vs RA)
+      foreground_probability: 0.85  # slice through a heart voxel
+      real_image_probability: 0.35  # phantom sources: their own image instead of a synthetic one
+    synth:                        # domain randomisation of synthetic images (SynthSeg-like)
+      background_tissues: [2, 6]
+      background_smoothness_px: [3.0, 16.0]
+      tied_blood_probability: 0.6
+      dark_blood_probability: 0.1
+      min_myo_contrast: 0.12
+      texture_std: [0.0, 0.08]
+      blur_px: [0.0, 1.5]
+      bias_amplitude: [0.0, 0.35]
+      noise_std: [0.0, 0.06]
+      gamma_log_std: 0.3
+      low_percentile: [0.0, 30.0]
+      high_percentile: [97.0, 100.0]
+      padding_probability: 0.25
 
 # --- geometry (stages 3-7) -----------------------------------------------------
 cleanup: {}

@@ -19,7 +19,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .params import PhantomParams
-from .shapes import Ellipsoid, Tube, in_box
+from .shapes import Ellipsoid, PointIndex, Tube, in_box
 
 # tissue codes beyond the heart labels (1-7 follow labels.CLASS_TO_LABEL)
 AIR, MYO, LA, LV, RA, RV, AO, PA = 0, 1, 2, 3, 4, 5, 6, 7
@@ -77,44 +77,51 @@ class Anatomy:
         self.thorax = thorax
 
     # ------------------------------------------------------------------ classification
-    def heart_codes(self, points: np.ndarray, grow: float = 0.0) -> np.ndarray:
-        """Heart label code per point (0 where none), chambers enlarged by `grow` mm."""
-        codes = np.zeros(len(points), np.uint8)
-        free = np.ones(len(points), bool)
+    def heart_codes(self, points: np.ndarray, grows=(0.0,)) -> list[np.ndarray]:
+        """Heart label code per point (0 where none) for the chambers enlarged by each of `grows`
+        mm (the enlarged ones serve as walls and fat; only whether a code is set matters there)."""
+        n, s = len(points), self.shapes
         local = self.lv.to_local(points)
-        s = self.shapes
+        index = PointIndex(points)
+        inside = {name: shape.inside_all(index, grows) for name, shape in s.items()}
+        results = []
+        for g, grow in enumerate(grows):
+            codes = np.zeros(n, np.uint8)
+            free = np.ones(n, bool)
 
-        def claim(mask, code):
-            take = mask & free
-            codes[take] = code
-            free[take] = False
+            def claim(mask, code):
+                take = mask & free
+                codes[take] = code
+                free[take] = False
 
-        if grow == 0.0:
-            claim(self.lv.blood_inside(local), LV)
-            openings = s["ao"].inside(points) | s["la_neck"].inside(points)
-            roof = self.lv.outer_inside(local, top=BASAL_CAP_MM) & ~(openings & (local[:, 2] > self.lv.length))
-            claim(roof, MYO)
-        else:
-            claim(self.lv.outer_inside(local, grow=grow, top=BASAL_CAP_MM + grow), MYO)
-        claim(s["ao"].inside(points, grow), AO)
-        claim(s["la"].inside(points, grow) | s["la_neck"].inside(points, grow)
-              | _any(s, "pv", points, grow), LA)
-        claim(s["rv"].inside(points, grow), RV)
-        claim(_any(s, "pa", points, grow), PA)
-        claim(s["ra"].inside(points, grow) | _any(s, "cava", points, grow), RA)
-        return codes
+            def union(prefix):
+                out = np.zeros(n, bool)
+                for name in s:
+                    if name == prefix or name.startswith(prefix + "_"):
+                        out |= inside[name][g]
+                return out
+
+            if grow == 0.0:
+                claim(self.lv.blood_inside(local), LV)
+                openings = (inside["ao"][g] | inside["la_neck"][g]) & (local[:, 2] > self.lv.length)
+                claim(self.lv.outer_inside(local, top=BASAL_CAP_MM) & ~openings, MYO)
+            else:
+                claim(self.lv.outer_inside(local, grow=grow, top=BASAL_CAP_MM + grow), MYO)
+            claim(inside["ao"][g], AO)
+            claim(inside["la"][g] | inside["la_neck"][g] | union("pv"), LA)
+            infundibulum = inside["pa_trunk"][g] & ((points - self.landmarks["pulmonary_center"])
+                                                     @ self.landmarks["pulmonary_normal"] <= 0.0)
+            claim(inside["rv"][g] | infundibulum, RV)
+            claim(union("pa"), PA)
+            claim(inside["ra"][g] | union("cava"), RA)
+            results.append(codes)
+        return results
 
     def classify(self, points: np.ndarray) -> np.ndarray:
         """Tissue code per point (heart labels first, then walls, fat, lungs, bone, body)."""
         codes = np.full(len(points), AIR, np.uint8)
-        near = in_box(points, *self.heart_bounds(EPICARDIAL_FAT_MM + 1.0))
-        heart = np.zeros(len(points), np.uint8)
-        heart[near] = self.heart_codes(points[near])
-        wall = np.zeros(len(points), bool)
-        fat = np.zeros(len(points), bool)
-        sub = points[near]
-        wall[near] = self.heart_codes(sub, WALL_MM) > 0
-        fat[near] = self.heart_codes(sub, EPICARDIAL_FAT_MM) > 0
+        near = np.flatnonzero(in_box(points, *self.heart_bounds(EPICARDIAL_FAT_MM + 1.0)))
+        heart_near, wall_near, fat_near = self.heart_codes(points[near], (0.0, WALL_MM, EPICARDIAL_FAT_MM))
 
         th = self.thorax
         xy = points[:, :2] - th["body_center"]
@@ -124,14 +131,14 @@ class Anatomy:
         codes[in_body & (body_r > 1.0 - th["subcut_fat_mm"] / th["body_semi"].min())] = FAT
         for lung in th["lungs"]:
             codes[lung.inside(points) & in_body] = LUNG
-        codes[fat] = FAT
+        codes[near[fat_near > 0]] = FAT
         spine_xy = points[:, :2] - th["spine_center"]
         spine_r = np.hypot(spine_xy[:, 0], spine_xy[:, 1])
         codes[spine_r <= th["spine_radius"]] = BONE
         codes[spine_r <= th["spine_radius"] - th["cortex_mm"]] = MARROW
         codes[th["sternum"].inside(points)] = BONE
-        codes[wall] = WALL
-        codes[heart > 0] = heart[heart > 0]
+        codes[near[wall_near > 0]] = WALL
+        codes[near[heart_near > 0]] = heart_near[heart_near > 0]
         return codes
 
     def heart_bounds(self, grow: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -151,22 +158,23 @@ class Anatomy:
         body = lv.to_body(corners)
         return body.min(axis=0), body.max(axis=0)
 
-    def focus_center(self) -> np.ndarray:
-        """Centre of the heart with the ascending aorta and arch (the descending part excluded)."""
-        pts = [self.lv.apex - self.lv.thickness * self.lv.frame[:, 2], self.landmarks["arch_top"]]
-        for name in ("la", "rv", "ra"):
-            lo, hi = self.shapes[name].bounds()
-            pts += [lo, hi]
-        pts = np.asarray(pts)
-        return 0.5 * (pts.min(axis=0) + pts.max(axis=0))
-
-
-def _any(shapes: dict, prefix: str, points: np.ndarray, grow: float) -> np.ndarray:
-    out = np.zeros(len(points), bool)
-    for name, shape in shapes.items():
-        if name.startswith(prefix + "_"):
-            out |= shape.inside(points, grow)
-    return out
+    def focus_points(self, step_mm: float = 4.0) -> np.ndarray:
+        """Coarse sample of the heart (chambers, ascending aorta, arch, PA trunk) that the field of
+        view should cover: the descending aorta below the LV, the venae cavae, pulmonary veins
+        and PA branches are left out (they may leave the image, as in real scans)."""
+        lo, hi = self.heart_bounds()
+        apex_z = (self.lv.apex - self.lv.thickness * self.lv.frame[:, 2])[2]
+        lo[2] = max(lo[2], apex_z - 25.0)
+        axes = [np.arange(lo[k], hi[k] + step_mm, step_mm) for k in range(3)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+        codes = self.heart_codes(grid)[0]
+        peripheral = np.zeros(len(grid), bool)
+        for name, shape in self.shapes.items():
+            if name.split("_")[0] in ("cava", "pv") or name in ("pa_left", "pa_right"):
+                peripheral |= shape.inside(grid)
+        keep = (codes > 0) & ~peripheral
+        keep &= ~((codes == AO) & (grid[:, 2] < apex_z + 30.0))
+        return grid[keep]
 
 
 def _ellipsoid(center, axes_rows, semi) -> Ellipsoid:
@@ -209,13 +217,19 @@ def build_anatomy(params: PhantomParams, rng: np.random.Generator) -> Anatomy:
     # --- openings on the base plane: mitral (posterior-lateral) and aortic (antero-septal)
     r_m = 0.5 * params.mitral_diameter_mm * s
     r_v = 0.5 * params.aortic_diameter_mm * s
-    rim = 1.5
-    mitral = at_base(195.0, a - r_m - rim)
-    aortic = at_base(45.0, a - r_v - rim)
-    gap = np.linalg.norm(mitral - aortic) - r_m - r_v
-    if gap < 0.5:
-        raise ValueError(f"mitral and aortic openings overlap (gap {gap:.1f} mm): LV radius {a:.1f} mm is "
-                         f"too small for their diameters; raise edv_ml or shorten lv_long_axis_mm")
+    rim, min_gap = 1.0, 1.5
+    # the aortic opening sits antero-septal, ~150° around the base from the mitral one; on a
+    # small base the two are spread further apart (up to opposite) so that they do not touch
+    for separation in np.linspace(150.0, 180.0, 31):
+        mitral = at_base(195.0, a - r_m - rim)
+        aortic = at_base(195.0 + separation, a - r_v - rim)
+        gap = np.linalg.norm(mitral - aortic) - r_m - r_v
+        if gap >= min_gap:
+            break
+    else:
+        raise ValueError(f"mitral and aortic openings do not fit on the base (gap {gap:.1f} mm): LV radius "
+                         f"{a:.1f} mm is too small for their diameters; raise edv_ml, shorten "
+                         f"lv_long_axis_mm or reduce mitral_diameter_mm / aortic_diameter_mm")
 
     posterior, superior, left = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
 
@@ -223,19 +237,19 @@ def build_anatomy(params: PhantomParams, rng: np.random.Generator) -> Anatomy:
     r_asc = 0.5 * params.aorta_diameter_mm * s
     outward = _unit(aortic - base_center - (aortic - base_center).dot(ez) * ez)
     root_dir = _unit(ez + 0.35 * outward)
-    asc_dir = _unit([-0.2, -0.25, 1.0])
+    asc_dir = _unit([-0.3, -0.35, 1.0])
     asc_len = params.aorta_length_mm * s
     sinus = aortic + 14.0 * s * root_dir
     asc_mid = sinus + 0.45 * asc_len * _unit(root_dir + 2.0 * asc_dir)
-    asc_top = aortic + asc_len * asc_dir + 10.0 * s * root_dir
+    asc_top = aortic + asc_len * asc_dir + 6.0 * s * root_dir
     spine_center = np.array([0.0, 78.0 * s])
     desc_xy = np.array([26.0 * s, 62.0 * s])
-    arch_top = 0.5 * (asc_top + np.r_[desc_xy, asc_top[2]]) + np.array([0.0, 0.0, 22.0 * s])
-    desc_top = np.r_[desc_xy, asc_top[2] - 5.0 * s]
+    arch_top = 0.5 * (asc_top + np.r_[desc_xy, asc_top[2]]) + np.array([0.0, 0.0, 14.0 * s])
+    desc_top = np.r_[desc_xy, asc_top[2] - 8.0 * s]
     ao_points = [aortic - 3.0 * ez, aortic + 3.0 * s * ez, sinus, asc_mid, asc_top, arch_top, desc_top,
                  np.r_[desc_xy + [1.0, 2.0], asc_top[2] - 70.0 * s],
                  np.r_[desc_xy + [2.0, 3.0], asc_top[2] - 400.0]]
-    ao_radii = [r_v, r_v, 1.12 * r_asc, r_asc, r_asc, 0.93 * r_asc, 0.85 * r_asc, 0.82 * r_asc, 0.8 * r_asc]
+    ao_radii = [r_v, r_v, 1.12 * r_asc, r_asc, r_asc, 0.9 * r_asc, 0.85 * r_asc, 0.82 * r_asc, 0.8 * r_asc]
     aorta = Tube(ao_points, ao_radii)
 
     # --- left atrium: body posterior-superior of the mitral valve, neck through the opening
@@ -253,8 +267,11 @@ def build_anatomy(params: PhantomParams, rng: np.random.Generator) -> Anatomy:
         pvs[f"pv_{k}"] = Tube([start, end], [j(6.5 * s), j(5.5 * s)])
 
     # --- right ventricle: crescent on the septal side (carved by the LV)
-    rv_center = lv.to_body(np.array([[a + t - 7.0 * s, -4.0 * s, 0.47 * L]]))[0] + jv(s) * 0.3
-    rv = _ellipsoid(rv_center, [ex, ey, ez], [j(31.0 * s), j(45.0 * s), j(49.0 * s)])
+    rv_center = lv.to_body(np.array([[a + t - 7.0 * s, 2.0 * s, 0.47 * L]]))[0] + jv(s) * 0.3
+    rv = _ellipsoid(rv_center, [ex, ey, ez], [j(30.0 * s), j(41.0 * s), j(47.0 * s)])
+    anterior = -posterior
+    # pulmonary valve: anterior, left and above the aortic valve; the infundibulum leads there
+    pulm_valve = aortic + s * (22.0 * left + 22.0 * anterior + 10.0 * superior)
 
     # --- right atrium: right of the LA, above the RV inflow; the venae cavae enter it
     ra_center = la_center + s * np.array([-42.0, -14.0, -12.0]) + jv(s) * 0.5
@@ -264,18 +281,20 @@ def build_anatomy(params: PhantomParams, rng: np.random.Generator) -> Anatomy:
             "cava_ivc": Tube([ra_center - 18.0 * s * superior, ra_center - 60.0 * s * superior + 10.0 * s * posterior
                               + 5.0 * s * left], [12.0 * s, 11.0 * s])}
 
-    # --- pulmonary artery: from the RV outflow (anterior, superior) to the left of the aorta
-    anterior = -posterior
-    rvot = rv_center + 0.8 * rv.semi[2] * ez + 6.0 * s * anterior + 8.0 * s * left
-    pa_trunk_end = rvot + s * (30.0 * superior + 22.0 * left + 25.0 * posterior)
+    # --- pulmonary artery: trunk up, back and left of the aorta; branches below the arch
     r_pa = j(12.5 * s)
-    pa = {"pa_trunk": Tube([rvot - 6.0 * s * ez, rvot + 16.0 * s * _unit(superior + 0.5 * left),
-                            pa_trunk_end], [r_pa, r_pa, r_pa]),
-          "pa_left": Tube([pa_trunk_end, pa_trunk_end + s * (30.0 * left + 18.0 * posterior + 5.0 * superior)],
-                          [0.8 * r_pa, 0.65 * r_pa]),
-          "pa_right": Tube([pa_trunk_end, pa_trunk_end + s * (-20.0 * left + 12.0 * posterior - 4.0 * superior),
-                            pa_trunk_end + s * (-55.0 * left + 24.0 * posterior - 6.0 * superior)],
-                           [0.8 * r_pa, 0.72 * r_pa, 0.65 * r_pa])}
+    pa_bif = pulm_valve + s * (6.0 * left + 34.0 * posterior + 30.0 * superior)
+    # one tube from inside the RV through the pulmonary valve to the bifurcation: the part
+    # before the valve plane is RV (infundibulum), the rest PA, so the two meet on a clean disc
+    pa_trunk = Tube([rv_center + s * (4.0 * left + 14.0 * superior), pulm_valve,
+                     pulm_valve + s * (4.0 * left + 12.0 * posterior + 16.0 * superior), pa_bif],
+                    [j(13.0 * s), r_pa, r_pa, 0.95 * r_pa])
+    pa = {"pa_trunk": pa_trunk,
+          "pa_left": Tube([pa_bif, pa_bif + s * (24.0 * left + 16.0 * posterior - 2.0 * superior)],
+                          [0.75 * r_pa, 0.65 * r_pa]),
+          "pa_right": Tube([pa_bif, pa_bif + s * (-22.0 * left + 8.0 * posterior - 3.0 * superior),
+                            pa_bif + s * (-42.0 * left + 10.0 * posterior - 5.0 * superior)],
+                           [0.72 * r_pa, 0.68 * r_pa, 0.62 * r_pa])}
 
     shapes = {"ao": aorta, "la": la, "la_neck": la_neck, **pvs, "rv": rv, "ra": ra, **cava, **pa}
 
@@ -292,5 +311,7 @@ def build_anatomy(params: PhantomParams, rng: np.random.Generator) -> Anatomy:
     }
     landmarks = {"mitral_center": mitral, "aortic_center": aortic, "base_center": base_center,
                  "apex": apex.copy(), "arch_top": aorta.centerline[np.argmax(aorta.centerline[:, 2])],
-                 "mitral_radius": r_m, "aortic_radius": r_v}
+                 "mitral_radius": r_m, "aortic_radius": r_v, "pulmonary_center": pulm_valve,
+                 "pulmonary_normal": pa_trunk.tangent_at(pa_trunk.arclength[np.argmin(
+                     np.linalg.norm(pa_trunk.centerline - pulm_valve, axis=1))])}
     return Anatomy(lv, shapes, landmarks, thorax)

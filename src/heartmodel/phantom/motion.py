@@ -97,9 +97,38 @@ class LVDeformation:
         return knots, images
 
     # ---- maps ------------------------------------------------------------------------
+    def _support(self, local: np.ndarray) -> np.ndarray:
+        """Points the map can move (it is the identity elsewhere)."""
+        r_max = self.lv.radius + self.lv.thickness + max(45.0, self.fade_radial_mm)
+        z = local[:, 2]
+        return ((local[:, 0] ** 2 + local[:, 1] ** 2 < r_max**2)
+                & (z > -self.fade_down_mm - 1.0) & (z < self.lv.length + self.fade_up_mm + 1.0))
+
+    def moving(self, points: np.ndarray) -> np.ndarray:
+        """Mask of the points that this map (or its inverse) may move; the rest stay put."""
+        if self.lam == 1.0 and self.sigma == 1.0:
+            return np.zeros(len(points), bool)
+        return self._support(self.lv.to_local(np.asarray(points, float)))
+
     def forward(self, points: np.ndarray) -> np.ndarray:
         """Reference (ED) body points -> their positions in this frame."""
-        local = self.lv.to_local(np.asarray(points, float))
+        return self._apply(points, self._forward_local)
+
+    def inverse(self, points: np.ndarray) -> np.ndarray:
+        """Frame body points -> the reference (ED) points that move there."""
+        return self._apply(points, self._inverse_local)
+
+    def _apply(self, points, local_map) -> np.ndarray:
+        points = np.asarray(points, float)
+        out = points.copy()
+        if self.lam == 1.0 and self.sigma == 1.0:
+            return out
+        local = self.lv.to_local(points)
+        moving = np.flatnonzero(self._support(local))
+        out[moving] = self.lv.to_body(local_map(local[moving]))
+        return out
+
+    def _forward_local(self, local: np.ndarray) -> np.ndarray:
         r = np.hypot(local[:, 0], local[:, 1])
         zk, zi = self._z_knots(r)
         z = _piecewise(local[:, 2], zk, zi)
@@ -107,12 +136,9 @@ class LVDeformation:
         q = r**2
         q_new = _piecewise(q, qk, qi)
         factor = _radial_factor(q, q_new, qi[:, 1] / np.maximum(qk[:, 1], 1e-12))
-        out = np.stack([local[:, 0] * factor, local[:, 1] * factor, z], axis=1)
-        return self.lv.to_body(out)
+        return np.stack([local[:, 0] * factor, local[:, 1] * factor, z], axis=1)
 
-    def inverse(self, points: np.ndarray) -> np.ndarray:
-        """Frame body points -> the reference (ED) points that move there."""
-        local = self.lv.to_local(np.asarray(points, float))
+    def _inverse_local(self, local: np.ndarray) -> np.ndarray:
         z = local[:, 2]
         q_new = local[:, 0] ** 2 + local[:, 1] ** 2
         qk, qi = self._q_knots(z)
@@ -121,8 +147,7 @@ class LVDeformation:
         r = np.sqrt(q)
         zk, zi = self._z_knots(r)
         z0 = _piecewise(z, zi, zk)
-        out = np.stack([local[:, 0] * factor, local[:, 1] * factor, z0], axis=1)
-        return self.lv.to_body(out)
+        return np.stack([local[:, 0] * factor, local[:, 1] * factor, z0], axis=1)
 
 
 def _piecewise(x: np.ndarray, knots: np.ndarray, images: np.ndarray) -> np.ndarray:

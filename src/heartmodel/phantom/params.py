@@ -18,14 +18,14 @@ class PhantomParams:
     mitral_diameter_mm: float = 26.0    # LV/LA opening at ED
     aortic_diameter_mm: float = 22.0    # LV/Ao opening (valve) at ED
     aorta_diameter_mm: float = 27.0     # ascending aorta tube
-    aorta_length_mm: float = 65.0       # valve to start of the arch (ascending part)
+    aorta_length_mm: float = 60.0       # valve to start of the arch (ascending part)
     scale: float = 1.0                  # multiplies every length except those setting the EDV
     heart_rotation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # heart tilt in the body (xyz Euler)
     anatomy_jitter: float = 0.04        # seeded relative size/position jitter of the other chambers
     # --- imaging ---------------------------------------------------------------
     contrast: str = "CT"                # "CT" (HU, int16) or "MR" (bSSFP-like, float32 a.u.)
     size: tuple[int, int, int] = (160, 160, 96)         # voxels (x, y, z image axes)
-    spacing_mm: tuple[float, float, float] = (1.0, 1.0, 1.6)
+    spacing_mm: tuple[float, float, float] = (1.1, 1.1, 1.6)
     rotation_deg: tuple[float, float, float] = (18.0, -12.0, 25.0)  # image direction (xyz Euler)
     fov_shift_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)      # grid centre offset (body LPS)
     fov_truncate_aorta: bool = False    # move the grid so its top cuts the ascending aorta

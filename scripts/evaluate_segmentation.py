@@ -1,0 +1,113 @@
+"""Dice of the segmentation networks on phantom cases never used in training; prints a table.
+
+Each case goes through the pipeline's own path: phantom frame -> `preprocess.network_input`
+(normalisation + 256³ network grid) -> `segmentation.infer.segment_frame` -> labels on the
+frame's grid, compared with the phantom's true label map.
+
+    python scripts/evaluate_segmentation.py --seeds 90000-90003 --contrasts CT,MR
+    python scripts/evaluate_segmentation.py --randomised --frames 2   # random anatomies and grids
+
+Training used seeds 10000-10019 (training) and 20000-20002 (validation): keep evaluation seeds
+outside those ranges.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import SimpleITK as sitk
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+from heartmodel import labels as L  # noqa: E402
+from heartmodel.phantom import PhantomParams, generate_phantom  # noqa: E402
+from heartmodel.preprocess import PreprocessParams, network_input  # noqa: E402
+from heartmodel.segmentation.infer import InferParams, load_models, segment_frame  # noqa: E402
+from heartmodel.segmentation.sources import random_phantom_params  # noqa: E402
+
+TRAINING_SEEDS = set(range(10000, 10020)) | set(range(20000, 20003))
+STRUCTURES = ["LV", "LA", "Ao", "LV_myocardium", "RA", "RV", "PA"]
+TARGETS = {"LV": 0.95, "LA": 0.90, "Ao": 0.90}
+
+
+def dice(a: np.ndarray, b: np.ndarray, value: int) -> float:
+    x, y = a == value, b == value
+    denom = x.sum() + y.sum()
+    return float(2.0 * (x & y).sum() / denom) if denom else float("nan")
+
+
+def parse_seeds(text: str) -> list[int]:
+    seeds = []
+    for part in text.split(","):
+        lo, _, hi = part.partition("-")
+        seeds += list(range(int(lo), int(hi or lo) + 1))
+    return seeds
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--weights", default=str(ROOT / "resources" / "models"))
+    parser.add_argument("--seeds", default="90000-90003")
+    parser.add_argument("--contrasts", default="CT,MR")
+    parser.add_argument("--frames", type=int, default=1, help="cardiac phases per phantom (ED first)")
+    parser.add_argument("--randomised", action="store_true", help="random anatomy/grid/imaging parameters")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--json", help="write the per-frame results here")
+    args = parser.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(args.threads)
+    sitk.ProcessObject.SetGlobalDefaultNumberOfThreads(args.threads)
+    models = load_models(args.weights)
+    seeds = parse_seeds(args.seeds)
+    if TRAINING_SEEDS & set(seeds):
+        parser.error(f"seeds {sorted(TRAINING_SEEDS & set(seeds))} were used in training")
+    rows = []
+    for contrast in args.contrasts.split(","):
+        for seed in seeds:
+            rng = np.random.default_rng([seed, 777])
+            params = (random_phantom_params(rng, contrast, args.frames) if args.randomised
+                      else PhantomParams(n_frames=args.frames, contrast=contrast))
+            case = generate_phantom(params, seed=seed)
+            for k, (image, truth) in enumerate(zip(case.images, case.labels)):
+                t0 = time.perf_counter()
+                frame = sitk.Cast(image, sitk.sitkFloat32)
+                net = network_input(frame, contrast, PreprocessParams())
+                pred = segment_frame(net, frame, models, InferParams())
+                seconds = time.perf_counter() - t0
+                p, t = sitk.GetArrayViewFromImage(pred), sitk.GetArrayViewFromImage(truth)
+                row = {"contrast": contrast, "seed": seed, "frame": k, "seconds": seconds,
+                       **{s: dice(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES}}
+                rows.append(row)
+                print(f"{contrast} seed {seed} frame {k}: " + " ".join(f"{s} {row[s]:.3f}" for s in STRUCTURES)
+                      + f"  ({seconds:.1f} s)", file=sys.stderr, flush=True)
+    print_table(rows)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    failed = [c for c in args.contrasts.split(",") for s, target in TARGETS.items()
+              if np.nanmean([r[s] for r in rows if r["contrast"] == c]) < target]
+    return 1 if failed else 0
+
+
+def print_table(rows: list[dict]) -> None:
+    print("| contrast | frames | " + " | ".join(STRUCTURES) + " |")
+    print("| --- | --- | " + " | ".join("---" for _ in STRUCTURES) + " |")
+    for contrast in sorted({r["contrast"] for r in rows}):
+        sel = [r for r in rows if r["contrast"] == contrast]
+        cells = []
+        for s in STRUCTURES:
+            v = np.array([r[s] for r in sel])
+            cells.append(f"{np.nanmean(v):.3f} (min {np.nanmin(v):.3f})")
+        print(f"| {contrast} | {len(sel)} | " + " | ".join(cells) + " |")
+    print("targets: " + ", ".join(f"{s} >= {t}" for s, t in TARGETS.items()))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,220 @@
+"""Stage 3: clean a label map down to LV, LA and Ao on an isotropic grid.
+
+Per structure: largest connected component; shape-based resampling (the signed distance map on
+the native grid, linearly interpolated onto the isotropic grid: smoother than resampling the
+binary mask when slices are thick); closing then opening with a Euclidean ball given in mm
+(exact distance-transform morphology, so anisotropic grids get a true physical ball); largest
+component again. Where LA and Ao touch or nearly touch, both are eroded at the shared boundary so
+that they stay separate after surface extraction. The isotropic grid keeps the input's
+direction and physical extent.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+import SimpleITK as sitk
+from scipy import ndimage as ndi
+
+from ..errors import StageError
+from ..labels import AO, LA, LV
+
+STRUCTURES = {"LV": LV, "LA": LA, "Ao": AO}
+_OUTSIDE = 1.0e4  # signed distance given to grid points outside a structure's region of interest
+
+
+@dataclass
+class CleanupParams:
+    spacing_mm: float = 1.2              # isotropic output voxel size
+    closing_diameter_mm: float = 5.0     # ball diameter of the hole-filling closing
+    opening_diameter_mm: float = 5.0     # ball diameter of the extrusion-removing opening
+    separation_mm: float = 2.4           # minimum LA-Ao gap left where they touched
+
+    @classmethod
+    def from_config(cls, cfg: dict | None) -> "CleanupParams":
+        cfg = dict(cfg or {})
+        known = {f.name for f in fields(cls)}
+        unknown = set(cfg) - known
+        if unknown:
+            raise ValueError(f"unknown cleanup keys: {sorted(unknown)}")
+        return cls(**{k: float(v) for k, v in cfg.items()})
+
+
+def isotropic_grid(image: sitk.Image, spacing_mm: float) -> sitk.Image:
+    """An empty image with `spacing_mm` voxels covering the same physical box, same direction."""
+    size = np.asarray(image.GetSize(), dtype=float)
+    spacing = np.asarray(image.GetSpacing(), dtype=float)
+    direction = np.asarray(image.GetDirection(), dtype=float).reshape(3, 3)
+    extent = size * spacing
+    new_size = np.maximum(1, np.ceil(extent / spacing_mm - 1e-6)).astype(int)
+    corner = np.asarray(image.GetOrigin()) - direction @ (0.5 * spacing)
+    origin = corner + direction @ np.full(3, 0.5 * spacing_mm)
+    grid = sitk.Image([int(s) for s in new_size], sitk.sitkUInt16)
+    grid.SetSpacing([spacing_mm] * 3)
+    grid.SetOrigin(origin.tolist())
+    grid.SetDirection(direction.ravel().tolist())
+    return grid
+
+
+def largest_component(mask: np.ndarray) -> np.ndarray:
+    """The largest face-connected component of a boolean array."""
+    box = bounding_box(mask)
+    out = np.zeros(mask.shape, dtype=bool)
+    if box is None:
+        return out
+    labels, n = ndi.label(mask[box])  # labelling only the box is much faster on big images
+    if n <= 1:
+        out[box] = labels > 0
+        return out
+    sizes = np.bincount(labels.ravel())
+    sizes[0] = 0
+    out[box] = labels == sizes.argmax()
+    return out
+
+
+def bounding_box(mask: np.ndarray, margin: int | np.ndarray = 0) -> tuple[slice, ...] | None:
+    """Index box (numpy order) of the True voxels, grown by `margin` voxels, clipped to the array."""
+    margin = np.broadcast_to(np.asarray(margin, dtype=int), (mask.ndim,))
+    box = []
+    for axis in range(mask.ndim):
+        other = tuple(a for a in range(mask.ndim) if a != axis)
+        hits = np.flatnonzero(mask.any(axis=other))
+        if hits.size == 0:
+            return None
+        box.append(slice(max(0, hits[0] - margin[axis]), min(mask.shape[axis], hits[-1] + 1 + margin[axis])))
+    return tuple(box)
+
+
+def dilate(mask: np.ndarray, sampling, radius_mm: float) -> np.ndarray:
+    """Dilation by a Euclidean ball of `radius_mm` (sampling = voxel size per numpy axis)."""
+    if radius_mm <= 0 or not mask.any():
+        return mask.copy()
+    return ndi.distance_transform_edt(~mask, sampling=sampling) <= radius_mm
+
+
+def erode(mask: np.ndarray, sampling, radius_mm: float) -> np.ndarray:
+    if radius_mm <= 0 or not mask.any():
+        return mask.copy()
+    return ndi.distance_transform_edt(mask, sampling=sampling) > radius_mm
+
+
+def close_open(mask: np.ndarray, sampling, closing_radius_mm: float, opening_radius_mm: float) -> np.ndarray:
+    """Closing then opening, padded so that nothing is clipped at the array border."""
+    pad = int(np.ceil(max(closing_radius_mm, opening_radius_mm) / min(sampling))) + 2
+    m = np.pad(mask, pad)
+    m = erode(dilate(m, sampling, closing_radius_mm), sampling, closing_radius_mm)
+    m = dilate(erode(m, sampling, opening_radius_mm), sampling, opening_radius_mm)
+    return m[(slice(pad, -pad),) * m.ndim]
+
+
+def _signed_distance_image(mask: np.ndarray, reference: sitk.Image, box: tuple[slice, ...]) -> sitk.Image:
+    """Signed distance (mm, negative inside) of mask[box] as an image placed at box on reference's grid."""
+    sub = mask[box]
+    sampling = np.asarray(reference.GetSpacing())[::-1]
+    sdf = ndi.distance_transform_edt(~sub, sampling=sampling) - ndi.distance_transform_edt(sub, sampling=sampling)
+    image = sitk.GetImageFromArray(sdf.astype(np.float32))
+    start = [int(box[2].start), int(box[1].start), int(box[0].start)]  # x, y, z index
+    image.SetOrigin(reference.TransformIndexToPhysicalPoint(start))
+    image.SetSpacing(reference.GetSpacing())
+    image.SetDirection(reference.GetDirection())
+    return image
+
+
+def _structure_on_grid(mask: np.ndarray, native: sitk.Image, grid: sitk.Image) -> np.ndarray:
+    """Signed distance of the structure sampled on the grid (large positive far outside)."""
+    native_spacing = np.asarray(native.GetSpacing())[::-1]
+    margin = np.ceil(3.0 * grid.GetSpacing()[0] / native_spacing).astype(int) + 2
+    box = bounding_box(mask, margin)
+    sdf = _signed_distance_image(mask, native, box)
+    resampled = sitk.Resample(sdf, grid, sitk.Transform(), sitk.sitkLinear, _OUTSIDE, sitk.sitkFloat32)
+    return sitk.GetArrayFromImage(resampled)
+
+
+def _morphology_on_grid(mask: np.ndarray, spacing_mm: float, params: CleanupParams) -> np.ndarray:
+    """Closing/opening + largest component, computed in the structure's box only (fast)."""
+    margin = int(np.ceil(params.closing_diameter_mm / spacing_mm)) + 2
+    box = bounding_box(mask, margin)
+    if box is None:
+        return mask
+    out = np.zeros_like(mask)
+    sub = close_open(mask[box], (spacing_mm,) * 3, params.closing_diameter_mm / 2, params.opening_diameter_mm / 2)
+    out[box] = largest_component(sub)
+    return out
+
+
+def separate_touching(a: np.ndarray, b: np.ndarray, spacing_mm: float, gap_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Erode a and b where they come closer than gap_mm, leaving at least gap_mm between them."""
+    if gap_mm <= 0:
+        return a, b
+    union_box = bounding_box(a | b, int(np.ceil(gap_mm / spacing_mm)) + 1)
+    if union_box is None:
+        return a, b
+    sa, sb = a[union_box], b[union_box]
+    sampling = (spacing_mm,) * 3
+    dist_to_a = ndi.distance_transform_edt(~sa, sampling=sampling) if sa.any() else np.full(sa.shape, np.inf)
+    dist_to_b = ndi.distance_transform_edt(~sb, sampling=sampling) if sb.any() else np.full(sb.shape, np.inf)
+    a, b = a.copy(), b.copy()
+    a[union_box] = sa & (dist_to_b >= gap_mm)
+    b[union_box] = sb & (dist_to_a >= gap_mm)
+    return a, b
+
+
+def touches(a: np.ndarray, b: np.ndarray) -> bool:
+    """True when a voxel of a is a face neighbour of a voxel of b."""
+    for axis in range(a.ndim):
+        lo = [slice(None)] * a.ndim
+        hi = [slice(None)] * a.ndim
+        lo[axis], hi[axis] = slice(0, -1), slice(1, None)
+        lo, hi = tuple(lo), tuple(hi)
+        if (a[lo] & b[hi]).any() or (b[lo] & a[hi]).any():
+            return True
+    return False
+
+
+def cleanup_label_map(label_map: sitk.Image, params: CleanupParams | None = None, log=None) -> sitk.Image:
+    """MM-WHS label map (any grid) -> label map with LV 500 / LA 420 / Ao 820 on the isotropic grid."""
+    params = params or CleanupParams()
+    if label_map.GetDimension() != 3:
+        raise StageError(f"the label map is {label_map.GetDimension()}D; 3D is needed")
+    labels = sitk.GetArrayViewFromImage(label_map)
+    grid = isotropic_grid(label_map, params.spacing_mm)
+    sdfs, masks = {}, {}
+    for name, value in STRUCTURES.items():
+        native = labels == value
+        if not native.any():
+            raise StageError(f"the segmentation has no {name} (label {value})")
+        native = largest_component(native)
+        sdfs[name] = _structure_on_grid(native, label_map, grid)
+        masks[name] = _morphology_on_grid(sdfs[name] < 0, params.spacing_mm, params)
+        if not masks[name].any():
+            raise StageError(f"the {name} vanished in cleanup (thinner than the "
+                             f"{params.opening_diameter_mm} mm opening or smaller than a voxel)")
+        if log:
+            log(f"{name}: {native.sum()} native voxels -> {masks[name].sum()} voxels of {params.spacing_mm} mm")
+    # a voxel claimed by several structures goes to the one it lies deepest inside
+    names = list(STRUCTURES)
+    depth = np.stack([np.where(masks[n], sdfs[n], np.inf) for n in names])
+    owner = np.argmin(depth, axis=0)
+    inside = np.isfinite(depth.min(axis=0))
+    final = {n: inside & (owner == i) for i, n in enumerate(names)}
+    final["LA"], final["Ao"] = separate_touching(final["LA"], final["Ao"], params.spacing_mm, params.separation_mm)
+    for name in names:
+        final[name] = largest_component(final[name])
+        if not final[name].any():
+            raise StageError(f"the {name} vanished in cleanup")
+    for other in ("LA", "Ao"):
+        if not touches(final["LV"], final[other]):
+            raise StageError(f"the {other} does not touch the LV after cleanup: no valve plane can be found")
+    out = np.zeros(final["LV"].shape, dtype=np.uint16)
+    for name, value in STRUCTURES.items():
+        out[final[name]] = value
+    image = sitk.GetImageFromArray(out)
+    image.CopyInformation(grid)
+    return image
+
+
+def structure_volume_ml(label_map: sitk.Image, value: int = LV) -> float:
+    """Volume of one label in mL."""
+    count = int((sitk.GetArrayViewFromImage(label_map) == value).sum())
+    return count * float(np.prod(label_map.GetSpacing())) / 1000.0

@@ -1,0 +1,78 @@
+"""Valve planes: least-squares planes through the contact of the LV with the LA or the Ao."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import SimpleITK as sitk
+
+from ..errors import StageError
+from ..labels import AO, LA, LV, LABEL_NAMES
+from .quality import fit_plane
+from .surface import index_to_physical
+
+
+@dataclass
+class Plane:
+    origin: np.ndarray   # (3,) LPS mm
+    normal: np.ndarray   # (3,) unit
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        return (np.asarray(points, dtype=float) - self.origin) @ self.normal
+
+    def shifted(self, distance_mm: float) -> "Plane":
+        return Plane(self.origin + distance_mm * self.normal, self.normal.copy())
+
+    def to_dict(self) -> dict:
+        return {"origin": [float(v) for v in self.origin], "normal": [float(v) for v in self.normal]}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Plane":
+        n = np.asarray(d["normal"], dtype=float)
+        return cls(np.asarray(d["origin"], dtype=float), n / np.linalg.norm(n))
+
+
+def interface_points(label_map: sitk.Image, a: int, b: int) -> np.ndarray:
+    """Physical midpoints of every face-neighbour voxel pair with labels a and b."""
+    arr = sitk.GetArrayViewFromImage(label_map)
+    mids = []
+    for axis in range(3):  # numpy axes z, y, x
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis], hi[axis] = slice(0, -1), slice(1, None)
+        x, y = arr[tuple(lo)], arr[tuple(hi)]
+        pairs = ((x == a) & (y == b)) | ((x == b) & (y == a))
+        idx = np.argwhere(pairs).astype(float)
+        idx[:, axis] += 0.5
+        mids.append(idx)
+    idx_zyx = np.concatenate(mids)
+    return index_to_physical(label_map, idx_zyx[:, ::-1])
+
+
+def valve_plane(label_map: sitk.Image, other: int, lv: int = LV, min_points: int = 6,
+                local_radius_mm: float = 20.0) -> Plane:
+    """Plane through the LV/`other` contact: origin = centroid, normal pointing into `other`."""
+    pts = interface_points(label_map, lv, other)
+    name = LABEL_NAMES.get(other, str(other))
+    if len(pts) < min_points:
+        raise StageError(f"the LV and the {name} share only {len(pts)} voxel faces: no valve plane")
+    origin, normal = fit_plane(pts)
+    # orient with the structures near the valve only (a whole aorta may curve back past the LV)
+    arr = sitk.GetArrayViewFromImage(label_map)
+    side = []
+    for value in (lv, other):
+        pts_v = index_to_physical(label_map, np.argwhere(arr == value)[:, ::-1].astype(float))
+        near = pts_v[np.linalg.norm(pts_v - origin, axis=1) < local_radius_mm]
+        side.append((near if len(near) else pts_v).mean(axis=0))
+    if (side[1] - side[0]) @ normal < 0:
+        normal = -normal
+    return Plane(origin, normal)
+
+
+def mitral_plane(label_map: sitk.Image) -> Plane:
+    return valve_plane(label_map, LA)
+
+
+def aortic_plane(label_map: sitk.Image) -> Plane:
+    return valve_plane(label_map, AO)

@@ -1,0 +1,105 @@
+"""Stage 6: isotropic remeshing with sharp rims and exactly planar caps.
+
+The wall (ModelFaceID 1) is remeshed on its own as an open surface: pymeshlab's isotropic
+remesher keeps boundary vertices on the boundary, so the rims stay in their cut planes (and are
+re-projected onto them to remove round-off). Each cap is then triangulated afresh inside its rim
+(constrained Delaunay, no Steiner points on the rim), which keeps the rim edge sharp, the cap
+exactly planar and the model conforming.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from ..errors import StageError
+from .caps import triangulate_cap
+from .meshutil import WALL, TriMesh, boundary_loops, compact
+from .planes import Plane
+from .quality import fit_plane, is_closed_manifold
+
+
+@dataclass
+class RemeshParams:
+    edge_mm: float = 1.0             # target edge length
+    iterations: int = 10             # remeshing iterations
+    feature_angle_deg: float = 60.0  # wall edges sharper than this stay as creases
+    max_surface_distance_mm: float = 0.1  # the remeshed wall stays this close to the input wall
+    cap_min_angle_deg: float = 28.0  # minimum triangle angle inside the caps
+
+    @classmethod
+    def from_config(cls, cfg: dict | None) -> "RemeshParams":
+        cfg = dict(cfg or {})
+        types = {f.name: f.type for f in fields(cls)}
+        unknown = set(cfg) - set(types)
+        if unknown:
+            raise ValueError(f"unknown remesh keys: {sorted(unknown)}")
+        return cls(**{k: (int(v) if types[k] in (int, "int") else float(v)) for k, v in cfg.items()})
+
+
+def cap_planes(mesh: TriMesh) -> dict[int, Plane]:
+    """Least-squares plane of each cap face id, normal pointing out of the model."""
+    planes = {}
+    for fid in np.unique(mesh.face_ids):
+        if fid == WALL:
+            continue
+        tris = mesh.triangles[mesh.face_ids == fid]
+        origin, normal = fit_plane(mesh.points[np.unique(tris)])
+        p = mesh.points[tris]
+        area_normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]).sum(axis=0)
+        if area_normal @ normal < 0:
+            normal = -normal
+        planes[int(fid)] = Plane(origin, normal)
+    return planes
+
+
+def remesh_wall(points: np.ndarray, triangles: np.ndarray, params: RemeshParams) -> tuple[np.ndarray, np.ndarray]:
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(points, float), face_matrix=np.asarray(triangles, np.int32)))
+    ms.meshing_isotropic_explicit_remeshing(
+        iterations=int(params.iterations), targetlen=pymeshlab.PureValue(params.edge_mm),
+        featuredeg=float(params.feature_angle_deg), checksurfdist=True,
+        maxsurfdist=pymeshlab.PureValue(params.max_surface_distance_mm))
+    m = ms.current_mesh()
+    return np.asarray(m.vertex_matrix(), float), np.asarray(m.face_matrix(), np.int64)
+
+
+def remesh_model(model: TriMesh, params: RemeshParams | None = None) -> TriMesh:
+    """Tagged closed model -> isotropically remeshed tagged closed model with planar caps."""
+    params = params or RemeshParams()
+    if model.face_ids is None:
+        raise StageError("the model has no ModelFaceID")
+    planes = cap_planes(model)
+    if not planes:
+        raise StageError("the model has no caps")
+    wall = compact(TriMesh(model.points, model.triangles[model.face_ids == WALL]))
+    points, triangles = remesh_wall(wall.points, wall.triangles, params)
+    wall = compact(TriMesh(points, triangles))
+    loops = boundary_loops(wall.triangles)
+    if len(loops) < len(planes):
+        raise StageError(f"the remeshed wall has {len(loops)} openings for {len(planes)} caps")
+    all_points, all_tris = [wall.points], [wall.triangles]
+    ids = [np.full(len(wall.triangles), WALL, np.int32)]
+    n = len(wall.points)
+    for loop in loops:
+        dist = {fid: np.abs(pl.signed_distance(wall.points[loop])).max() for fid, pl in planes.items()}
+        fid = min(dist, key=dist.get)
+        if dist[fid] > max(0.05, 0.1 * params.edge_mm):
+            raise StageError(f"a rim moved {dist[fid]:.3f} mm off its cap plane in remeshing")
+        plane = planes[fid]
+        wall.points[loop] -= plane.signed_distance(wall.points[loop])[:, None] * plane.normal  # exact planarity
+        new_pts, cap = triangulate_cap(wall.points[loop], plane.origin, plane.normal,
+                                       max_edge_mm=params.edge_mm, min_angle_deg=params.cap_min_angle_deg)
+        index = np.concatenate([loop, n + np.arange(len(new_pts))])
+        all_points.append(new_pts)
+        all_tris.append(index[cap])
+        ids.append(np.full(len(cap), fid, np.int32))
+        n += len(new_pts)
+    out = TriMesh(np.concatenate(all_points), np.concatenate(all_tris), np.concatenate(ids))
+    ok, why = is_closed_manifold(out.points, out.triangles)
+    if not ok and "Euler" not in why:
+        raise StageError(f"the remeshed model is not a closed manifold: {why}")
+    return out

@@ -1,0 +1,260 @@
+"""Non-rigid registration of the reference frame to another frame (stage 8).
+
+Direction: the reference frame is the *fixed* image and the other frame the *moving* one. An
+ITK registration transform maps fixed-image points to moving-image points, so the result T
+sends a point of the reference anatomy (a mesh node) to where that anatomy is in the frame:
+x_frame = x_ref + u(x_ref). It is stored as a displacement field u (vector image, LPS mm) on
+the reference grid, cropped to the heart, whatever method produced it.
+
+Coarse to fine: an optional affine stage (mean squares) initialises a multi-resolution demons
+(fast symmetric forces, or diffeomorphic) or a B-spline registration (LBFGSB).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+import SimpleITK as sitk
+
+from ..errors import StageError
+from ..imageio import same_grid
+from .features import FeatureParams, image_feature, label_feature
+
+METHODS = ("demons", "diffeomorphic_demons", "bspline")
+
+
+@dataclass
+class RegistrationParams:
+    on: str = "segmentation"            # segmentation | image
+    method: str = "demons"              # demons | diffeomorphic_demons | bspline
+    affine: bool = True                 # affine pre-alignment before the deformable stage
+    crop_margin_mm: float = 15.0        # registration domain: heart bounding box + this margin
+    label_weights: dict = field(default_factory=lambda: {"LV": 1.0, "LA": 0.6, "Ao": 0.6})
+    clamp_mm: float = 12.0              # signed distance maps saturate here
+    feature_smooth_mm: float = 1.0      # Gaussian sigma of the feature images
+    shrink_factors: list = field(default_factory=lambda: [4, 2, 1])
+    demons_iterations: list = field(default_factory=lambda: [80, 50, 25])
+    field_sigma_mm: float = 2.4         # demons regulariser: Gaussian sigma of the field
+    affine_iterations: int = 60
+    bspline_mesh_size: int = 8          # B-spline control grid cells per axis
+    bspline_iterations: int = 30        # LBFGSB iterations per level
+    bspline_sampling: float = 0.1       # fraction of voxels sampled by the metric
+    seed: int = 1
+
+    @classmethod
+    def from_config(cls, cfg: dict | None) -> "RegistrationParams":
+        cfg = dict(cfg or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(cfg) - known - {"propagation"})
+        if unknown:
+            raise StageError(f"unknown registration config keys: {', '.join(unknown)}")
+        params = cls(**{k: v for k, v in cfg.items() if k in known})
+        params.validate()
+        return params
+
+    def validate(self) -> None:
+        if self.on not in ("segmentation", "image"):
+            raise StageError(f"registration.on must be 'segmentation' or 'image', not '{self.on}'")
+        if self.method not in METHODS:
+            raise StageError(f"registration.method must be one of {', '.join(METHODS)}, not '{self.method}'")
+        if self.method != "bspline" and len(self.demons_iterations) != len(self.shrink_factors):
+            raise StageError("registration.demons_iterations needs one entry per shrink factor")
+
+    def features(self) -> FeatureParams:
+        return FeatureParams(label_weights=dict(self.label_weights), clamp_mm=self.clamp_mm,
+                             smooth_mm=self.feature_smooth_mm)
+
+
+@dataclass
+class RegistrationResult:
+    field: sitk.Image                   # VectorFloat32 displacement (mm) on the cropped reference grid
+    info: dict
+
+
+# --- geometry helpers ----------------------------------------------------------------------
+
+def on_reference_grid(image: sitk.Image, reference: sitk.Image, is_label: bool) -> sitk.Image:
+    """`image` resampled onto the reference grid when the grids differ (nearest for labels)."""
+    if same_grid(image, reference):
+        return image
+    interp = sitk.sitkNearestNeighbor if is_label else sitk.sitkLinear
+    return sitk.Resample(image, reference, sitk.Transform(), interp, 0.0, image.GetPixelID())
+
+
+def crop_to_heart(images: list[sitk.Image], masks: list[sitk.Image], margin_mm: float) -> list[sitk.Image]:
+    """Crop images (same grid) to the bounding box of the masks' foreground + margin."""
+    union = None
+    for m in masks:
+        a = sitk.GetArrayViewFromImage(m) > 0
+        union = a if union is None else (union | a)
+    if union is None or not union.any():
+        raise StageError("label map is empty: nothing to register")
+    nz = np.nonzero(union)
+    lo = np.array([nz[2].min(), nz[1].min(), nz[0].min()])
+    hi = np.array([nz[2].max(), nz[1].max(), nz[0].max()])
+    pad = np.ceil(margin_mm / np.asarray(images[0].GetSpacing())).astype(int)
+    size = np.asarray(images[0].GetSize())
+    lo = np.maximum(lo - pad, 0)
+    hi = np.minimum(hi + pad, size - 1)
+    extent = (hi - lo + 1).tolist()
+    return [sitk.RegionOfInterest(img, extent, lo.tolist()) for img in images]
+
+
+def identity_field(reference_labels: sitk.Image, margin_mm: float) -> sitk.Image:
+    """Zero displacement on the cropped reference grid (the reference frame itself)."""
+    (grid,) = crop_to_heart([reference_labels], [reference_labels], margin_mm)
+    zeros = np.zeros(sitk.GetArrayViewFromImage(grid).shape + (3,), np.float32)
+    out = sitk.GetImageFromArray(zeros, isVector=True)
+    out.CopyInformation(grid)
+    return out
+
+
+# --- registration ----------------------------------------------------------------------------
+
+def register_frame(reference: sitk.Image, frame: sitk.Image, params: RegistrationParams,
+                   crop_masks: list[sitk.Image] | None = None) -> RegistrationResult:
+    """Displacement field from the reference frame to `frame`.
+
+    Segmentation mode: `reference` and `frame` are label maps (they also define the crop).
+    Image mode: they are intensity images; `crop_masks` (label maps, any grid) define the crop.
+    """
+    start = time.perf_counter()
+    is_label = params.on == "segmentation"
+    frame = on_reference_grid(frame, reference, is_label)
+    if crop_masks is None:
+        crop_masks = [reference, frame] if is_label else []
+    crop_masks = [on_reference_grid(m, reference, True) for m in crop_masks]
+    if crop_masks:
+        fixed_raw, moving_raw = crop_to_heart([reference, frame], crop_masks, params.crop_margin_mm)
+    else:
+        fixed_raw, moving_raw = reference, frame
+    if is_label:
+        fixed = label_feature(fixed_raw, params.features())
+        moving = label_feature(moving_raw, params.features())
+    else:
+        fixed = image_feature(fixed_raw, params.feature_smooth_mm)
+        moving = image_feature(moving_raw, params.feature_smooth_mm)
+    t_features = time.perf_counter() - start
+    affine = affine_stage(fixed, moving, params) if params.affine else sitk.AffineTransform(3)
+    t_affine = time.perf_counter() - start - t_features
+    if params.method == "bspline":
+        displacement = bspline_stage(fixed, moving, affine, params)
+    else:
+        displacement = demons_stage(fixed, moving, affine, params)
+    info = {
+        "method": params.method, "on": params.on,
+        "grid_size": list(fixed.GetSize()), "spacing_mm": list(fixed.GetSpacing()),
+        "seconds": round(time.perf_counter() - start, 2),
+        "seconds_features": round(t_features, 2), "seconds_affine": round(t_affine, 2),
+    }
+    info.update(field_diagnostics(displacement, fixed, moving))
+    return RegistrationResult(field=sitk.Cast(displacement, sitk.sitkVectorFloat32), info=info)
+
+
+def affine_stage(fixed: sitk.Image, moving: sitk.Image, params: RegistrationParams) -> sitk.Transform:
+    """Affine transform (fixed -> moving points), centred on the fixed feature's centre."""
+    transform = sitk.AffineTransform(3)
+    transform.SetCenter(_grid_centre(fixed))
+    reg = sitk.ImageRegistrationMethod()
+    reg.SetMetricAsMeanSquares()
+    reg.SetInterpolator(sitk.sitkLinear)
+    reg.SetOptimizerAsRegularStepGradientDescent(learningRate=2.0, minStep=1e-3,
+                                                 numberOfIterations=params.affine_iterations,
+                                                 gradientMagnitudeTolerance=1e-6)
+    reg.SetOptimizerScalesFromPhysicalShift()
+    coarse = [f for f in params.shrink_factors if f > 1] or [1]
+    reg.SetShrinkFactorsPerLevel(coarse)
+    reg.SetSmoothingSigmasPerLevel([0.0] * len(coarse))
+    reg.SetInitialTransform(transform, inPlace=True)
+    reg.Execute(fixed, moving)
+    return transform
+
+
+def demons_stage(fixed: sitk.Image, moving: sitk.Image, initial: sitk.Transform,
+                 params: RegistrationParams) -> sitk.Image:
+    """Multi-resolution demons; returns a VectorFloat64 displacement field on `fixed`'s grid."""
+    levels = list(zip(params.shrink_factors, params.demons_iterations))
+    pyramid = [(_shrink(fixed, f), _shrink(moving, f), it) for f, it in levels]
+    coarse = pyramid[0][0]
+    current = sitk.TransformToDisplacementField(initial, sitk.sitkVectorFloat64, coarse.GetSize(),
+                                                coarse.GetOrigin(), coarse.GetSpacing(), coarse.GetDirection())
+    for f_img, m_img, iterations in pyramid:
+        if not same_grid(current, f_img):
+            current = sitk.Resample(current, f_img, sitk.Transform(), sitk.sitkLinear, 0.0,
+                                    sitk.sitkVectorFloat64)
+        if iterations <= 0:
+            continue
+        demons = (sitk.DiffeomorphicDemonsRegistrationFilter() if params.method == "diffeomorphic_demons"
+                  else sitk.FastSymmetricForcesDemonsRegistrationFilter())
+        demons.SetNumberOfIterations(int(iterations))
+        demons.SetUseImageSpacing(True)
+        demons.SetSmoothDisplacementField(True)
+        # the Gaussian works in voxels: keep its physical width the same at every level
+        demons.SetStandardDeviations(max(params.field_sigma_mm / f_img.GetSpacing()[0], 0.5))
+        current = demons.Execute(f_img, m_img, current)
+    if not same_grid(current, fixed):
+        current = sitk.Resample(current, fixed, sitk.Transform(), sitk.sitkLinear, 0.0, sitk.sitkVectorFloat64)
+    return current
+
+
+def bspline_stage(fixed: sitk.Image, moving: sitk.Image, initial: sitk.Transform,
+                  params: RegistrationParams) -> sitk.Image:
+    """B-spline (LBFGSB, mean squares) on top of the affine; returned as a displacement field."""
+    n_levels = len(params.shrink_factors)
+    bspline = sitk.BSplineTransformInitializer(fixed, [params.bspline_mesh_size] * 3, order=3)
+    reg = sitk.ImageRegistrationMethod()
+    reg.SetMetricAsMeanSquares()
+    reg.SetMetricSamplingStrategy(reg.RANDOM)
+    reg.SetMetricSamplingPercentage(params.bspline_sampling, params.seed)
+    reg.SetInterpolator(sitk.sitkLinear)
+    reg.SetOptimizerAsLBFGSB(gradientConvergenceTolerance=1e-5, numberOfIterations=params.bspline_iterations,
+                             maximumNumberOfCorrections=5, maximumNumberOfFunctionEvaluations=1000,
+                             costFunctionConvergenceFactor=1e7)
+    reg.SetShrinkFactorsPerLevel(list(params.shrink_factors))
+    reg.SetSmoothingSigmasPerLevel([0.0] * n_levels)
+    reg.SetMovingInitialTransform(initial)
+    # one control grid for all levels (LBFGSB keeps its first level's scales, so the grid
+    # cannot be refined between levels)
+    reg.SetInitialTransform(bspline, inPlace=True)
+    reg.Execute(fixed, moving)
+    total = sitk.CompositeTransform([initial, bspline])   # bspline applied first, then the affine
+    return sitk.TransformToDisplacementField(total, sitk.sitkVectorFloat64, fixed.GetSize(),
+                                             fixed.GetOrigin(), fixed.GetSpacing(), fixed.GetDirection())
+
+
+# --- diagnostics -----------------------------------------------------------------------------
+
+def jacobian_determinant(displacement: sitk.Image) -> np.ndarray:
+    """det(I + du/dx) per voxel in physical space (honours the grid direction)."""
+    u = sitk.GetArrayFromImage(displacement).astype(np.float64)      # (z, y, x, 3)
+    spacing = np.asarray(displacement.GetSpacing())
+    direction = np.asarray(displacement.GetDirection()).reshape(3, 3)
+    # G[..., i, k] = du_i / d(xi_k), xi_k physical distance along grid axis k (x, y, z)
+    grads = np.stack([np.stack(np.gradient(u[..., i], *spacing[::-1])[::-1], axis=-1) for i in range(3)], axis=-2)
+    jac = np.eye(3) + grads @ direction.T
+    return np.linalg.det(jac)
+
+
+def field_diagnostics(displacement: sitk.Image, fixed: sitk.Image, moving: sitk.Image) -> dict:
+    det = jacobian_determinant(displacement)
+    mag = np.linalg.norm(sitk.GetArrayViewFromImage(displacement), axis=-1)
+    f = sitk.GetArrayViewFromImage(fixed)
+    warped = sitk.Resample(moving, fixed, sitk.DisplacementFieldTransform(
+        sitk.Cast(displacement, sitk.sitkVectorFloat64)), sitk.sitkLinear, float(f.min()))
+    band = f > f.min() + 1e-3                            # ignore the saturated far field
+    before = float(np.sqrt(np.mean((f - sitk.GetArrayViewFromImage(moving))[band] ** 2)))
+    after = float(np.sqrt(np.mean((f - sitk.GetArrayViewFromImage(warped))[band] ** 2)))
+    return {"min_jacobian": float(det.min()), "max_displacement_mm": float(mag.max()),
+            "mean_displacement_mm": float(mag.mean()),
+            "rms_difference_before": round(before, 4), "rms_difference_after": round(after, 4)}
+
+
+def _shrink(image: sitk.Image, factor: int) -> sitk.Image:
+    return image if factor <= 1 else sitk.BinShrink(image, [int(factor)] * 3)
+
+
+def _grid_centre(image: sitk.Image) -> tuple[float, ...]:
+    centre = (np.asarray(image.GetSize()) - 1) / 2.0
+    return image.TransformContinuousIndexToPhysicalPoint(centre.tolist())

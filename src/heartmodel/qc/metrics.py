@@ -1,0 +1,213 @@
+"""Per-case QC metrics (`results/{case}/qc/metrics.json`) gathered from the stage outputs.
+
+Everything optional is optional: a single-frame case has no motion, a failed case may have
+only benchmarks and logs. `case_metrics(..., light=True)` skips reading meshes and images,
+so the cohort summary can describe failed cases quickly.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import write_json
+from ..labels import LV
+from . import meshstats
+from .params import QCParams
+from .sources import (CasePaths, VolumeCurve, find_key, finite, log_warnings, read_benchmarks,
+                      read_failures, read_json, read_volume_curve, reference_frame, reference_volumes,
+                      stage_of)
+
+log = logging.getLogger(__name__)
+FACES = ("wall", "mitral", "aortic")
+
+
+def volume_stats(frames: dict[str, float], curve: VolumeCurve | None = None) -> dict:
+    """EDV, ESV, stroke volume and EF; the dense interpolated curve wins over frame samples."""
+    values = list(curve.volumes_ml) if curve and len(curve.volumes_ml) > len(frames) else list(frames.values())
+    if len(values) < 2:
+        return {"edv_ml": values[0] if values else None, "esv_ml": None, "stroke_volume_ml": None, "ef": None}
+    edv, esv = max(values), min(values)
+    ef = curve.ef if curve and curve.ef is not None else ((edv - esv) / edv if edv > 0 else None)
+    return {"edv_ml": edv, "esv_ml": esv, "stroke_volume_ml": edv - esv, "ef": ef}
+
+
+def label_volume_ml(path: Path, label: int = LV) -> float | None:
+    import SimpleITK as sitk
+
+    try:
+        image = sitk.ReadImage(str(path))
+    except RuntimeError:
+        return None
+    count = int((sitk.GetArrayViewFromImage(image) == label).sum())
+    return count * float(np.prod(image.GetSpacing())) / 1000.0
+
+
+def lv_volumes(paths: CasePaths, curve: VolumeCurve | None, light: bool) -> tuple[dict[str, float], str]:
+    if curve and curve.frames:
+        return curve.frames, "motion/volume_curve.csv"
+    volumes = reference_volumes(paths)
+    if volumes:
+        return volumes, "reference.json"
+    if light:
+        return {}, ""
+    volumes = {f: v for f in paths.frames() if paths.segmentation(f).exists()
+               and (v := label_volume_ml(paths.segmentation(f))) is not None}
+    return volumes, "segmentation LV label" if volumes else ""
+
+
+def read_grid(path: Path):
+    from ..vtkio import read_mesh
+
+    try:
+        return read_mesh(path)
+    except (OSError, KeyError):
+        return None
+
+
+def cap_metrics(paths: CasePaths) -> dict:
+    caps = {}
+    for name in ("mitral", "aortic"):
+        surface = read_grid(paths.face(name))
+        if surface is None or surface.GetNumberOfPoints() < 3:
+            continue
+        points = meshstats.points_of(surface)
+        centroid, normal, planarity = meshstats.fit_plane(points)
+        triangles = meshstats.cells_of(surface, 5, 3)
+        caps[name] = {"planarity_mm": planarity, "area_mm2": meshstats.triangle_area(points, triangles),
+                      "centroid": centroid.tolist(), "normal": normal.tolist(), "n_nodes": int(len(points))}
+    return caps
+
+
+def surface_metrics(paths: CasePaths) -> dict:
+    surface = read_grid(paths.surface)
+    if surface is None:
+        return {}
+    ids = meshstats.face_ids(surface)
+    out = {"n_points": int(surface.GetNumberOfPoints()), "n_triangles": int(surface.GetNumberOfCells())}
+    if ids is not None:
+        out["triangles_per_face"] = {FACES[i - 1] if 1 <= i <= 3 else str(i): int((ids == i).sum())
+                                     for i in np.unique(ids)}
+    return out
+
+
+def motion_metrics(paths: CasePaths) -> dict:
+    """Min tet volume / dihedral angle and mesh volume of every moved frame."""
+    frames = {}
+    for frame in paths.motion_frames():
+        grid = read_grid(paths.motion(frame))
+        if grid is None:
+            continue
+        points, tets = meshstats.tets_of(grid)
+        if not len(tets):
+            continue
+        volumes = meshstats.signed_tet_volumes(points, tets)
+        frames[frame] = {"min_tet_volume_mm3": float(volumes.min()), "n_inverted": int((volumes <= 0).sum()),
+                         "min_dihedral_deg": float(meshstats.dihedral_angles_deg(points, tets).min()),
+                         "mesh_volume_ml": meshstats.mesh_volume_ml(points, tets)}
+    return frames
+
+
+def timing_metrics(paths: CasePaths) -> dict:
+    runs = read_benchmarks(paths)
+    per_stage: dict[str, float] = {}
+    for name, run in runs.items():
+        per_stage[stage_of(name)] = per_stage.get(stage_of(name), 0.0) + run["s"]
+    rss = [r["max_rss_mb"] for r in runs.values() if r["max_rss_mb"] is not None]
+    return {"wall_time_s_per_rule": per_stage, "wall_time_s_total": sum(per_stage.values()),
+            "peak_rss_mb": max(rss) if rss else None, "jobs": runs}
+
+
+def mesh_record_warnings(record: dict) -> list[str]:
+    found = find_key(record, "warnings", "warning")
+    if isinstance(found, str):
+        return [found]
+    return [str(w) for w in found] if isinstance(found, list) else []
+
+
+def merge_warnings(recorded: list[str], logged: list[str]) -> list[str]:
+    """Stage warnings are both logged and recorded in mesh.json: list each once."""
+    out = list(recorded)
+    for line in logged:
+        message = line.split(": ", 1)[-1]
+        if not any(message in r or r in message for r in recorded):
+            out.append(line)
+    return out
+
+
+def trimming(record: dict) -> dict:
+    """Whatever the geometry stage recorded about trimming (distances used, reductions)."""
+    out = {}
+    for key, value in record.items():
+        if "trim" in str(key).lower() or "distance" in str(key).lower():
+            out[key] = value
+        elif isinstance(value, dict):
+            inner = trimming(value)
+            if inner:
+                out[key] = inner
+    return out
+
+
+def flags_for(metrics: dict, params: QCParams) -> list[str]:
+    """Short reasons to look twice at a finished model."""
+    f, flags = params.flags, []
+    mesh = metrics.get("mesh") or {}
+    if (v := finite(mesh.get("min_dihedral_deg"))) is not None and v < f.min_dihedral_deg:
+        flags.append(f"min dihedral {v:.1f} deg < {f.min_dihedral_deg:g}")
+    if (v := finite(mesh.get("max_radius_ratio"))) is not None and v > f.max_radius_ratio:
+        flags.append(f"radius ratio {v:.1f} > {f.max_radius_ratio:g}")
+    for name, cap in (metrics.get("caps") or {}).items():
+        if (v := finite(cap.get("planarity_mm"))) is not None and v > f.max_cap_planarity_mm:
+            flags.append(f"{name} cap not planar ({v:.2f} mm)")
+    if (v := finite(metrics.get("min_tet_volume_mm3"))) is not None and v <= 0:
+        flags.append(f"inverted tets (min volume {v:.3g} mm3)")
+    if (v := finite(metrics.get("ef"))) is not None and not (f.ef_range[0] <= v <= f.ef_range[1]):
+        flags.append(f"EF {v:.0%} outside {f.ef_range[0]:.0%}-{f.ef_range[1]:.0%}")
+    if metrics.get("warnings"):
+        flags.append(f"{len(metrics['warnings'])} warning(s)")
+    return flags
+
+
+def case_metrics(results: str | Path, case: str, logs_dir: str | Path = "logs",
+                 params: QCParams | None = None, light: bool = False) -> dict:
+    params = params or QCParams()
+    paths = CasePaths(Path(results), case)
+    record = read_json(paths.mesh_json) or {}
+    curve = read_volume_curve(paths)
+    volumes, source = lv_volumes(paths, curve, light)
+    metrics: dict = {"case": case, "frames": paths.frames(), "reference_frame": reference_frame(paths),
+                     "lv_volume_ml": volumes, "lv_volume_source": source}
+    metrics.update(volume_stats(volumes, curve))
+    if curve and curve.ef is not None:
+        metrics["ef"] = curve.ef
+    metrics["trimming"] = trimming(record)
+    if not light:
+        grid = read_grid(paths.volume_mesh)
+        if grid is not None:
+            metrics["mesh"] = meshstats.tet_quality(*meshstats.tets_of(grid)).as_dict()
+        metrics["surface"] = surface_metrics(paths)
+        metrics["caps"] = cap_metrics(paths)
+        metrics["motion"] = motion_metrics(paths)
+        minima = [m["min_tet_volume_mm3"] for m in metrics["motion"].values()]
+        if "mesh" in metrics:
+            minima.append(metrics["mesh"]["min_volume_mm3"])
+        metrics["min_tet_volume_mm3"] = min(minima) if minima else None
+        model = {f: m["mesh_volume_ml"] for f, m in metrics["motion"].items()}
+        if not model and "mesh" in metrics:
+            model[metrics["reference_frame"] or "00"] = metrics["mesh"]["volume_ml"]
+        metrics["model_volume_ml"] = model
+    metrics.update(timing_metrics(paths))
+    metrics["warnings"] = merge_warnings(mesh_record_warnings(record), log_warnings(logs_dir, case))
+    metrics["failures"] = [f.__dict__ for f in read_failures(paths)]
+    metrics["mesh_record"] = record
+    metrics["flags"] = flags_for(metrics, params)
+    return metrics
+
+
+def write_case_metrics(results: str | Path, case: str, out_json: str | Path, logs_dir: str | Path = "logs",
+                       params: QCParams | None = None) -> dict:
+    metrics = case_metrics(results, case, logs_dir, params)
+    write_json(out_json, metrics)
+    return metrics

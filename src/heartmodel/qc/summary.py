@@ -1,0 +1,176 @@
+"""The cohort summary: one row per case (ok / failed / incomplete), CSV + the HTML report.
+
+`write_cohort_summary` only scans the results folder (failure markers, QC metrics, figures),
+so it can run at any time: from a `cohort_summary` rule, and from the Snakefile's
+`onsuccess:` / `onerror:` handlers after a run in which some cases failed.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+
+from ..atomic import atomic_path, write_text
+from .metrics import case_metrics
+from .params import QCParams
+from .sources import CasePaths, finite, read_failures, read_json
+
+log = logging.getLogger(__name__)
+
+SUMMARY_COLUMNS = ["case", "status", "failed_stage", "failed_frame", "reason", "modality", "n_frames",
+                   "reference_frame", "edv_ml", "esv_ml", "stroke_volume_ml", "ef", "n_nodes", "n_tets",
+                   "min_dihedral_deg", "max_radius_ratio", "min_tet_volume_mm3", "mitral_planarity_mm",
+                   "aortic_planarity_mm", "wall_time_s", "peak_rss_mb", "n_warnings", "flags",
+                   "lv_dice", "lv_assd_mm", "ef_error_points"]
+STATUSES = ("ok", "failed", "incomplete")
+
+
+def info(obj, key: str, default=None):
+    """A field of a Case / CohortProblem object or of the plain dict a rule passes instead."""
+    if isinstance(obj, Mapping):
+        return obj.get(key, default)
+    return getattr(obj, key, default)
+
+
+def default_final_outputs(paths: CasePaths, case_info) -> list[Path]:
+    """What a finished case has: the svMultiPhysics mesh and, for a time series, the volume curve."""
+    outputs = [paths.volume_mesh]
+    n_frames = len(info(case_info, "frames") or paths.frames())
+    if n_frames > 1:
+        outputs.append(paths.volume_curve)
+    return outputs
+
+
+def case_status(paths: CasePaths, case_info=None,
+                final_outputs: Callable[[CasePaths, object], list[Path]] = default_final_outputs) -> dict:
+    """ok / failed (first failure: stage, frame, reason) / incomplete (nothing failed, not finished)."""
+    failures = sorted(read_failures(paths), key=lambda f: Path(f.marker).stat().st_mtime)
+    if failures:
+        first = failures[0]
+        more = f" (+{len(failures) - 1} more failure(s))" if len(failures) > 1 else ""
+        return {"status": "failed", "failed_stage": first.stage, "failed_frame": first.frame or "",
+                "reason": first.reason + more, "failures": [f.__dict__ for f in failures]}
+    missing = [p for p in final_outputs(paths, case_info) if not Path(p).exists()]
+    if missing:
+        return {"status": "incomplete", "failed_stage": "", "failed_frame": "",
+                "reason": "not finished, no failure recorded (not run yet, interrupted, or waiting); missing "
+                          + ", ".join(str(Path(p).relative_to(paths.root)) for p in missing[:3]),
+                "failures": []}
+    return {"status": "ok", "failed_stage": "", "failed_frame": "", "reason": "", "failures": []}
+
+
+def summary_row(case: str, status: dict, metrics: dict, evaluation: dict | None, case_info=None) -> dict:
+    mesh = metrics.get("mesh") or {}
+    caps = metrics.get("caps") or {}
+    evaluation = evaluation or {}
+    row = {"case": case, **{k: status[k] for k in ("status", "failed_stage", "failed_frame", "reason")},
+           "modality": info(case_info, "modality", ""),
+           "n_frames": len(info(case_info, "frames") or metrics.get("frames") or []) or None,
+           "reference_frame": metrics.get("reference_frame") or "",
+           **{k: finite(metrics.get(k)) for k in ("edv_ml", "esv_ml", "stroke_volume_ml", "ef",
+                                                   "min_tet_volume_mm3")},
+           "n_nodes": mesh.get("n_points"), "n_tets": mesh.get("n_tets"),
+           "min_dihedral_deg": finite(mesh.get("min_dihedral_deg")),
+           "max_radius_ratio": finite(mesh.get("max_radius_ratio")),
+           "mitral_planarity_mm": finite((caps.get("mitral") or {}).get("planarity_mm")),
+           "aortic_planarity_mm": finite((caps.get("aortic") or {}).get("planarity_mm")),
+           "wall_time_s": finite(metrics.get("wall_time_s_total")), "peak_rss_mb": finite(metrics.get("peak_rss_mb")),
+           "n_warnings": len(metrics.get("warnings") or []),
+           "flags": "; ".join(metrics.get("flags") or []),
+           "lv_dice": finite((evaluation.get("mean_dice") or {}).get("LV")),
+           "lv_assd_mm": finite((evaluation.get("mean_assd_mm") or {}).get("LV")),
+           "ef_error_points": finite(evaluation.get("pipeline_ef_error_points"))}
+    return row
+
+
+def _case_names(results_dir: Path, cases) -> list[str]:
+    if cases is None:   # everything that reached the results folder
+        return sorted(p.name for p in results_dir.iterdir() if p.is_dir() and
+                      any((p / sub).exists() for sub in ("images", "status", "qc")))
+    return list(cases.keys()) if isinstance(cases, Mapping) else list(cases)
+
+
+def collect_cases(results_dir: str | Path, cases=None, problems: Iterable = (), logs_dir: str | Path = "logs",
+                  params: QCParams | None = None, final_outputs=default_final_outputs) -> list[dict]:
+    """Everything the summary and the report show, one dict per case (problems first)."""
+    params = params or QCParams()
+    results_dir = Path(results_dir)
+    entries = []
+    for problem in problems or ():
+        reason = info(problem, "message", str(problem))
+        entries.append({"row": {**{c: None for c in SUMMARY_COLUMNS}, "case": info(problem, "case", "?"),
+                                "status": "failed", "failed_stage": "discovery", "failed_frame": "",
+                                "reason": reason, "n_warnings": 0, "flags": ""},
+                        "path": info(problem, "path", ""), "metrics": {}, "evaluation": None, "failures": []})
+    for case in _case_names(results_dir, cases):
+        info = cases[case] if isinstance(cases, Mapping) else None
+        paths = CasePaths(results_dir, case)
+        try:
+            status = case_status(paths, info, final_outputs)
+            metrics = read_json(paths.metrics_json) or case_metrics(results_dir, case, logs_dir, params, light=True)
+            evaluation = read_json(paths.qc / "evaluation.json")
+            row = summary_row(case, status, metrics, evaluation, info)
+            if (row["lv_dice"] is not None and row["lv_dice"] < params.flags.min_lv_dice):
+                row["flags"] = "; ".join(filter(None, [row["flags"], f"LV Dice {row['lv_dice']:.3f} vs truth"]))
+        except Exception as exc:  # one odd case must not cost the whole summary
+            log.exception("summary of case %s", case)
+            status, metrics, evaluation = {"failures": []}, {}, None
+            row = {**{c: None for c in SUMMARY_COLUMNS}, "case": case, "status": "failed",
+                   "failed_stage": "qc", "reason": f"could not summarise: {type(exc).__name__}: {exc}"}
+        entries.append({"row": row, "path": str(paths.root), "metrics": metrics, "evaluation": evaluation,
+                        "failures": status.get("failures", []), "qc_dir": paths.qc})
+    return entries
+
+
+def write_summary_csv(rows: list[dict], out_csv: str | Path) -> None:
+    import pandas as pd
+
+    frame = pd.DataFrame(rows, columns=SUMMARY_COLUMNS)
+    with atomic_path(out_csv) as tmp:
+        frame.to_csv(tmp, index=False, float_format="%.6g")
+
+
+def write_cohort_evaluation(results_dir: str | Path, cases, out_csv: str | Path) -> bool:
+    """Concatenate the cases' qc/evaluation*.csv into out_csv (+ `_volumes` beside it)."""
+    import pandas as pd
+
+    results_dir, out_csv = Path(results_dir), Path(out_csv)
+    wrote = False
+    for name, target in (("evaluation.csv", out_csv),
+                         ("evaluation_volumes.csv", out_csv.with_name(out_csv.stem + "_volumes.csv"))):
+        parts = [pd.read_csv(p, dtype={"frame": str}) for c in _case_names(results_dir, cases)
+                 if (p := results_dir / c / "qc" / name).exists() and p.stat().st_size > 0]
+        parts = [p for p in parts if not p.empty]
+        if parts:
+            with atomic_path(target) as tmp:
+                pd.concat(parts, ignore_index=True).to_csv(tmp, index=False, float_format="%.6g")
+            wrote = True
+    return wrote
+
+
+def write_cohort_summary(results_dir: str | Path, cases=None, problems: Iterable = (),
+                         out_csv: str | Path | None = None, out_html: str | Path | None = None,
+                         logs_dir: str | Path = "logs", params: QCParams | None = None,
+                         out_evaluation: str | Path | None = None, title: str = "heartmodel cohort report",
+                         final_outputs=default_final_outputs) -> list[dict]:
+    """Write `cohort_summary.csv` and the self-contained `report.html`; returns the summary rows.
+
+    `cases`: the cohort's cases (dict name -> heartmodel.cohort.Case, or names; None = every
+    case folder under results_dir); `problems`: heartmodel.cohort.CohortProblem list (cases
+    that never got a job). Never raises for a single broken case.
+    """
+    from .report import render_report
+
+    results_dir = Path(results_dir)
+    out_csv = Path(out_csv) if out_csv else results_dir / "cohort_summary.csv"
+    out_html = Path(out_html) if out_html else results_dir / "report.html"
+    entries = collect_cases(results_dir, cases, problems, logs_dir, params, final_outputs)
+    rows = [e["row"] for e in entries]
+    write_summary_csv(rows, out_csv)
+    if out_evaluation is not None:
+        write_cohort_evaluation(results_dir, cases, out_evaluation)
+    write_text(out_html, render_report(entries, title=title, evaluation_csv=out_evaluation))
+    counts = {s: sum(r["status"] == s for r in rows) for s in STATUSES}
+    log.info("cohort summary: %s -> %s, %s", ", ".join(f"{n} {s}" for s, n in counts.items()), out_csv, out_html)
+    return rows

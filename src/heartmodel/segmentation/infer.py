@@ -1,0 +1,184 @@
+"""Segment one frame with the three-view ensemble and put the labels on the frame's own grid.
+
+The network volume (preprocess stage: [-1, 1], isotropic, the frame's direction) is first
+reoriented to LPS by an exact axis permutation/flip (`DICOMOrient`), so that the axial, coronal
+and sagittal networks see the anatomy the way they were trained, whatever the scanner's axis
+order. It is then resampled to the networks' input size (area averaging), sliced along each
+axis, the softmax of the three views is averaged, upsampled (trilinear) back to the network
+grid, and the argmax is mapped to MM-WHS values and resampled (nearest) onto the frame's grid.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import SimpleITK as sitk
+import torch
+import torch.nn.functional as F
+
+from .. import labels as L
+from ..errors import StageError
+from .dataset import VIEWS
+from .labelmap_import import LABEL_PIXEL_TYPE
+from .train import WEIGHTS_NAME, load_weights
+from .unet import UNet2D, fold_batchnorm
+
+log = logging.getLogger(__name__)
+ORIENTATION = "LPS"
+
+
+@dataclass(frozen=True)
+class InferParams:
+    weights_dir: str = "resources/models"
+    views: tuple[str, ...] = VIEWS
+    batch_size: int = 16                # slices per forward pass
+    input_size: int = 0                 # 0: the size the weights were trained at
+    skip_empty_slices: bool = True      # slices wholly outside the scan (-1 padding) are background
+    channels_last: bool = False         # memory layout of the convolutions (measure: CPU dependent)
+
+    @classmethod
+    def from_config(cls, section: dict) -> "InferParams":
+        known = {k: (tuple(v) if isinstance(v, list) else v) for k, v in section.items()
+                 if k in cls.__dataclass_fields__}
+        return cls(**known)
+
+
+@dataclass
+class ViewModel:
+    view: str
+    model: UNet2D
+    input_size: int
+
+
+def load_models(weights_dir: str | os.PathLike, views=VIEWS) -> list[ViewModel]:
+    """The view networks from `<weights_dir>/unet_<view>.pt` (BatchNorm folded for speed)."""
+    models = []
+    for view in views:
+        path = Path(weights_dir) / WEIGHTS_NAME.format(view=view)
+        if not path.exists():
+            raise StageError(f"segmentation weights {path} are missing; train them with "
+                             "`snakemake train_segmentation` or set segmentation.weights_dir")
+        model, info = load_weights(path)
+        if info["view"] != view or info["orientation"] != ORIENTATION:
+            raise StageError(f"{path}: weights are for view {info['view']} / {info['orientation']}, "
+                             f"not {view} / {ORIENTATION}")
+        if info["class_to_label"] != list(L.CLASS_TO_LABEL):
+            raise StageError(f"{path}: class order {info['class_to_label']} differs from {L.CLASS_TO_LABEL}")
+        models.append(ViewModel(view, fold_batchnorm(model), int(info["input_size"])))
+    return models
+
+
+def _view_slices(volume: torch.Tensor, view: str) -> torch.Tensor:
+    """(n, H, W) slices of an LPS array [z, y, x]: axial [y, x], coronal [z, x], sagittal [z, y]."""
+    if view == "axial":
+        return volume
+    if view == "coronal":
+        return volume.permute(1, 0, 2)
+    if view == "sagittal":
+        return volume.permute(2, 0, 1)
+    raise ValueError(f"unknown view {view!r}")
+
+
+def _to_volume_layout(probs: torch.Tensor, view: str) -> torch.Tensor:
+    """Slice-major probabilities (n, C, H, W) of `view` back to (C, z, y, x)."""
+    if view == "axial":
+        return probs.permute(1, 0, 2, 3)
+    if view == "coronal":
+        return probs.permute(1, 2, 0, 3)
+    return probs.permute(1, 2, 3, 0)
+
+
+@torch.inference_mode()
+def predict_probabilities(volume: torch.Tensor, models: list[ViewModel], params: InferParams) -> torch.Tensor:
+    """Mean softmax (C, z, y, x) of the view networks on a cubic LPS volume [z, y, x]."""
+    n_classes = L.N_CLASSES
+    total = torch.zeros((n_classes,) + tuple(volume.shape), dtype=torch.float32)
+    for vm in models:
+        slices = _view_slices(volume, vm.view)
+        model = vm.model.to(memory_format=torch.channels_last) if params.channels_last else vm.model
+        out = torch.zeros((slices.shape[0], n_classes) + tuple(slices.shape[1:]), dtype=torch.float32)
+        out[:, 0] = 1.0  # skipped (empty) slices: background
+        keep = torch.arange(slices.shape[0])
+        if params.skip_empty_slices:
+            keep = keep[(slices > -1.0 + 1e-4).flatten(1).any(1)]
+        for start in range(0, len(keep), params.batch_size):
+            idx = keep[start:start + params.batch_size]
+            x = slices[idx].unsqueeze(1).contiguous()
+            if params.channels_last:
+                x = x.contiguous(memory_format=torch.channels_last)
+            out[idx] = torch.softmax(model(x), dim=1).contiguous()
+        total += _to_volume_layout(out, vm.view)
+    return total / len(models)
+
+
+def _argmax_upsampled(probs: torch.Tensor, size: int) -> torch.Tensor:
+    """Argmax of the probabilities upsampled (trilinear) to size³, one class at a time (memory)."""
+    if probs.shape[1] == size:
+        return probs.argmax(0).to(torch.uint8)
+    best = labels = None
+    for c in range(probs.shape[0]):
+        up = F.interpolate(probs[c][None, None], size=(size,) * 3, mode="trilinear", align_corners=False)[0, 0]
+        if best is None:
+            best, labels = up, torch.zeros(up.shape, dtype=torch.uint8)
+        else:
+            better = up > best
+            best = torch.where(better, up, best)
+            labels[better] = c
+    return labels
+
+
+def segment_network_volume(network: sitk.Image, models: list[ViewModel], params: InferParams) -> sitk.Image:
+    """MM-WHS labels (UInt16) on the LPS-reoriented network grid."""
+    size = network.GetSize()
+    if len(set(size)) != 1:
+        raise StageError(f"network input must be a cube, got size {size}")
+    oriented = sitk.DICOMOrient(network, ORIENTATION)
+    volume = torch.from_numpy(sitk.GetArrayFromImage(oriented).astype(np.float32, copy=False))
+    input_size = params.input_size or models[0].input_size
+    n = size[0]
+    if input_size != n:
+        mode = "area" if input_size < n else "trilinear"
+        kwargs = {} if mode == "area" else {"align_corners": False}
+        volume = F.interpolate(volume[None, None], size=(input_size,) * 3, mode=mode, **kwargs)[0, 0]
+    probs = predict_probabilities(volume, models, params)
+    classes = _argmax_upsampled(probs, n).numpy()
+    values = np.asarray(L.CLASS_TO_LABEL, np.uint16)[classes]
+    labels = sitk.GetImageFromArray(values)
+    labels.CopyInformation(oriented)
+    return labels
+
+
+def segment_frame(network: sitk.Image, frame: sitk.Image, models: list[ViewModel],
+                  params: InferParams = InferParams()) -> sitk.Image:
+    """MM-WHS labels (UInt16) with exactly the frame's size, spacing, origin and direction."""
+    t0 = time.perf_counter()
+    labels = segment_network_volume(network, models, params)
+    t1 = time.perf_counter()
+    out = sitk.Resample(labels, frame, sitk.Transform(), sitk.sitkNearestNeighbor, 0, LABEL_PIXEL_TYPE)
+    log.info("networks %.1f s, resampling onto the frame grid %.1f s", t1 - t0, time.perf_counter() - t1)
+    return out
+
+
+def segment_files(network_path: str | os.PathLike, frame_path: str | os.PathLike, output_path: str | os.PathLike,
+                  params: InferParams = InferParams(), threads: int = 1) -> sitk.Image:
+    """The `segment` rule's work: read the network input and the frame, segment, write atomically."""
+    from ..imageio import write_image
+
+    torch.set_num_threads(max(1, int(threads)))
+    models = load_models(params.weights_dir, params.views)
+    network = sitk.ReadImage(str(network_path), sitk.sitkFloat32)
+    reader = sitk.ImageFileReader()  # only the frame's geometry is needed
+    reader.SetFileName(str(frame_path))
+    reader.ReadImageInformation()
+    frame = sitk.Image(list(reader.GetSize()), sitk.sitkUInt8)
+    frame.SetSpacing(reader.GetSpacing())
+    frame.SetOrigin(reader.GetOrigin())
+    frame.SetDirection(reader.GetDirection())
+    labels = segment_frame(network, frame, models, params)
+    write_image(labels, output_path)
+    return labels

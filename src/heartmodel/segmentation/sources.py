@@ -1,0 +1,123 @@
+"""Training sources: phantom cases (random anatomies, phases, grids, contrasts) and label-map folders."""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import SimpleITK as sitk
+
+from ..imageio import is_image_file, write_image
+from .dataset import Source, classes_from_mmwhs
+from .labelmap_import import read_label_map, resolve_table, translate
+
+log = logging.getLogger(__name__)
+
+
+def random_phantom_params(rng: np.random.Generator, contrast: str, n_frames: int):
+    """PhantomParams with randomised anatomy, cardiac function, image grid and imaging physics."""
+    from ..phantom import PhantomParams
+
+    u = rng.uniform
+    base = PhantomParams()
+    spacing_xy = u(0.8, 1.5)
+    spacing_z = u(1.0, 2.5)
+    fov = u(150.0, 200.0)
+    params = replace(
+        base, n_frames=n_frames, contrast=contrast,
+        edv_ml=u(100.0, 190.0), ef=u(0.35, 0.65), lv_long_axis_mm=u(76.0, 98.0),
+        myo_thickness_mm=u(7.0, 12.0), base_descent_mm=u(6.0, 16.0),
+        mitral_diameter_mm=base.mitral_diameter_mm * u(0.9, 1.1),
+        aortic_diameter_mm=base.aortic_diameter_mm * u(0.9, 1.1),
+        aorta_diameter_mm=u(23.0, 32.0), aorta_length_mm=u(55.0, 75.0), scale=u(0.88, 1.12),
+        heart_rotation_deg=tuple(u(-12.0, 12.0, 3)), anatomy_jitter=u(0.03, 0.08),
+        size=(int(fov / spacing_xy), int(fov / spacing_xy), int(fov * u(0.6, 1.0) / spacing_z)),
+        spacing_mm=(spacing_xy, spacing_xy, spacing_z), rotation_deg=tuple(u(-35.0, 35.0, 3)),
+        fov_shift_mm=tuple(u(-15.0, 15.0, 3)), fov_truncate_aorta=bool(rng.random() < 0.15),
+        blur_mm=u(0.5, 1.4), noise_sigma=(18.0 if contrast == "CT" else 25.0) * u(0.4, 2.0),
+        mr_bias=u(0.05, 0.4), ct_blood_hu=u(250.0, 500.0))
+    return replace(params, ct_right_blood_hu=params.ct_blood_hu * u(0.55, 1.0))
+
+
+def phantom_case_sources(seed: int, contrast: str, n_frames: int = 2, randomise: bool = True,
+                         cache_dir: str | os.PathLike | None = None) -> list[Source]:
+    """One phantom case as sources: per frame the class map and the pipeline-normalised image."""
+    from ..phantom import PhantomParams, generate_phantom
+    from ..preprocess import normalise_intensity
+
+    names = [f"phantom{seed}_{contrast}_f{k}" for k in range(n_frames)]
+    cached = _read_cache(cache_dir, names)
+    if cached is not None:
+        return cached
+    rng = np.random.default_rng([seed, 4242])
+    for _ in range(20):
+        params = random_phantom_params(rng, contrast, n_frames) if randomise else PhantomParams(
+            n_frames=n_frames, contrast=contrast)
+        try:
+            case = generate_phantom(params, seed=seed)
+            break
+        except ValueError as exc:  # an impossible random anatomy: draw again
+            log.info("phantom %d: %s; drawing other parameters", seed, exc)
+    else:
+        raise RuntimeError(f"phantom {seed}: no valid random anatomy in 20 draws")
+    sources = []
+    for name, image, label in zip(names, case.images, case.labels):
+        norm = sitk.GetImageFromArray(normalise_intensity(sitk.GetArrayViewFromImage(image), contrast))
+        norm.CopyInformation(image)
+        sources.append(Source(name, classes_from_mmwhs(label), norm))
+    _write_cache(cache_dir, sources)
+    log.info("phantom %d (%s): %d frames, grid %s", seed, contrast, n_frames, case.images[0].GetSize())
+    return sources
+
+
+def label_map_sources(folder: str | os.PathLike, table="auto") -> list[Source]:
+    """Every label map file in `folder` (shapes only: their images are synthesised)."""
+    sources = []
+    for path in sorted(p for p in Path(folder).iterdir() if is_image_file(p)):
+        label = read_label_map(path)
+        array = sitk.GetArrayFromImage(label)
+        _, mapping = resolve_table(table, np.unique(array))
+        mmwhs = sitk.GetImageFromArray(translate(array, mapping, "ignore"))
+        mmwhs.CopyInformation(label)
+        sources.append(Source(path.name, classes_from_mmwhs(_coarsen(mmwhs)), None))
+        log.info("label map %s: grid %s", path.name, label.GetSize())
+    return sources
+
+
+def _coarsen(label: sitk.Image, spacing_mm: float = 0.8) -> sitk.Image:
+    """Fine label maps are resampled (nearest) to ~0.8 mm: training slices are >= 0.9 mm anyway."""
+    if min(label.GetSpacing()) >= spacing_mm:
+        return label
+    new_spacing = [max(s, spacing_mm) for s in label.GetSpacing()]
+    size = [int(round(n * s / t)) for n, s, t in zip(label.GetSize(), label.GetSpacing(), new_spacing)]
+    grid = sitk.Image(size, label.GetPixelID())
+    grid.SetSpacing(new_spacing)
+    grid.SetDirection(label.GetDirection())
+    grid.SetOrigin(label.TransformContinuousIndexToPhysicalPoint(
+        [0.5 * (t / s - 1.0) for s, t in zip(label.GetSpacing(), new_spacing)]))
+    return sitk.Resample(label, grid, sitk.Transform(), sitk.sitkNearestNeighbor, 0, label.GetPixelID())
+
+
+def _cache_paths(cache_dir, name):
+    return Path(cache_dir) / f"{name}_classes.nii.gz", Path(cache_dir) / f"{name}_image.nii.gz"
+
+
+def _read_cache(cache_dir, names):
+    if cache_dir is None:
+        return None
+    paths = [_cache_paths(cache_dir, n) for n in names]
+    if not all(c.exists() and i.exists() for c, i in paths):
+        return None
+    return [Source(n, sitk.ReadImage(str(c)), sitk.ReadImage(str(i))) for n, (c, i) in zip(names, paths)]
+
+
+def _write_cache(cache_dir, sources):
+    if cache_dir is None:
+        return
+    for s in sources:
+        c, i = _cache_paths(cache_dir, s.name)
+        write_image(s.classes, c)
+        write_image(s.image, i)

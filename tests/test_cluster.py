@@ -1,0 +1,207 @@
+"""Cluster execution: the profiles, the checks of the cluster test, and a real Slurm run.
+
+The Slurm test (`@pytest.mark.slurm`) runs tests/cluster/run_slurm_test.sh, which installs
+slurm-wlm/munge if needed, starts a one-node cluster, runs the workflow through
+profiles/slurm and compares with a local run. It runs by default wherever it can (Linux,
+root, Slurm+munge installed or apt-get to install them) and skips with the reason
+otherwise; `-m "not slurm"` or HEARTMODEL_SKIP_SLURM=1 leave it out. See docs/cluster.md.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+
+from workflow_runner import ROOT, planned_jobs, snakemake
+
+sys.path.insert(0, str(ROOT / "tests" / "cluster"))
+from check_submissions import check  # noqa: E402
+from compare_results import compare_trees  # noqa: E402
+from make_cohort import make_cohort  # noqa: E402
+
+SCRIPT = ROOT / "tests" / "cluster" / "run_slurm_test.sh"
+SLURM_TOOLS = ("sbatch", "squeue", "scontrol", "sinfo", "slurmctld", "slurmd", "munged", "mungekey")
+SYSTEM_CONF = Path("/etc/slurm/slurm.conf")
+# Install (~20 s on a fresh machine) + start + local run + Slurm run take about a minute;
+# the limit only guards against a hang.
+SLURM_TEST_TIMEOUT_S = 900
+
+
+# --- profiles ------------------------------------------------------------------------------
+
+def test_default_profile_is_used_and_slurm_profile_plans_the_same_jobs(tmp_path):
+    cohort = tmp_path / "cohort"
+    frames = make_cohort(cohort)
+    local = snakemake("-n", tmp=tmp_path, config={"cohort": str(cohort)})
+    assert "Using workflow specific profile profiles/default" in local.stdout + local.stderr
+    # Every key of profiles/slurm must be a real option: a misspelt one fails the parse.
+    proc = subprocess.run(
+        [sys.executable, "-m", "snakemake", "-n", "--workflow-profile", "profiles/slurm", "--config",
+         f"results={tmp_path / 'results'}", f"logs={tmp_path / 'logs'}", f"cohort={cohort}"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "Using workflow specific profile profiles/slurm" in proc.stdout + proc.stderr
+    assert planned_jobs(proc.stdout) == planned_jobs(local.stdout)
+    assert planned_jobs(proc.stdout)["preprocess_frame"] == sum(frames.values())
+
+
+# --- the checks the cluster test relies on ---------------------------------------------------
+
+DRY_RUN = """Job stats:
+job                 count
+----------------  -------
+preprocess_frame        2
+all                     1
+total                   3
+"""
+RUN = """SLURM run ID: abc-1
+rule preprocess_frame:
+Job 1 has been submitted with SLURM jobid 11 (log: x/11.log).
+rule preprocess_frame:
+Job 2 has been submitted with SLURM jobid 12 (log: x/12.log).
+localrule all:
+"""
+CTLD = ("[t] _slurm_rpc_submit_batch_job: JobId=11 InitPrio=1 usec=1\n"
+        "[t] _slurm_rpc_submit_batch_job: JobId=12 InitPrio=1 usec=1\n")
+SLURMD = ("[t] launch task StepId=11.0 request from UID:0\n"
+          "[t] launch task StepId=12.0 request from UID:0\n")
+
+
+def scontrol_line(job_id, wildcards, state="COMPLETED", exit_code="0:0", name="abc-1"):
+    return (f"JobId={job_id} JobName={name} JobState={state} ExitCode={exit_code} "
+            f"Comment=rule_preprocess_frame_wildcards_{wildcards}  StdOut=x\n")
+
+
+SCONTROL = scontrol_line(11, "a_00") + scontrol_line(12, "b_00") + scontrol_line(5, "a_00", name="older-run")
+
+
+def test_submission_check_accepts_one_completed_sbatch_job_per_cluster_job():
+    report = check(DRY_RUN, RUN, CTLD, SLURMD, SCONTROL)
+    assert report["ok"], report["problems"]
+    assert report["expected_submissions"] == {"preprocess_frame": 2}
+    assert report["local_rules"] == ["all"]
+
+
+@pytest.mark.parametrize("what, texts", [
+    ("a job that never reached sbatch", dict(ctld=CTLD.splitlines(True)[0], scontrol=scontrol_line(11, "a_00"))),
+    ("a failed job", dict(scontrol=scontrol_line(11, "a_00") + scontrol_line(12, "b_00", "FAILED", "1:0"))),
+    ("a job without its srun step", dict(slurmd=SLURMD.splitlines(True)[0])),
+    ("a job run locally", dict(run=RUN.replace("Job 2 has been submitted with SLURM jobid 12 (log: x/12.log).\n", ""),
+                               ctld=CTLD.splitlines(True)[0], scontrol=scontrol_line(11, "a_00"))),
+])
+def test_submission_check_reports_what_is_missing(what, texts):
+    report = check(DRY_RUN, texts.get("run", RUN), texts.get("ctld", CTLD), texts.get("slurmd", SLURMD),
+                   texts.get("scontrol", SCONTROL))
+    assert not report["ok"] and report["problems"], what
+
+
+def test_result_comparison_finds_value_geometry_and_missing_file_differences(tmp_path):
+    make_cohort(tmp_path / "a", seed=3)
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    (tmp_path / "b" / "single" / "benchmarks").mkdir()
+    (tmp_path / "b" / "single" / "benchmarks" / "t.tsv").write_text("s\n1.0\n")  # timings: ignored
+    assert compare_trees(tmp_path / "a", tmp_path / "b")["ok"]
+
+    # The same voxels re-encoded (other pixel-data compression) still count as equal.
+    path = tmp_path / "b" / "frames" / "phase1.nii.gz"
+    sitk.WriteImage(sitk.ReadImage(str(path)), str(path), useCompression=False)
+    report = compare_trees(tmp_path / "a", tmp_path / "b")
+    assert report["ok"] and "frames/phase1.nii.gz" in report["equal_values"] + report["byte_identical"]
+
+    image = sitk.ReadImage(str(path))
+    array = sitk.GetArrayFromImage(image)
+    array[1, 2, 3] += 1.0
+    changed = sitk.GetImageFromArray(array)
+    changed.CopyInformation(image)
+    sitk.WriteImage(changed, str(path))
+    moved = sitk.ReadImage(str(tmp_path / "b" / "single" / "volume.nii.gz"))
+    moved.SetOrigin(tuple(np.add(moved.GetOrigin(), (0.0, 0.0, 0.01))))
+    sitk.WriteImage(moved, str(tmp_path / "b" / "single" / "volume.nii.gz"))
+    (tmp_path / "b" / "frames" / "phase2.nii.gz").unlink()
+    report = compare_trees(tmp_path / "a", tmp_path / "b")
+    assert not report["ok"]
+    assert "voxel values" in report["different"]["frames/phase1.nii.gz"]
+    assert "Origin" in report["different"]["single/volume.nii.gz"]
+    assert report["only_in_first"] == ["frames/phase2.nii.gz"]
+
+
+# --- the real thing ---------------------------------------------------------------------------
+
+def slurm_unavailable_reason() -> str | None:
+    if os.environ.get("HEARTMODEL_SKIP_SLURM") == "1":
+        return "HEARTMODEL_SKIP_SLURM=1"
+    if not sys.platform.startswith("linux"):
+        return "the Slurm test needs Linux"
+    if os.geteuid() != 0:
+        return "the Slurm test needs root (it installs slurm-wlm/munge and runs slurmctld/slurmd)"
+    if not shutil.which("apt-get") and not all(shutil.which(t) or Path("/usr/sbin", t).exists()
+                                               for t in SLURM_TOOLS):
+        return "the Slurm test needs Slurm and munge installed, or apt-get to install them"
+    return None
+
+
+def run_script(args: list[str], timeout: float) -> tuple[int, str]:
+    """Run the cluster script in its own process group; on timeout TERM the whole group
+    (so its EXIT trap stops the daemons and restores /etc/slurm), then KILL."""
+    proc = subprocess.Popen(["bash", str(SCRIPT), *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                            env={**os.environ, "PYTHON": sys.executable})
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+        return proc.returncode, out
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            out, _ = proc.communicate(timeout=90)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            out, _ = proc.communicate()
+        pytest.fail(f"the Slurm test ran past {timeout} s and was stopped:\n{out[-6000:]}")
+
+
+def running_daemon(pid: int) -> str | None:
+    try:
+        name = Path(f"/proc/{pid}/comm").read_text().strip()
+    except OSError:
+        return None
+    return name if name in ("munged", "slurmctld", "slurmd") else None
+
+
+@pytest.mark.slurm
+@pytest.mark.skipif(slurm_unavailable_reason() is not None, reason=str(slurm_unavailable_reason()))
+def test_workflow_on_slurm_submits_every_job_and_matches_local_run(tmp_path):
+    conf_before = SYSTEM_CONF.read_bytes() if SYSTEM_CONF.exists() else None
+    summary_path = tmp_path / "summary.json"
+    rc, out = run_script(["--summary", str(summary_path), "--timeout", "300"], SLURM_TEST_TIMEOUT_S)
+    if rc == 77:
+        pytest.skip([line for line in out.splitlines() if line.startswith("SKIP:")][-1])
+    assert rc == 0, out[-8000:]
+
+    summary = json.loads(summary_path.read_text())
+    run = summary["runs"]["slurm"]
+    submissions, comparison = run["submissions"], run["comparison"]
+    expected = submissions["expected_submissions"]
+    # 3 frames in the generated cohort (1 + 2): at least their preprocessing went through sbatch.
+    assert expected.get("preprocess_frame") == 3
+    assert "all" in submissions["local_rules"] and "all" not in expected
+    assert submissions["sbatch_submissions"] == sum(expected.values()) == len(submissions["slurm_job_ids"])
+    assert submissions["slurm_jobs_per_rule"] == expected
+    assert submissions["ok"] and not submissions["problems"]
+
+    compared = comparison["byte_identical"] + comparison["equal_values"]
+    assert comparison["ok"] and not comparison["different"]
+    assert {"single/images/frame00.nii.gz", "frames/images/frame00.nii.gz",
+            "frames/images/frame01.nii.gz"} <= set(compared)
+
+    # Clean-up: the daemons it started are gone, and /etc/slurm/slurm.conf is as it was.
+    assert summary["daemon_pids"] and not [p for p in summary["daemon_pids"] if running_daemon(p)]
+    assert (SYSTEM_CONF.read_bytes() if SYSTEM_CONF.exists() else None) == conf_before

@@ -1,0 +1,183 @@
+"""Segmentation networks: architecture, training steps, resumable training, inference geometry."""
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+import torch
+from torch import nn
+
+from heartmodel import labels as L
+from heartmodel.preprocess import network_grid
+from heartmodel.segmentation.dataset import VIEWS, SampleParams, Source, classes_from_mmwhs, sample_batch, slice_grid
+from heartmodel.segmentation.infer import (InferParams, ViewModel, _view_slices, load_models, segment_frame)
+from heartmodel.segmentation.synth import SynthParams
+from heartmodel.segmentation.toy import toy_heart_labels
+from heartmodel.segmentation.train import (TrainParams, load_weights, save_weights, segmentation_loss,
+                                           train_all)
+from heartmodel.segmentation.unet import UNet2D, UNetConfig, count_parameters, fold_batchnorm
+from imaging import rotation
+
+torch.set_num_threads(1)
+OBLIQUE = rotation((1, 2, 3), 27.0)
+TINY = UNetConfig(base_filters=4, depth=3)
+
+
+def toy_source(seed=0) -> Source:
+    labels = toy_heart_labels(size=(40, 36, 34), spacing=(3.0, 3.2, 3.5), direction=OBLIQUE, seed=seed)
+    return Source(f"toy{seed}", classes_from_mmwhs(labels), None)
+
+
+def test_unet_output_shape_and_paper_widths():
+    model = UNet2D(TINY)
+    assert model(torch.zeros(2, 1, 32, 24)).shape == (2, L.N_CLASSES, 32, 24)
+    paper = UNet2D(UNetConfig(base_filters=32, depth=6))
+    widths = [block[0].out_channels for block in paper.down]
+    assert widths == [32, 64, 128, 256, 512, 1024] and len(paper.up) == 5
+    assert paper.head.out_channels == 8
+    spec = UNet2D(UNetConfig(base_filters=32, depth=5))
+    assert len(spec.down) == 5 and len(spec.up) == 4
+
+
+def test_batchnorm_folding_keeps_outputs():
+    torch.manual_seed(0)
+    model = UNet2D(TINY)
+    model.train()
+    for _ in range(3):  # give the running statistics non-trivial values
+        model(torch.randn(4, 1, 16, 16))
+    model.eval()
+    x = torch.randn(3, 1, 16, 16)
+    with torch.no_grad():
+        expected = model(x)
+        folded = fold_batchnorm(model)(x)
+    assert not any(isinstance(m, nn.BatchNorm2d) for m in model.modules())
+    assert torch.allclose(expected, folded, atol=1e-4)
+
+
+def test_loss_is_cross_entropy_plus_n_minus_dice():
+    target = torch.randint(0, L.N_CLASSES, (2, 8, 8))
+    perfect = torch.nn.functional.one_hot(target, L.N_CLASSES).permute(0, 3, 1, 2).float() * 50.0
+    loss, parts = segmentation_loss(perfect, target)
+    assert parts["ce"] < 1e-6 and parts["dice_loss"] < 1e-3
+    loss_bad, _ = segmentation_loss(torch.zeros_like(perfect), target)
+    assert loss_bad > 1.0 + np.log(L.N_CLASSES) - 0.1
+
+
+def test_tiny_model_training_lowers_the_loss():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    images, classes = sample_batch([toy_source()], ["axial"], 8, rng, SampleParams(size=32, spacing_mm=(3.0, 3.5)),
+                                   SynthParams())
+    images, classes = torch.from_numpy(images), torch.from_numpy(classes)
+    model = UNet2D(TINY)
+    optimiser = torch.optim.Adam(model.parameters(), lr=1e-2)
+    losses = []
+    for _ in range(30):
+        optimiser.zero_grad()
+        loss, _ = segmentation_loss(model(images), classes)
+        loss.backward()
+        optimiser.step()
+        losses.append(float(loss.detach()))
+    assert np.mean(losses[-3:]) < 0.85 * np.mean(losses[:3])
+
+
+def test_training_writes_weights_log_and_resumes(tmp_path):
+    params = TrainParams(base_filters=2, depth=2, batch_size=2, steps_per_epoch=2, shared_epochs=1, view_epochs=1,
+                         validation_slices=2, workers=0, learning_rate=1e-3,
+                         sample=SampleParams(size=16, spacing_mm=(5.0, 6.0)))
+    sources = [toy_source(0)]
+    written = train_all(sources, [toy_source(1)], params, tmp_path, views=("axial",))
+    assert set(written) == {"axial"} and written["axial"].exists()
+    log = (tmp_path / "training_log.tsv").read_text().splitlines()
+    assert log[0].startswith("stage\tepoch\tlr\tloss") and len(log) == 3  # header + shared + axial
+    model, info = load_weights(written["axial"])
+    assert info["view"] == "axial" and info["input_size"] == 16 and model.config.base_filters == 2
+    # a second run finds every stage finished: no new epochs, same weights
+    train_all(sources, [toy_source(1)], params, tmp_path, views=("axial",))
+    assert len((tmp_path / "training_log.tsv").read_text().splitlines()) == 3
+    # more epochs: continues from the checkpoint (epoch 1 only)
+    train_all(sources, [toy_source(1)], params.__class__(**{**params.__dict__, "view_epochs": 2}), tmp_path,
+              views=("axial",))
+    rows = [r.split("\t") for r in (tmp_path / "training_log.tsv").read_text().splitlines()[1:]]
+    assert [(r[0], r[1]) for r in rows] == [("shared", "0"), ("axial", "0"), ("axial", "1")]
+
+
+def test_training_slices_match_inference_slicing():
+    """A training slice of a view equals the same slice cut by inference from the LPS-oriented volume."""
+    source = toy_source()
+    n, spacing = 24, 4.0
+    # network grid with a permuted/flipped direction (as a scanner might store it)
+    direction = np.array([[0, 0, -1], [1, 0, 0], [0, -1, 0]], float)
+    grid = sitk.Image([n] * 3, sitk.sitkUInt8)
+    grid.SetSpacing([spacing] * 3)
+    grid.SetDirection(direction.ravel().tolist())
+    grid.SetOrigin((-direction @ np.full(3, spacing * (n - 1) / 2)).tolist())
+    volume = sitk.DICOMOrient(sitk.Resample(source.classes, grid, sitk.Transform(), sitk.sitkNearestNeighbor, 0),
+                              "LPS")
+    array = torch.from_numpy(sitk.GetArrayFromImage(volume).astype(np.int64))
+    k = 13
+    for view, axis in zip(VIEWS, (2, 1, 0)):  # slice normal: z, y, x
+        index = np.full(3, (n - 1) / 2)
+        index[axis] = k
+        centre = volume.TransformContinuousIndexToPhysicalPoint(index.tolist())
+        cut = sitk.Resample(source.classes, slice_grid(centre, spacing, n, view, np.eye(3)), sitk.Transform(),
+                            sitk.sitkNearestNeighbor, 0)
+        expected = _view_slices(array, view)[k].numpy()
+        assert (expected > 0).mean() > 0.05
+        assert np.array_equal(sitk.GetArrayFromImage(cut)[0], expected), view
+
+
+class IntensityOracle(nn.Module):
+    """'Network' whose logits pick the class encoded in the input intensity: tests the geometry chain."""
+
+    def forward(self, x):
+        classes = torch.round((x[:, 0] + 1.0) / 2.0 * (L.N_CLASSES - 1)).long().clamp(0, L.N_CLASSES - 1)
+        return torch.nn.functional.one_hot(classes, L.N_CLASSES).permute(0, 3, 1, 2).float() * 20.0
+
+
+def oblique_frame_labels():
+    return toy_heart_labels(size=(44, 40, 18), spacing=(2.9, 3.1, 6.5), direction=OBLIQUE, seed=3)
+
+
+def test_inference_returns_exactly_the_frame_grid_and_its_labels():
+    truth = oblique_frame_labels()
+    frame = sitk.Image(truth.GetSize(), sitk.sitkFloat32)
+    frame.CopyInformation(truth)
+    classes = sitk.GetArrayFromImage(classes_from_mmwhs(truth)).astype(np.float32)
+    encoded = sitk.GetImageFromArray(classes / (L.N_CLASSES - 1) * 2.0 - 1.0)
+    encoded.CopyInformation(truth)
+    net_grid = network_grid(frame, 64)
+    network = sitk.Resample(encoded, net_grid, sitk.Transform(), sitk.sitkNearestNeighbor, -1.0)
+    models = [ViewModel(v, IntensityOracle(), 64) for v in VIEWS]
+    out = segment_frame(network, frame, models, InferParams(batch_size=7))
+    assert out.GetSize() == frame.GetSize()
+    assert out.GetSpacing() == frame.GetSpacing()
+    assert out.GetOrigin() == frame.GetOrigin()
+    assert out.GetDirection() == frame.GetDirection()
+    assert out.GetPixelID() == sitk.sitkUInt16
+    a, b = sitk.GetArrayViewFromImage(out), sitk.GetArrayViewFromImage(truth)
+    assert set(np.unique(a)) <= set(L.CLASS_TO_LABEL)
+    for value in (L.LV, L.LA, L.AO):
+        dice = 2 * ((a == value) & (b == value)).sum() / ((a == value).sum() + (b == value).sum())
+        assert dice > 0.9, (value, dice)
+
+
+def test_saved_weights_drive_inference_at_their_input_size(tmp_path):
+    torch.manual_seed(0)
+    for view in VIEWS:
+        save_weights(UNet2D(TINY), tmp_path / f"unet_{view}.pt", view, 16, {"note": "random"})
+    models = load_models(tmp_path)
+    assert [m.view for m in models] == list(VIEWS) and all(m.input_size == 16 for m in models)
+    truth = oblique_frame_labels()
+    frame = sitk.Image(truth.GetSize(), sitk.sitkFloat32)
+    frame.CopyInformation(truth)
+    network = sitk.Resample(frame, network_grid(frame, 32), sitk.Transform(), sitk.sitkLinear, -1.0)
+    out = segment_frame(network, frame, models, InferParams(channels_last=True))
+    assert out.GetSize() == frame.GetSize() and out.GetDirection() == frame.GetDirection()
+    assert count_parameters(models[0].model) > 0
+
+
+def test_missing_weights_is_a_clear_error(tmp_path):
+    from heartmodel.errors import StageError
+
+    with pytest.raises(StageError, match="weights .* are missing"):
+        load_models(tmp_path)

@@ -1,0 +1,18 @@
+"""results/cohort_summary.csv and the self-contained results/report.html for the whole cohort."""
+
+import _srcpath  # noqa: F401  (makes src/ importable)
+
+from heartmodel.qc.params import QCParams
+from heartmodel.qc.summary import write_cohort_summary
+from heartmodel.stage import run_stage
+
+
+def main(ctx):
+    rows = write_cohort_summary(snakemake.params.results, snakemake.params.cases, snakemake.params.problems,
+                                snakemake.output.csv, snakemake.output.html, logs_dir=snakemake.params.logs,
+                                params=QCParams.from_config(snakemake.params.qc),
+                                out_evaluation=snakemake.params.evaluation or None)
+    ctx.logger.info("%d case(s): %s", len(rows), ", ".join(f"{r['case']} {r['status']}" for r in rows))
+
+
+run_stage(snakemake, "cohort_summary", main)  # noqa: F821

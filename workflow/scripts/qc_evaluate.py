@@ -1,0 +1,23 @@
+"""Segmentation, model volume and EF of one case against its truth label maps."""
+
+import _srcpath  # noqa: F401  (makes src/ importable)
+
+from pathlib import Path
+
+from heartmodel.errors import StageError
+from heartmodel.qc.evaluation import evaluate_case, format_table, write_case_evaluation
+from heartmodel.qc.params import QCParams
+from heartmodel.stage import run_stage
+
+
+def main(ctx):
+    params = QCParams.from_config(snakemake.params.qc)
+    evaluation = evaluate_case(snakemake.params.results, ctx.case, snakemake.params.truth,
+                               params.distance_percentile, snakemake.params.logs)
+    if evaluation is None:
+        raise StageError(f"no truth label maps in {snakemake.params.truth}")
+    write_case_evaluation(evaluation, Path(snakemake.output.overlap).parent)
+    ctx.logger.info("against truth:\n%s", format_table([evaluation]))
+
+
+run_stage(snakemake, "qc_evaluate", main)  # noqa: F821
