@@ -53,20 +53,150 @@ properties:
   # --- sections owned by the stage areas (each typed below by its area) ---
   segmentation:
     type: object
+    properties:
+      weights_dir: {type: string}
+      views:
+        type: array
+        items: {type: string, enum: [axial, coronal, sagittal]}
+        minItems: 1
+        uniqueItems: true
+      threads: {type: integer, minimum: 1}
+      batch_size: {type: integer, minimum: 1}
+      input_size: {type: integer, minimum: 0}
+      skip_empty_slices: {type: boolean}
+      channels_last: {type: boolean}
+      import:
+        type: object
+        properties:
+          table:
+            oneOf:
+              - {type: string, enum: [auto, mmwhs, mmwhs_1to7, totalseg_heartchambers_highres]}
+              - {type: object, additionalProperties: {type: [integer, string]}}
+          unknown_values: {type: string, enum: [error, ignore]}
+          required:
+            type: array
+            items: {type: string, enum: [LV_myocardium, LA, LV, RA, RV, Ao, PA]}
+          coverage_tolerance_mm: {type: number, minimum: 0}
+        additionalProperties: false
+      training:
+        type: object
+        properties:
+          out: {type: string}
+          cache: {type: string}
+          phantom_cases: {type: integer, minimum: 0}
+          phantom_seed: {type: integer}
+          phantom_frames: {type: integer, minimum: 1}
+          val_cases: {type: integer, minimum: 1}
+          val_seed: {type: integer}
+          label_dirs: {type: array, items: {type: string}}
+          label_table: {type: [string, object]}
+          base_filters: {type: integer, minimum: 1}
+          depth: {type: integer, minimum: 2, maximum: 8}
+          norm: {type: string, enum: [batch, group, none]}
+          batch_size: {type: integer, minimum: 1}
+          learning_rate: {type: number, exclusiveMinimum: 0}
+          lr_factor: {type: number, exclusiveMinimum: 0, maximum: 1}
+          lr_patience: {type: integer, minimum: 0}
+          lr_min: {type: number, minimum: 0}
+          steps_per_epoch: {type: integer, minimum: 1}
+          shared_epochs: {type: integer, minimum: 0}
+          view_epochs: {type: integer, minimum: 0}
+          validation_slices: {type: integer, minimum: 1}
+          seed: {type: integer}
+          threads: {type: integer, minimum: 1}
+          workers: {type: integer, minimum: 0}
+          sample: {type: object}
+          synth: {type: object}
+        additionalProperties: false
+    additionalProperties: false
   cleanup:
     type: object
+    properties:
+      spacing_mm: {type: number, exclusiveMinimum: 0}
+      closing_diameter_mm: {type: number, minimum: 0}
+      opening_diameter_mm: {type: number, minimum: 0}
+      separation_mm: {type: number, minimum: 0}
+    additionalProperties: false
   surface:
     type: object
+    properties:
+      smoothing_iterations: {type: integer, minimum: 0}
+      pass_band: {type: number, exclusiveMinimum: 0, maximum: 2}
+      pad_voxels: {type: integer, minimum: 1}
+    additionalProperties: false
   trim:
     type: object
+    properties:
+      la_distance_mm: {type: number, exclusiveMinimum: 0}
+      ao_distance_mm: {type: number, exclusiveMinimum: 0}
+      retry_step_mm: {type: number, exclusiveMinimum: 0}
+      min_distance_mm: {type: number, exclusiveMinimum: 0}
+      min_overhang_mm: {type: number, minimum: 0}
+      min_label_fraction: {type: number, minimum: 0, maximum: 1}
+      snap_mm: {type: number, minimum: 0}
+      rim_smoothing_mm: {type: number, minimum: 0}
+      rim_smoothing_iterations: {type: integer, minimum: 0}
+    additionalProperties: false
   remesh:
     type: object
+    properties:
+      edge_mm: {type: number, exclusiveMinimum: 0}
+      iterations: {type: integer, minimum: 1}
+      feature_angle_deg: {type: number, minimum: 0, maximum: 180}
+      max_surface_distance_mm: {type: number, exclusiveMinimum: 0}
+      cap_min_angle_deg: {type: number, minimum: 0, maximum: 34}
+    additionalProperties: false
   tetmesh:
     type: object
+    properties:
+      edge_mm: {type: number, exclusiveMinimum: 0}
+      backend: {type: string, enum: [auto, gmsh, pytetwild]}
+      min_dihedral_deg: {type: number, minimum: 0, maximum: 70}
+      optimize_passes: {type: integer, minimum: 0}
+      pytetwild_epsilon: {type: number, exclusiveMinimum: 0}
+      pytetwild_stop_energy: {type: number, exclusiveMinimum: 0}
+      max_boundary_deviation_mm: {type: number, exclusiveMinimum: 0}
+      max_cap_planarity_mm: {type: number, exclusiveMinimum: 0}
+      max_surface_to_label_mean_mm: {type: number, exclusiveMinimum: 0}
+    additionalProperties: false
   registration:
     type: object
   interpolation:
     type: object
   simulation:
     type: object
+  qc:
+    type: object
+    properties:
+      truth_dir: {type: string}
+      figure_dpi: {type: integer, minimum: 20, maximum: 600}
+      display_percentiles:
+        type: array
+        items: {type: number, minimum: 0, maximum: 100}
+        minItems: 2
+        maxItems: 2
+      overlay_alpha: {type: number, minimum: 0, maximum: 1}
+      model_views:
+        type: array
+        items: {type: string, pattern: "^(anterior|posterior|left|right|superior|inferior)(\\+(anterior|posterior|left|right|superior|inferior))*$"}
+        minItems: 1
+      renderer: {type: string, enum: [auto, vtk, matplotlib]}
+      render_timeout_s: {type: number, exclusiveMinimum: 0}
+      max_plot_triangles: {type: integer, minimum: 100}
+      histogram_bins: {type: integer, minimum: 5}
+      distance_percentile: {type: number, minimum: 50, maximum: 100}
+      flags:
+        type: object
+        properties:
+          min_dihedral_deg: {type: number, minimum: 0}
+          max_radius_ratio: {type: number, minimum: 1}
+          max_cap_planarity_mm: {type: number, minimum: 0}
+          ef_range:
+            type: array
+            items: {type: number, minimum: 0, maximum: 1}
+            minItems: 2
+            maxItems: 2
+          min_lv_dice: {type: number, minimum: 0, maximum: 1}
+        additionalProperties: false
+    additionalProperties: false
 required: [cohort, results, default_modality, label_pattern, cycle_duration_s, demo, preprocess]

@@ -57,14 +57,15 @@ segmentation:
     lr_patience: 5                # ... after this many epochs without a validation-Dice gain
     lr_min: 5.0e-6                # floor
     steps_per_epoch: 50
-    shared_epochs: 40             # all-views network the view networks start from (0: none)
+    shared_epochs: 60             # all-views network the view networks start from (0: none)
     view_epochs: 8                # fine-tuning epochs per view
     validation_slices: 48         # per view
     seed: 0
-    threads: 1                    # torch threads of the training process
+    threads: 2                    # torch threads of the training process
     workers: 1                    # sample-drawing processes beside it (0: inline)
     sample:                       # geometric augmentation of the training slices
-      size: 128                   # slice side = network input size at inference
+      size: 128                   # network input side at inference (recorded in the weights)
+      crop: 96                    # training slice side (fully convolutional: cheaper steps, same scale)
       spacing_mm: [0.9, 2.0]      # scaling: voxel size range (log-uniform)
       shift_mm: 25.0              # in-plane shift
       rotation_deg: 25.0          # random 3D rotation of the slice plane
@@ -87,13 +88,62 @@ segmentation:
       padding_probability: 0.25
 
 # --- geometry (stages 3-7) -----------------------------------------------------
-cleanup: {}
-surface: {}
-trim: {}
-remesh: {}
-tetmesh: {}
+cleanup:
+  spacing_mm: 1.2                 # isotropic voxel size of the cleaned mask
+  closing_diameter_mm: 5.0        # ball diameter of the hole-filling closing (physical mm)
+  opening_diameter_mm: 5.0        # ball diameter of the extrusion-removing opening
+  separation_mm: 2.4              # LA and Ao are eroded where they touch until this far apart
+surface:
+  smoothing_iterations: 30        # windowed-sinc iterations
+  pass_band: 0.05                 # windowed-sinc pass band (smaller = smoother)
+  pad_voxels: 2                   # empty border so the surface closes at the FOV edge
+trim:
+  la_distance_mm: 22.0            # LA cut, parallel to the mitral plane (authors' code: 18)
+  ao_distance_mm: 45.0            # Ao cut, parallel to the aortic plane (authors' code: 38)
+  retry_step_mm: 2.0              # a vessel too short: move the cut this much towards the valve, retry
+  min_distance_mm: 5.0            # ... but not closer than this to the valve
+  min_overhang_mm: 3.0            # the vessel must reach this far beyond a cut
+  min_label_fraction: 0.5         # share of the trimmed piece that must be the vessel
+  snap_mm: 0.15                   # vertices this close to a cut plane move onto it (no slivers)
+  rim_smoothing_mm: 3.0           # smooth the wall this close to a rim after cutting
+  rim_smoothing_iterations: 5
+remesh:
+  edge_mm: 1.0                    # target surface edge length
+  iterations: 10                  # isotropic remeshing iterations
+  feature_angle_deg: 60.0         # wall creases sharper than this are kept
+  max_surface_distance_mm: 0.1    # remeshed wall stays this close to the trimmed wall
+  cap_min_angle_deg: 28.0         # minimum triangle angle in the re-triangulated caps
+tetmesh:
+  edge_mm: 1.5                    # target tet edge length
+  backend: auto                   # auto (gmsh if installed, else pytetwild) | gmsh | pytetwild
+  min_dihedral_deg: 5.0           # refuse a mesh with a smaller dihedral angle
+  optimize_passes: 4              # gmsh optimisation passes when the angle is too small
+  pytetwild_epsilon: 0.001        # fTetWild envelope (fraction of the bounding-box diagonal)
+  pytetwild_stop_energy: 10.0     # fTetWild optimisation stops at this AMIPS energy
+  max_boundary_deviation_mm: 0.5  # pytetwild: refuse a boundary further than this from the surface
+  max_cap_planarity_mm: 0.01      # QC: caps must be planar to this
+  max_surface_to_label_mean_mm: 0.7  # QC: mean distance of the wall from the cleaned mask's boundary
 
 # --- motion and solver input (stages 8-10) -------------------------------------
 registration: {}
 interpolation: {}
 simulation: {}
+
+# --- quality control: figures, metrics, cohort report, truth evaluation ---------
+qc:
+  truth_dir: ""                   # truth label maps <truth_dir>/<case>/labels/frameNN.nii.gz; "" = none (demo: demo.truth_dir)
+  figure_dpi: 90                  # resolution of the QC pictures
+  display_percentiles: [1, 99]    # grey window of the overlay slices (image intensity percentiles)
+  overlay_alpha: 0.45             # opacity of the segmentation colours on the slices
+  model_views: ["anterior+left", "posterior+right+superior"]  # camera directions (LPS names joined by +)
+  renderer: auto                  # auto (VTK offscreen, else matplotlib) | vtk | matplotlib
+  render_timeout_s: 120           # give up on VTK rendering after this long (then matplotlib)
+  max_plot_triangles: 40000       # matplotlib fallback decimates larger surfaces
+  histogram_bins: 60              # bins of the tet quality histograms
+  distance_percentile: 95         # HDxx reported beside the maximum Hausdorff distance
+  flags:                          # a finished model beyond these is marked "look at" in the report
+    min_dihedral_deg: 5.0
+    max_radius_ratio: 20.0
+    max_cap_planarity_mm: 0.1
+    ef_range: [0.2, 0.8]
+    min_lv_dice: 0.85

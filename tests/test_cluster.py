@@ -134,6 +134,32 @@ def test_result_comparison_finds_value_geometry_and_missing_file_differences(tmp
     assert report["only_in_first"] == ["frames/phase2.nii.gz"]
 
 
+def test_result_comparison_of_meshes_checks_points_connectivity_and_tags(tmp_path):
+    import pyvista as pv
+
+    surface = pv.Sphere(theta_resolution=8, phi_resolution=8)
+    surface.cell_data["ModelFaceID"] = np.ones(surface.n_cells, dtype=np.int32)
+    for side in ("a", "b"):
+        (tmp_path / side / "case" / "model").mkdir(parents=True)
+    surface.save(tmp_path / "a" / "case" / "model" / "remeshed.vtp")
+    surface.save(tmp_path / "b" / "case" / "model" / "remeshed.vtp", binary=False)  # other bytes, same mesh
+    report = compare_trees(tmp_path / "a", tmp_path / "b")
+    assert report["ok"] and report["equal_values"] == ["case/model/remeshed.vtp"]
+
+    for change, message in [("tag", "ModelFaceID"), ("faces", "connectivity"), ("points", "coordinates")]:
+        other = surface.copy()
+        if change == "tag":
+            other.cell_data["ModelFaceID"][0] = 2
+        elif change == "faces":
+            faces = other.faces.reshape(-1, 4).copy()
+            faces[0, 1:] = faces[0, [2, 1, 3]]  # one triangle flipped
+            other.faces = faces.ravel()
+        else:
+            other.points[0] += 0.01
+        other.save(tmp_path / "b" / "case" / "model" / "remeshed.vtp")
+        assert message in compare_trees(tmp_path / "a", tmp_path / "b")["different"]["case/model/remeshed.vtp"]
+
+
 # --- the real thing ---------------------------------------------------------------------------
 
 def slurm_unavailable_reason() -> str | None:

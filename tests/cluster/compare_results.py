@@ -21,6 +21,7 @@ import numpy as np
 IMAGE_SUFFIXES = (".nii.gz", ".nii", ".mha", ".mhd", ".nrrd")
 MESH_SUFFIXES = (".vtp", ".vtu", ".vtk")
 SKIPPED_DIRS = {"benchmarks"}
+GEOMETRY_ATOL = 1e-6  # mm for origin/spacing, unitless for the direction cosines
 
 
 def relative_files(root: Path) -> set[str]:
@@ -36,8 +37,9 @@ def compare_images(a: Path, b: Path, atol: float) -> str | None:
     for what in ("GetSize", "GetNumberOfComponentsPerPixel", "GetPixelIDValue"):
         if getattr(ia, what)() != getattr(ib, what)():
             return f"{what[3:]} differs: {getattr(ia, what)()} vs {getattr(ib, what)()}"
+    # NIfTI keeps the direction as a float32 quaternion: a rewrite moves it by ~1e-8.
     for what in ("GetOrigin", "GetSpacing", "GetDirection"):
-        if not np.allclose(getattr(ia, what)(), getattr(ib, what)(), rtol=0, atol=1e-9):
+        if not np.allclose(getattr(ia, what)(), getattr(ib, what)(), rtol=1e-7, atol=GEOMETRY_ATOL):
             return f"{what[3:]} differs: {getattr(ia, what)()} vs {getattr(ib, what)()}"
     va, vb = sitk.GetArrayViewFromImage(ia), sitk.GetArrayViewFromImage(ib)
     if not np.allclose(va, vb, rtol=0, atol=atol, equal_nan=True):
@@ -53,8 +55,10 @@ def compare_meshes(a: Path, b: Path, atol: float) -> str | None:
         return f"points/cells differ: {(ma.n_points, ma.n_cells)} vs {(mb.n_points, mb.n_cells)}"
     if not np.allclose(ma.points, mb.points, rtol=0, atol=atol):
         return "point coordinates differ"
-    if hasattr(ma, "cell_connectivity") and not np.array_equal(ma.cell_connectivity, mb.cell_connectivity):
-        return "cell connectivity differs"
+    # Connectivity: polygons/lines/vertices of a surface, cells and their types of a volume.
+    for attr in ("faces", "lines", "verts", "strips", "cells", "celltypes"):
+        if hasattr(ma, attr) and not np.array_equal(getattr(ma, attr), getattr(mb, attr)):
+            return f"cell connectivity ({attr}) differs"
     for kind in ("point_data", "cell_data", "field_data"):
         da, db = getattr(ma, kind), getattr(mb, kind)
         if set(da.keys()) != set(db.keys()):

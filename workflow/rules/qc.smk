@@ -1,64 +1,30 @@
 # Quality control: pictures and metrics per case, evaluation against truth, the cohort report.
-# Targets: qc_outputs(case) per case and QC_COHORT_OUTPUTS once (add them to the final targets).
-from pathlib import Path
+# Targets: QC_OUTPUTS[case] per case and QC_COHORT_OUTPUTS once (add them to the final targets).
+from heartmodel.qc import targets as qc_targets
 
 QC = config.get("qc", {})
-# truth label maps: qc.truth_dir, or the phantom's truth when running the demo cohort
-QC_TRUTH_DIR = QC.get("truth_dir") or (config["demo"]["truth_dir"] if config["cohort"] == DEMO_COHORT else "")
-
-
-def truth_labels(case):
-    """The truth label maps of a case, one per frame that has one (empty: no evaluation)."""
-    if not QC_TRUTH_DIR or case not in CASES:
-        return []
-    folder = Path(QC_TRUTH_DIR) / case / "labels"
-    return [str(p) for f in CASES[case].frames if (p := folder / f"frame{f}.nii.gz").exists()]
-
-
-def has_truth(case):
-    return bool(truth_labels(case))
-
-
-def qc_frames(case, pattern):
-    return [f"{RESULTS}/{case}/{pattern.format(frame=f)}" for f in CASES[case].frames]
-
-
-def qc_motion_inputs(wildcards):
-    """The moved meshes and volume curve of a time series (nothing for a single frame)."""
-    if not is_time_series(wildcards.case):
-        return []
-    return qc_frames(wildcards.case, "motion/frame{frame}.vtu") + [
-        f"{RESULTS}/{wildcards.case}/motion/volume_curve.csv"]
-
-
-def qc_outputs(case):
-    outputs = [f"{RESULTS}/{case}/qc/{name}" for name in ("metrics.json", "overlay.png", "model.png", "tet_quality.png")]
-    if is_time_series(case):
-        outputs.append(f"{RESULTS}/{case}/qc/volume_curve.png")
-    if has_truth(case):
-        outputs.append(f"{RESULTS}/{case}/qc/evaluation.csv")
-    return outputs
-
-
-QC_EVALUATION = f"{RESULTS}/evaluation.csv" if any(has_truth(c) for c in CASES) else ""
-QC_COHORT_OUTPUTS = [f"{RESULTS}/cohort_summary.csv", f"{RESULTS}/report.html"]
-
-
-def qc_params(kind):
-    return {"kind": kind, "qc": QC, "results": RESULTS, "logs": LOGS}
+QC_TRUTH_DIR = qc_targets.truth_dir_for(QC, config, DEMO_COHORT)
+QC_TRUTH = {name: qc_targets.truth_labels(QC_TRUTH_DIR, name, c.frames) for name, c in CASES.items()}
+QC_OUTPUTS = {name: qc_targets.qc_outputs(RESULTS, name, c.frames, bool(QC_TRUTH[name])) for name, c in CASES.items()}
+QC_EVALUATION = f"{RESULTS}/evaluation.csv" if any(QC_TRUTH.values()) else ""
+QC_COHORT_OUTPUTS = [f"{RESULTS}/cohort_summary.csv", f"{RESULTS}/report.html"] + (
+    [QC_EVALUATION] if QC_EVALUATION else [])
 
 
 rule qc_overlay:
     input:
         reference=f"{RESULTS}/{{case}}/reference.json",
-        images=lambda wc: qc_frames(wc.case, "images/frame{frame}.nii.gz"),
-        segmentation=lambda wc: qc_frames(wc.case, "segmentation/frame{frame}.nii.gz"),
-        cleanup=lambda wc: qc_frames(wc.case, "cleanup/frame{frame}.nii.gz"),
+        images=lambda wc: qc_targets.frame_paths(RESULTS, wc.case, CASES[wc.case].frames, "images/frame{frame}.nii.gz"),
+        segmentation=lambda wc: qc_targets.frame_paths(
+            RESULTS, wc.case, CASES[wc.case].frames, "segmentation/frame{frame}.nii.gz"
+        ),
+        cleanup=lambda wc: qc_targets.frame_paths(RESULTS, wc.case, CASES[wc.case].frames, "cleanup/frame{frame}.nii.gz"),
     output:
         png=f"{RESULTS}/{{case}}/qc/overlay.png",
     params:
-        **qc_params("overlay"),
-        frames=case_frames,
+        kind="overlay",
+        qc=QC,
+        logs=LOGS,
     log:
         case_log("qc_overlay"),
     threads: 1
@@ -77,7 +43,9 @@ rule qc_model_figure:
     output:
         png=f"{RESULTS}/{{case}}/qc/model.png",
     params:
-        **qc_params("model"),
+        kind="model",
+        qc=QC,
+        logs=LOGS,
     log:
         case_log("qc_model_figure"),
     threads: 1
@@ -93,11 +61,13 @@ rule qc_model_figure:
 rule qc_tet_quality:
     input:
         mesh=f"{RESULTS}/{{case}}/mesh-complete/mesh-complete.mesh.vtu",
-        motion=qc_motion_inputs,
+        motion=lambda wc: qc_targets.motion_inputs(RESULTS, wc.case, CASES[wc.case].frames),
     output:
         png=f"{RESULTS}/{{case}}/qc/tet_quality.png",
     params:
-        **qc_params("tet_quality"),
+        kind="tet_quality",
+        qc=QC,
+        logs=LOGS,
     log:
         case_log("qc_tet_quality"),
     threads: 1
@@ -112,11 +82,13 @@ rule qc_tet_quality:
 
 rule qc_volume_curve:
     input:
-        motion=qc_motion_inputs,
+        motion=lambda wc: qc_targets.motion_inputs(RESULTS, wc.case, CASES[wc.case].frames),
     output:
         png=f"{RESULTS}/{{case}}/qc/volume_curve.png",
     params:
-        **qc_params("volume_curve"),
+        kind="volume_curve",
+        qc=QC,
+        logs=LOGS,
         cycle_duration_s=lambda wc: CASES[wc.case].cycle_duration_s,
     log:
         case_log("qc_volume_curve"),
@@ -137,11 +109,12 @@ rule qc_metrics:
         surface=f"{RESULTS}/{{case}}/model/remeshed.vtp",
         record=f"{RESULTS}/{{case}}/qc/mesh.json",
         reference=f"{RESULTS}/{{case}}/reference.json",
-        motion=qc_motion_inputs,
+        motion=lambda wc: qc_targets.motion_inputs(RESULTS, wc.case, CASES[wc.case].frames),
     output:
         metrics=f"{RESULTS}/{{case}}/qc/metrics.json",
     params:
-        **qc_params("metrics"),
+        qc=QC,
+        logs=LOGS,
     log:
         case_log("qc_metrics"),
     benchmark:
@@ -158,17 +131,20 @@ rule qc_metrics:
 
 rule qc_evaluate:
     input:
-        truth=lambda wc: truth_labels(wc.case),
-        segmentation=lambda wc: qc_frames(wc.case, "segmentation/frame{frame}.nii.gz"),
+        truth=lambda wc: QC_TRUTH[wc.case],
+        segmentation=lambda wc: qc_targets.frame_paths(
+            RESULTS, wc.case, CASES[wc.case].frames, "segmentation/frame{frame}.nii.gz"
+        ),
         mesh=f"{RESULTS}/{{case}}/mesh-complete/mesh-complete.mesh.vtu",
         reference=f"{RESULTS}/{{case}}/reference.json",
-        motion=qc_motion_inputs,
+        motion=lambda wc: qc_targets.motion_inputs(RESULTS, wc.case, CASES[wc.case].frames),
     output:
         overlap=f"{RESULTS}/{{case}}/qc/evaluation.csv",
         volumes=f"{RESULTS}/{{case}}/qc/evaluation_volumes.csv",
         summary=f"{RESULTS}/{{case}}/qc/evaluation.json",
     params:
-        **qc_params("evaluate"),
+        qc=QC,
+        logs=LOGS,
         truth=lambda wc: f"{QC_TRUTH_DIR}/{wc.case}",
     log:
         case_log("qc_evaluate"),
@@ -186,15 +162,14 @@ rule qc_evaluate:
 
 rule cohort_summary:
     input:
-        lambda wc: [path for case in CASES for path in qc_outputs(case)],
+        [path for outputs in QC_OUTPUTS.values() for path in outputs],
     output:
         csv=f"{RESULTS}/cohort_summary.csv",
         html=f"{RESULTS}/report.html",
+        **({"evaluation": QC_EVALUATION} if QC_EVALUATION else {}),
     params:
         qc=QC,
-        results=RESULTS,
         logs=LOGS,
-        evaluation=QC_EVALUATION,
         cases={name: {"modality": c.modality, "frames": c.frames} for name, c in CASES.items()},
         problems=[{"case": p.case, "path": p.path, "message": p.message} for p in COHORT_PROBLEMS],
     log:

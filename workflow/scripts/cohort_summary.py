@@ -2,16 +2,19 @@
 
 import _srcpath  # noqa: F401  (makes src/ importable)
 
+from pathlib import Path
+
 from heartmodel.qc.params import QCParams
 from heartmodel.qc.summary import write_cohort_summary
 from heartmodel.stage import run_stage
 
 
 def main(ctx):
-    rows = write_cohort_summary(snakemake.params.results, snakemake.params.cases, snakemake.params.problems,
+    results = Path(snakemake.output.csv).parent              # results/cohort_summary.csv
+    rows = write_cohort_summary(results, snakemake.params.cases, snakemake.params.problems,
                                 snakemake.output.csv, snakemake.output.html, logs_dir=snakemake.params.logs,
                                 params=QCParams.from_config(snakemake.params.qc),
-                                out_evaluation=snakemake.params.evaluation or None)
+                                out_evaluation=getattr(snakemake.output, "evaluation", None))
     ctx.logger.info("%d case(s): %s", len(rows), ", ".join(f"{r['case']} {r['status']}" for r in rows))
 
 

@@ -12,7 +12,8 @@ from heartmodel.stage import run_stage
 
 def main(ctx):
     params = QCParams.from_config(snakemake.params.qc)
-    evaluation = evaluate_case(snakemake.params.results, ctx.case, snakemake.params.truth,
+    results = Path(snakemake.output.overlap).parents[2]      # results/{case}/qc/evaluation.csv
+    evaluation = evaluate_case(results, ctx.case, snakemake.params.truth,
                                params.distance_percentile, snakemake.params.logs)
     if evaluation is None:
         raise StageError(f"no truth label maps in {snakemake.params.truth}")

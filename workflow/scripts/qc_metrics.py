@@ -2,6 +2,8 @@
 
 import _srcpath  # noqa: F401  (makes src/ importable)
 
+from pathlib import Path
+
 from heartmodel.qc.metrics import write_case_metrics
 from heartmodel.qc.params import QCParams
 from heartmodel.stage import run_stage
@@ -9,8 +11,8 @@ from heartmodel.stage import run_stage
 
 def main(ctx):
     params = QCParams.from_config(snakemake.params.qc)
-    metrics = write_case_metrics(snakemake.params.results, ctx.case, snakemake.output.metrics,
-                                 snakemake.params.logs, params)
+    results = Path(snakemake.output.metrics).parents[2]      # results/{case}/qc/metrics.json
+    metrics = write_case_metrics(results, ctx.case, snakemake.output.metrics, snakemake.params.logs, params)
     for flag in metrics["flags"]:
         ctx.logger.info("flag: %s", flag)
 

@@ -33,6 +33,7 @@ class TrimParams:
     min_distance_mm: float = 5.0          # give up below this distance
     min_overhang_mm: float = 3.0          # the vessel must reach this far beyond a cut
     min_label_fraction: float = 0.5       # share of trimmer vertices that must belong to the vessel
+    max_stub_length_factor: float = 2.0   # kept vessel wall may reach factor x distance + rim diameter
     snap_mm: float = 0.15                 # vertices this close to a cut plane are moved onto it (no slivers)
     rim_smoothing_mm: float = 3.0         # vertices this close to a rim are smoothed after cutting
     rim_smoothing_iterations: int = 5
@@ -143,8 +144,9 @@ def _keep_model_component(mesh: TriMesh, labels_key: str = "label") -> tuple[Tri
     return compact(out), dropped_lv
 
 
-def cut_vessel(mesh: TriMesh, cut: Plane, vessel: int, params: TrimParams) -> tuple[TriMesh | None, str]:
-    """Remove the vessel's piece beyond `cut`. Returns (mesh, '') or (None, why it is impossible)."""
+def cut_vessel(mesh: TriMesh, cut: Plane, vessel: int, params: TrimParams,
+               distance_mm: float) -> tuple[TriMesh | None, str]:
+    """Remove the vessel's piece beyond `cut` (`distance_mm` from its valve). Returns (mesh, '') or (None, why it is impossible)."""
     s = cut.signed_distance(mesh.points)
     comp, _ = _beyond_components(mesh, s)
     labels = mesh.point_data["label"]
@@ -173,7 +175,40 @@ def cut_vessel(mesh: TriMesh, cut: Plane, vessel: int, params: TrimParams) -> tu
     lv_total = int((labels == LV).sum())
     if dropped_lv > 0.01 * max(lv_total, 1):
         return None, f"the cut would separate {dropped_lv} LV vertices from the model"
+    # a plane through a curving vessel (e.g. the aortic arch) leaves more than a stub: the
+    # vessel wall then reaches far further from the valve (along the wall) than the cut distance
+    rim = np.abs(cut.signed_distance(clipped.points)) < 1e-9
+    rim_points = clipped.points[rim]
+    if len(rim_points):
+        rim_diameter = float(np.linalg.norm(rim_points.max(axis=0) - rim_points.min(axis=0)))
+        allowed = params.max_stub_length_factor * distance_mm + rim_diameter
+        reach = stub_reach(clipped, vessel)
+        if reach > allowed:
+            return None, (f"the cut leaves {reach:.0f} mm of vessel wall beyond the valve (more than "
+                          f"{allowed:.0f} mm): the plane crosses a bend of the vessel")
     return clipped, ""
+
+
+def stub_reach(mesh: TriMesh, vessel: int) -> float:
+    """Longest path (mm) along the vessel's wall from where it meets the LV."""
+    from scipy import sparse
+    from scipy.sparse.csgraph import dijkstra
+
+    labels = mesh.point_data["label"]
+    e = np.unique(np.sort(np.concatenate([mesh.triangles[:, [0, 1]], mesh.triangles[:, [1, 2]],
+                                          mesh.triangles[:, [2, 0]]]), axis=1), axis=0)
+    lv, ves = labels == LV, labels == vessel
+    use = (ves[e[:, 0]] | ves[e[:, 1]]) & ((ves | lv)[e[:, 0]] & (ves | lv)[e[:, 1]])
+    e = e[use]
+    sources = np.unique(np.concatenate([e[lv[e[:, 0]], 0], e[lv[e[:, 1]], 1]]))
+    if len(sources) == 0 or len(e) == 0:
+        return 0.0
+    w = np.linalg.norm(mesh.points[e[:, 0]] - mesh.points[e[:, 1]], axis=1)
+    n = len(mesh.points)
+    graph = sparse.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    dist = dijkstra(graph, directed=False, indices=sources, min_only=True)
+    reach = dist[ves & np.isfinite(dist)]
+    return float(reach.max()) if len(reach) else 0.0
 
 
 def _loops_on_plane(mesh: TriMesh, plane: Plane, tol: float = 1e-6) -> list[np.ndarray]:
@@ -220,10 +255,13 @@ def trim_and_cap(surface: TriMesh, label_map: sitk.Image, params: TrimParams | N
                                            ("aortic", AO, "Ao", params.ao_distance_mm)):
         valve = planes[face]
         record["planes"][face] = valve.to_dict()
+        if configured < params.min_distance_mm:
+            raise StageError(f"the {name} cut distance {configured:g} mm is below trim.min_distance_mm "
+                             f"({params.min_distance_mm:g} mm)")
         distance, reasons = configured, []
         while distance >= params.min_distance_mm - 1e-9:
             cut = valve.shifted(distance)
-            result, why = cut_vessel(mesh, cut, vessel, params)
+            result, why = cut_vessel(mesh, cut, vessel, params, distance)
             if result is not None and _loops_on_plane(result, cut):
                 break
             reasons.append(f"{distance:g} mm: {why or 'no rim on the cut plane'}")

@@ -29,7 +29,7 @@ TISSUE_NAMES = {AIR: "air", MYO: "lv_myocardium", LA: "la", LV: "lv", RA: "ra", 
                 MARROW: "marrow"}
 HEART_CODES = (MYO, LA, LV, RA, RV, AO, PA)
 
-BASAL_CAP_MM = 3.0      # myocardial roof over the base outside the two openings
+BASAL_CAP_MM = 4.0      # myocardial roof over the base outside the two openings
 WALL_MM = 2.5           # unlabelled chamber walls (RV free wall, atrial walls)
 EPICARDIAL_FAT_MM = 7.0  # fat layer around the heart before the lungs start
 
@@ -217,19 +217,22 @@ def build_anatomy(params: PhantomParams, rng: np.random.Generator) -> Anatomy:
     # --- openings on the base plane: mitral (posterior-lateral) and aortic (antero-septal)
     r_m = 0.5 * params.mitral_diameter_mm * s
     r_v = 0.5 * params.aortic_diameter_mm * s
-    rim, min_gap = 1.0, 1.5
+    rim, min_gap = 1.0, 3.0
+    # a small base cannot hold full-size valves: shrink both openings alike until they fit
+    # side by side (the diameters used are reported in the truth)
+    fit = (2.0 * a - 2.0 * rim - min_gap) / (2.0 * (r_m + r_v))
+    if fit < 1.0:
+        if fit < 0.6:
+            raise ValueError(f"LV radius {a:.1f} mm is far too small for mitral and aortic openings of "
+                             f"{2 * r_m:.0f} and {2 * r_v:.0f} mm; raise edv_ml or shorten lv_long_axis_mm")
+        r_m, r_v = r_m * fit, r_v * fit
     # the aortic opening sits antero-septal, ~150° around the base from the mitral one; on a
     # small base the two are spread further apart (up to opposite) so that they do not touch
     for separation in np.linspace(150.0, 180.0, 31):
         mitral = at_base(195.0, a - r_m - rim)
-        aortic = at_base(195.0 + separation, a - r_v - rim)
-        gap = np.linalg.norm(mitral - aortic) - r_m - r_v
-        if gap >= min_gap:
+        aortic = at_base(195.0 - separation, a - r_v - rim)
+        if np.linalg.norm(mitral - aortic) - r_m - r_v >= min_gap - 1e-9:
             break
-    else:
-        raise ValueError(f"mitral and aortic openings do not fit on the base (gap {gap:.1f} mm): LV radius "
-                         f"{a:.1f} mm is too small for their diameters; raise edv_ml, shorten "
-                         f"lv_long_axis_mm or reduce mitral_diameter_mm / aortic_diameter_mm")
 
     posterior, superior, left = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
 
@@ -270,8 +273,8 @@ def build_anatomy(params: PhantomParams, rng: np.random.Generator) -> Anatomy:
     rv_center = lv.to_body(np.array([[a + t - 7.0 * s, 2.0 * s, 0.47 * L]]))[0] + jv(s) * 0.3
     rv = _ellipsoid(rv_center, [ex, ey, ez], [j(30.0 * s), j(41.0 * s), j(47.0 * s)])
     anterior = -posterior
-    # pulmonary valve: anterior, left and above the aortic valve; the infundibulum leads there
-    pulm_valve = aortic + s * (22.0 * left + 22.0 * anterior + 10.0 * superior)
+    # pulmonary valve: anterior, left and well above the aortic valve (clear of the LV wall)
+    pulm_valve = aortic + s * (22.0 * left + 22.0 * anterior + 32.0 * superior)
 
     # --- right atrium: right of the LA, above the RV inflow; the venae cavae enter it
     ra_center = la_center + s * np.array([-42.0, -14.0, -12.0]) + jv(s) * 0.5
@@ -282,13 +285,20 @@ def build_anatomy(params: PhantomParams, rng: np.random.Generator) -> Anatomy:
                               + 5.0 * s * left], [12.0 * s, 11.0 * s])}
 
     # --- pulmonary artery: trunk up, back and left of the aorta; branches below the arch
+    pa_bif = pulm_valve + s * (6.0 * left + 30.0 * posterior + 18.0 * superior)
+    # one tube from inside the RV (its superior horn) around the LV wall, through the pulmonary
+    # valve to the bifurcation: the part before the valve plane is RV (infundibulum), the rest
+    # PA, so the two meet on a clean disc
     r_pa = j(12.5 * s)
-    pa_bif = pulm_valve + s * (6.0 * left + 34.0 * posterior + 30.0 * superior)
-    # one tube from inside the RV through the pulmonary valve to the bifurcation: the part
-    # before the valve plane is RV (infundibulum), the rest PA, so the two meet on a clean disc
-    pa_trunk = Tube([rv_center + s * (4.0 * left + 14.0 * superior), pulm_valve,
-                     pulm_valve + s * (4.0 * left + 12.0 * posterior + 16.0 * superior), pa_bif],
-                    [j(13.0 * s), r_pa, r_pa, 0.95 * r_pa])
+    rvot_start = rv_center + 0.7 * rv.semi[1] * ey + 0.2 * rv.semi[2] * ez
+    p_start, p_valve = lv.to_local(np.array([rvot_start, pulm_valve]))
+    angle = 0.5 * (np.arctan2(p_start[1], p_start[0]) + np.arctan2(p_valve[1], p_valve[0]))
+    radius = max(np.hypot(*p_start[:2]), np.hypot(*p_valve[:2]), a + t + r_pa + 3.0)
+    waypoint = lv.to_body(np.array([[radius * np.cos(angle), radius * np.sin(angle),
+                                     0.5 * (p_start[2] + p_valve[2])]]))[0]
+    pa_trunk = Tube([rvot_start, waypoint, pulm_valve,
+                     pulm_valve + s * (3.0 * left + 14.0 * posterior + 10.0 * superior), pa_bif],
+                    [r_pa, r_pa, r_pa, r_pa, 0.95 * r_pa])
     pa = {"pa_trunk": pa_trunk,
           "pa_left": Tube([pa_bif, pa_bif + s * (24.0 * left + 16.0 * posterior - 2.0 * superior)],
                           [0.75 * r_pa, 0.65 * r_pa]),

@@ -42,13 +42,17 @@ def demo_cases(seed: int = 2026) -> dict[str, tuple[PhantomParams, int, dict]]:
 
 
 def make_demo_cohort(cohort_dir: str | os.PathLike, truth_dir: str | os.PathLike, seed: int = 2026,
-                     cases: list[str] | None = None) -> dict[str, dict]:
+                     cases: list[str] | None = None, coarsen: float = 1.0) -> dict[str, dict]:
     """Write the demo cases to `cohort_dir/<case>/` and their truth to `truth_dir/<case>/`;
-    returns a summary per case (EDV, EF, generation time)."""
+    returns a summary per case (EDV, EF, generation time). `coarsen` > 1 makes the voxels that
+    much larger over the same field of view (quick test cohorts)."""
     summary = {}
     for name, (params, case_seed, options) in demo_cases(seed).items():
         if cases is not None and name not in cases:
             continue
+        if coarsen != 1.0:
+            params = replace(params, spacing_mm=tuple(s * coarsen for s in params.spacing_mm),
+                             size=tuple(max(int(round(n / coarsen)), 8) for n in params.size))
         started = time.perf_counter()
         case = generate_phantom(params, seed=case_seed)
         write_phantom_case(case, Path(cohort_dir) / name, Path(truth_dir) / name, **options)
@@ -61,6 +65,7 @@ def make_demo_cohort(cohort_dir: str | os.PathLike, truth_dir: str | os.PathLike
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Command line: write the demo cohort."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("cohort_dir")
     parser.add_argument("truth_dir")

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import SimpleITK as sitk
+from scipy import ndimage
 
 from .. import labels as L
 from ..atomic import write_json
@@ -49,6 +50,8 @@ class PhantomCase:
 def generate_phantom(params: PhantomParams | None = None, seed: int = 0) -> PhantomCase:
     """Images, MM-WHS label maps and ground truth of one beating phantom, reproducible from `seed`."""
     params = params or PhantomParams()
+    # spacings a NIfTI header (float32) holds exactly, so volumes read back from files agree
+    params = replace(params, spacing_mm=tuple(float(np.float32(s)) for s in params.spacing_mm))
     rng = np.random.default_rng(seed)
     started = time.perf_counter()
     anat = build_anatomy(params, rng)
@@ -80,6 +83,7 @@ def generate_phantom(params: PhantomParams | None = None, seed: int = 0) -> Phan
         codes = static_codes.copy()
         moving = np.flatnonzero(deform.moving(centres))
         codes[moving] = anat.classify(deform.inverse(centres[moving]))
+        codes = drop_islands(codes.reshape(shape), params.max_island_voxels).ravel()
         label_array = CODE_TO_LABEL[codes].reshape(shape).astype(np.uint16)
         if len(offsets) == 1:
             intensity = table[codes]
@@ -122,6 +126,33 @@ def generate_phantom(params: PhantomParams | None = None, seed: int = 0) -> Phan
         "generation_s": time.perf_counter() - started,
     }
     return PhantomCase(params, seed, images, label_maps, lv_ml, truth, anat, deformations)
+
+
+def drop_islands(codes: np.ndarray, max_voxels: int) -> np.ndarray:
+    """Merge the tiny pieces of a heart label that sampling cut off from the rest (a few voxels
+    where two shapes graze each other at a shallow angle) into their most common neighbour, so
+    that each label is one face-connected component; larger pieces (e.g. an aorta cut in two by
+    the field of view) are kept."""
+    if max_voxels <= 0:
+        return codes
+    codes = codes.copy()
+    for code in A.HEART_CODES:
+        mask = codes == code
+        if not mask.any():
+            continue
+        box = tuple(slice(max(s.start - 1, 0), s.stop + 1) for s in ndimage.find_objects(mask.astype(np.uint8))[0])
+        components, n = ndimage.label(mask[box])
+        if n < 2:
+            continue
+        sizes = np.bincount(components.ravel())[1:]
+        sub = codes[box]                     # a view: writes go to `codes`
+        for piece in np.flatnonzero(sizes <= max_voxels) + 1:
+            if piece == np.argmax(sizes) + 1:
+                continue
+            island = components == piece
+            ring = ndimage.binary_dilation(island) & ~island
+            sub[island] = np.bincount(sub[ring]).argmax()
+    return codes
 
 
 def _frame_truth(anat: Anatomy, deform: LVDeformation) -> dict:

@@ -51,7 +51,7 @@ class LVDeformation:
     sigma: float                # endocardial radius ratio
     fade_up_mm: float = 50.0    # above the base, the motion fades over this distance
     fade_down_mm: float = 20.0  # below the apex
-    fade_radial_mm: float = 32.0  # outside the epicardium
+    fade_radial_mm: float = 30.0  # outside the epicardium (radial and longitudinal motion)
 
     @classmethod
     def for_volume(cls, lv: LVGeometry, volume_ml: float, edv_ml: float, descent_mm: float, **kw):
@@ -68,7 +68,7 @@ class LVDeformation:
         """Per point: knots z_k (reference) and their images (frame) of the longitudinal map."""
         L, d, up = self.lv.length, self.descent, self.fade_up_mm
         r_epi = self.lv.radius + self.lv.thickness
-        w = np.clip(1.0 - (r - (r_epi + 5.0)) / 40.0, 0.0, 1.0)
+        w = np.clip(1.0 - (r - (r_epi + 5.0)) / (self.fade_radial_mm - 5.0), 0.0, 1.0)
         zk = np.array([0.0, L, L + up])
         hk = np.array([0.0, L - d, L + up])
         images = zk[None, :] + w[:, None] * (hk - zk)[None, :]
@@ -99,7 +99,7 @@ class LVDeformation:
     # ---- maps ------------------------------------------------------------------------
     def _support(self, local: np.ndarray) -> np.ndarray:
         """Points the map can move (it is the identity elsewhere)."""
-        r_max = self.lv.radius + self.lv.thickness + max(45.0, self.fade_radial_mm)
+        r_max = self.lv.radius + self.lv.thickness + self.fade_radial_mm + 1.0
         z = local[:, 2]
         return ((local[:, 0] ** 2 + local[:, 1] ** 2 < r_max**2)
                 & (z > -self.fade_down_mm - 1.0) & (z < self.lv.length + self.fade_up_mm + 1.0))

@@ -37,6 +37,7 @@ class PhantomParams:
     ct_blood_hu: float = 380.0          # left-heart blood with contrast
     ct_right_blood_hu: float = 260.0    # right-heart blood (less contrast)
 
+    max_island_voxels: int = 27        # label pieces this small (sampling slivers) become wall tissue
     extra: dict = field(default_factory=dict)  # free-form notes carried into truth.json
 
     def to_dict(self) -> dict:

@@ -3,7 +3,10 @@
 Truth for a case lives in `<truth_dir>/<case>/labels/frameNN.nii.gz` (MM-WHS label maps) with
 an optional `<truth_dir>/<case>/truth.json` (LV volume per frame, EF), as the phantom writes
 them; a user's manual labels use the same layout. Distances are in mm on the segmentation's
-own (anisotropic, oblique) grid: SimpleITK measures with the real spacing.
+own (anisotropic, oblique) grid: SimpleITK measures with the real spacing. A structure's surface
+is its voxels with a background voxel among their 26 neighbours (the border ITK's Maurer
+distance map uses); where a structure leaves the field of view the image edge is no surface.
+Surface distances are between voxel centres of the two surfaces.
 """
 
 from __future__ import annotations
@@ -103,8 +106,10 @@ def _crop_box(a: np.ndarray, b: np.ndarray, margin: int = 3) -> tuple[list[int],
 def surface_distances(a: sitk.Image, b: sitk.Image) -> tuple[np.ndarray, np.ndarray]:
     """Distances (mm) from the contour voxels of a to b's contour, and of b to a's."""
     def one_way(source, target):
-        # GetArrayFromImage (a copy): a view of a temporary image would dangle
-        contour = sitk.GetArrayFromImage(sitk.LabelContour(source, fullyConnected=False)) > 0
+        # the surface: object voxels with a background voxel among their 26 neighbours, the
+        # border the Maurer distance map measures to (so both directions use the same surface).
+        # GetArrayFromImage (a copy): a view of a temporary image would dangle.
+        contour = sitk.GetArrayFromImage(sitk.LabelContour(source, fullyConnected=True)) > 0
         distance = sitk.Abs(sitk.SignedMaurerDistanceMap(target, insideIsPositive=False, squaredDistance=False,
                                                          useImageSpacing=True))
         return sitk.GetArrayFromImage(distance)[contour].astype(float)

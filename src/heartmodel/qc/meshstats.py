@@ -27,7 +27,7 @@ def cells_of(dataset, cell_type: int, n: int) -> np.ndarray:
     sizes = np.diff(offsets)
     keep = sizes == n
     if isinstance(dataset, vtk.vtkUnstructuredGrid):
-        keep &= vtk_to_numpy(dataset.GetCellTypesArray()) == cell_type
+        keep &= vtk_to_numpy(dataset.GetCellTypes()) == cell_type
     starts = offsets[:-1][keep]
     return conn[starts[:, None] + np.arange(n)]
 

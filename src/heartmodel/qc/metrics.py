@@ -7,7 +7,6 @@ so the cohort summary can describe failed cases quickly.
 
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +19,6 @@ from .sources import (CasePaths, VolumeCurve, find_key, finite, log_warnings, re
                       read_failures, read_json, read_volume_curve, reference_frame, reference_volumes,
                       stage_of)
 
-log = logging.getLogger(__name__)
 FACES = ("wall", "mitral", "aortic")
 
 

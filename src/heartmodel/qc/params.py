@@ -19,7 +19,7 @@ class QCFlags:
 @dataclass
 class QCParams:
     truth_dir: str = ""                  # manual/truth labels: <truth_dir>/<case>/labels/frameNN.nii.gz
-    figure_dpi: int = 100
+    figure_dpi: int = 90
     display_percentiles: tuple[float, float] = (1.0, 99.0)   # grey window of the overlay slices
     overlay_alpha: float = 0.45
     model_views: tuple[str, ...] = ("anterior+left", "posterior+right+superior")

@@ -96,8 +96,8 @@ def key_values(metrics: dict, row: dict) -> str:
     items = [("frames", row.get("n_frames")), ("reference frame", row.get("reference_frame")),
              ("LV volume source", metrics.get("lv_volume_source")), ("EDV (mL)", row.get("edv_ml")),
              ("ESV (mL)", row.get("esv_ml")), ("stroke volume (mL)", row.get("stroke_volume_ml")),
-             ("EF", fmt(row.get("ef"), "ef")), ("nodes / tets", f"{fmt(mesh.get('n_points'))} / {fmt(mesh.get('n_tets'))}"
-                                               if mesh else None),
+             ("EF", fmt(row.get("ef"), "ef")),
+             ("nodes / tets", f"{fmt(mesh.get('n_points'))} / {fmt(mesh.get('n_tets'))}" if mesh else None),
              ("dihedral angles (deg)", f"{fmt(mesh.get('min_dihedral_deg'))} - {fmt(mesh.get('max_dihedral_deg'))}"
               if mesh else None),
              ("radius ratio mean / max", f"{fmt(mesh.get('mean_radius_ratio'))} / {fmt(mesh.get('max_radius_ratio'))}"
@@ -125,7 +125,7 @@ def _compact(value, depth: int = 0) -> str:
     return fmt(value)
 
 
-def evaluation_block(evaluation: dict | None, qc_dir: Path | None) -> str:
+def evaluation_block(evaluation: dict | None) -> str:
     if not evaluation:
         return ""
     parts = ["<h3>against truth</h3>"]
@@ -158,7 +158,8 @@ def case_section(entry: dict) -> str:
     warnings = metrics.get("warnings") or []
     if warnings:
         items = "".join(f"<li>{esc(w)}</li>" for w in warnings)
-        parts.append(f'<details><summary>{len(warnings)} warning(s)</summary><ul class="warnings">{items}</ul></details>')
+        parts.append(f"<details><summary>{len(warnings)} warning(s)</summary>"
+                     f'<ul class="warnings">{items}</ul></details>')
     qc_dir = entry.get("qc_dir")
     figures = [(qc_dir / name, caption) for name, caption in FIGURES if qc_dir and (qc_dir / name).is_file()
                and (qc_dir / name).stat().st_size > 0]
@@ -168,7 +169,7 @@ def case_section(entry: dict) -> str:
             f"<figcaption>{html.escape(caption)}</figcaption></figure>" for path, caption in figures) + "</div>")
     elif row.get("status") == "ok":
         parts.append('<p class="muted">no QC figures yet</p>')
-    parts.append(evaluation_block(entry.get("evaluation"), qc_dir))
+    parts.append(evaluation_block(entry.get("evaluation")))
     parts.append("</section>")
     return "\n".join(parts)
 

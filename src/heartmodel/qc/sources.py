@@ -123,11 +123,11 @@ def per_frame(value) -> dict[str, float]:
 
 def find_key(data, *names):
     """The first value whose key is one of `names` (case-insensitive), searched depth-first."""
-    wanted = {n.lower() for n in names}
     if isinstance(data, dict):
-        for key, value in data.items():
-            if str(key).lower() in wanted:
-                return value
+        lowered = {str(k).lower(): v for k, v in data.items()}
+        for name in names:   # in the order asked: the first name is the preferred spelling
+            if name.lower() in lowered:
+                return lowered[name.lower()]
         for value in data.values():
             found = find_key(value, *names)
             if found is not None:

@@ -8,6 +8,7 @@ so it can run at any time: from a `cohort_summary` rule, and from the Snakefile'
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
@@ -45,7 +46,16 @@ def default_final_outputs(paths: CasePaths, case_info) -> list[Path]:
 def case_status(paths: CasePaths, case_info=None,
                 final_outputs: Callable[[CasePaths, object], list[Path]] = default_final_outputs) -> dict:
     """ok / failed (first failure: stage, frame, reason) / incomplete (nothing failed, not finished)."""
-    failures = sorted(read_failures(paths), key=lambda f: Path(f.marker).stat().st_mtime)
+    recorded = sorted(read_failures(paths), key=lambda f: Path(f.marker).stat().st_mtime)
+    # a failed QC picture does not make the model fail: it becomes a flag
+    qc_failures = [f"{f.stage}: {f.reason}" for f in recorded if f.stage.startswith(("qc_", "cohort_"))]
+    failures = [f for f in recorded if not f.stage.startswith(("qc_", "cohort_"))]
+    status = _model_status(paths, case_info, final_outputs, failures)
+    status["qc_failures"] = qc_failures
+    return status
+
+
+def _model_status(paths: CasePaths, case_info, final_outputs, failures) -> dict:
     if failures:
         first = failures[0]
         more = f" (+{len(failures) - 1} more failure(s))" if len(failures) > 1 else ""
@@ -104,15 +114,17 @@ def collect_cases(results_dir: str | Path, cases=None, problems: Iterable = (), 
                                 "reason": reason, "n_warnings": 0, "flags": ""},
                         "path": info(problem, "path", ""), "metrics": {}, "evaluation": None, "failures": []})
     for case in _case_names(results_dir, cases):
-        info = cases[case] if isinstance(cases, Mapping) else None
+        info_of = cases[case] if isinstance(cases, Mapping) else None
         paths = CasePaths(results_dir, case)
         try:
-            status = case_status(paths, info, final_outputs)
+            status = case_status(paths, info_of, final_outputs)
             metrics = read_json(paths.metrics_json) or case_metrics(results_dir, case, logs_dir, params, light=True)
             evaluation = read_json(paths.qc / "evaluation.json")
-            row = summary_row(case, status, metrics, evaluation, info)
+            row = summary_row(case, status, metrics, evaluation, info_of)
+            extra = [f"QC failed ({q})" for q in status["qc_failures"]]
             if (row["lv_dice"] is not None and row["lv_dice"] < params.flags.min_lv_dice):
-                row["flags"] = "; ".join(filter(None, [row["flags"], f"LV Dice {row['lv_dice']:.3f} vs truth"]))
+                extra.append(f"LV Dice {row['lv_dice']:.3f} vs truth")
+            row["flags"] = "; ".join(filter(None, [row["flags"], *extra]))
         except Exception as exc:  # one odd case must not cost the whole summary
             log.exception("summary of case %s", case)
             status, metrics, evaluation = {"failures": []}, {}, None
@@ -149,6 +161,13 @@ def write_cohort_evaluation(results_dir: str | Path, cases, out_csv: str | Path)
     return wrote
 
 
+def _shareable(path: Path) -> None:
+    """Temporary files are created owner-only; the report is meant to be passed around."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(path, 0o666 & ~mask)
+
+
 def write_cohort_summary(results_dir: str | Path, cases=None, problems: Iterable = (),
                          out_csv: str | Path | None = None, out_html: str | Path | None = None,
                          logs_dir: str | Path = "logs", params: QCParams | None = None,
@@ -171,6 +190,9 @@ def write_cohort_summary(results_dir: str | Path, cases=None, problems: Iterable
     if out_evaluation is not None:
         write_cohort_evaluation(results_dir, cases, out_evaluation)
     write_text(out_html, render_report(entries, title=title, evaluation_csv=out_evaluation))
+    for path in (out_csv, out_html, out_evaluation):
+        if path is not None and Path(path).exists():
+            _shareable(Path(path))
     counts = {s: sum(r["status"] == s for r in rows) for s in STATUSES}
     log.info("cohort summary: %s -> %s, %s", ", ".join(f"{n} {s}" for s, n in counts.items()), out_csv, out_html)
     return rows

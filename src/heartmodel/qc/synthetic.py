@@ -197,7 +197,8 @@ def write_case(results: str | Path, logs: str | Path, case: str, n_frames: int =
                    {"n_frames": n_frames, "lv_volume_ml": truth_volumes,
                     "ef": (max(truth_volumes) - min(truth_volumes)) / max(truth_volumes) if n_frames > 1 else None})
     if failed_stage is not None:
-        marker = root / "status" / (f"{failed_stage}_frame00.failed" if failed_stage == "segment" else f"{failed_stage}.failed")
+        name = f"{failed_stage}_frame00" if failed_stage == "segment" else failed_stage
+        marker = root / "status" / f"{name}.failed"
         write_text(marker, f"case '{case}' stage '{failed_stage}': {reason}\n")
         return root
     write_json(root / "reference.json", {"frame": "00", "lv_volume_ml": volumes})
@@ -220,7 +221,8 @@ def write_case(results: str | Path, logs: str | Path, case: str, n_frames: int =
 def _write_bookkeeping(root: Path, log_dir: Path, n_frames: int, failed_stage: str | None) -> None:
     header = "s\th:m:s\tmax_rss\tmax_vms\tmax_uss\tmax_pss\tio_in\tio_out\tmean_load\tcpu_time\n"
     for f in range(n_frames):
-        write_text(root / "benchmarks" / f"preprocess_frame{f:02d}.tsv", header + "1.50\t0:00:01\t210.5\t400\t1\t1\t0\t0\t0\t1\n")
+        write_text(root / "benchmarks" / f"preprocess_frame{f:02d}.tsv",
+                   header + "1.50\t0:00:01\t210.5\t400\t1\t1\t0\t0\t0\t1\n")
     write_text(log_dir / "preprocess_frame00.log",
                "2026-01-01 10:00:00,000 INFO [preprocess:x:frame00] start\n"
                "2026-01-01 10:00:01,000 WARNING [preprocess:x:frame00] large slice gap 2.5 mm\n")

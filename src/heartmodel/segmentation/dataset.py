@@ -33,7 +33,8 @@ _VIEW_AXES = {
 
 @dataclass(frozen=True)
 class SampleParams:
-    size: int = 128                                   # slice side in voxels (= inference size)
+    size: int = 128                                   # network input side at inference (recorded in the weights)
+    crop: int = 0                                     # training slice side (0: size); the net is fully convolutional
     spacing_mm: tuple[float, float] = (0.9, 2.0)      # scaling: voxel size range (log-uniform)
     shift_mm: float = 25.0                            # in-plane shift of the heart from the centre
     rotation_deg: float = 25.0                        # random 3D rotation of the slice plane
@@ -111,7 +112,7 @@ def sample_slice(source: Source, view: str, rng: np.random.Generator, params: Sa
     # shift the field of view in-plane only, so the slice stays where it was placed
     shift = rng.uniform(-params.shift_mm, params.shift_mm, 3)
     centre = centre + shift - normal * shift.dot(normal)
-    grid = slice_grid(centre, spacing, params.size, view, rotation)
+    grid = slice_grid(centre, spacing, params.crop or params.size, view, rotation)
     classes = sitk.GetArrayFromImage(sitk.Resample(source.classes, grid, sitk.Transform(),
                                                    sitk.sitkNearestNeighbor, OUTSIDE, sitk.sitkUInt8))[0]
     outside = classes == OUTSIDE  # beyond the source's grid: not scanned, like padding at inference

@@ -116,19 +116,49 @@ def predict_probabilities(volume: torch.Tensor, models: list[ViewModel], params:
     return total / len(models)
 
 
+def _axis_map(n_fine: int, n_coarse: int):
+    """Per fine index along one axis: nearest coarse index, and the two trilinear neighbours + weight
+    (align_corners=False convention, source coordinate clamped at the edges as torch does)."""
+    coord = (torch.arange(n_fine, dtype=torch.float64) + 0.5) * (n_coarse / n_fine) - 0.5
+    nearest = torch.round(coord).clamp(0, n_coarse - 1).long()
+    coord = coord.clamp(min=0.0)
+    lo = torch.floor(coord).long().clamp(max=n_coarse - 1)
+    hi = (lo + 1).clamp(max=n_coarse - 1)
+    frac = (coord - lo).clamp(0.0, 1.0).float()
+    return nearest, lo, hi, frac
+
+
 def _argmax_upsampled(probs: torch.Tensor, size: int) -> torch.Tensor:
-    """Argmax of the probabilities upsampled (trilinear) to size³, one class at a time (memory)."""
-    if probs.shape[1] == size:
-        return probs.argmax(0).to(torch.uint8)
-    best = labels = None
-    for c in range(probs.shape[0]):
-        up = F.interpolate(probs[c][None, None], size=(size,) * 3, mode="trilinear", align_corners=False)[0, 0]
-        if best is None:
-            best, labels = up, torch.zeros(up.shape, dtype=torch.uint8)
-        else:
-            better = up > best
-            best = torch.where(better, up, best)
-            labels[better] = c
+    """argmax over classes of the probabilities upsampled (trilinear) to size³, as uint8.
+
+    Same result as interpolating all classes everywhere, at a fraction of the cost: away from
+    label boundaries every trilinear neighbour has the same winner, so only fine voxels whose
+    coarse 3x3x3 neighbourhood holds more than one label are interpolated.
+    """
+    m = probs.shape[1]
+    coarse = probs.argmax(0).to(torch.uint8)
+    if m == size:
+        return coarse
+    nearest, lo, hi, frac = _axis_map(size, m)
+
+    index = np.ix_(nearest.numpy(), nearest.numpy(), nearest.numpy())
+
+    def expand(volume):  # nearest-neighbour upsampling (numpy: torch's uint8 index_select is slow)
+        return torch.from_numpy(np.ascontiguousarray(volume.numpy()[index]))
+
+    labels = expand(coarse)
+    as_float = coarse.float()[None, None]
+    edge = (F.max_pool3d(as_float, 3, 1, 1) != -F.max_pool3d(-as_float, 3, 1, 1))[0, 0]
+    z, y, x = torch.nonzero(expand(edge), as_tuple=True)
+    if len(z) == 0:
+        return labels
+    table = probs.permute(1, 2, 3, 0).contiguous()  # (m, m, m, C): one gather per corner
+    acc = torch.zeros((len(z), probs.shape[0]), dtype=torch.float32)
+    for iz, wz in ((lo[z], 1.0 - frac[z]), (hi[z], frac[z])):
+        for iy, wy in ((lo[y], 1.0 - frac[y]), (hi[y], frac[y])):
+            for ix, wx in ((lo[x], 1.0 - frac[x]), (hi[x], frac[x])):
+                acc += (wz * wy * wx)[:, None] * table[iz, iy, ix]
+    labels[z, y, x] = acc.argmax(1).to(torch.uint8)
     return labels
 
 

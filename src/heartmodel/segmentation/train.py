@@ -23,6 +23,7 @@ import os
 import platform
 import sys
 import time
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -163,7 +164,7 @@ def _batches(sources, views, params: TrainParams, seed: int, n_batches: int):
 def validation_set(sources, view: str, params: TrainParams, seed: int):
     rng = np.random.default_rng([seed, 7919, VIEWS.index(view)])
     # half real phantom images, half synthetic: selection should favour both
-    sample = replace(params.sample, real_image_probability=0.5, flip_probability=0.0)
+    sample = replace(params.sample, real_image_probability=0.5, flip_probability=0.0, crop=0)
     images, classes = sample_batch(sources, [view], params.validation_slices, rng, sample, params.synth)
     return torch.from_numpy(images), classes
 
@@ -177,7 +178,9 @@ def evaluate(model: UNet2D, val: list[tuple[torch.Tensor, np.ndarray]], batch: i
         pred = np.concatenate([model(images[i:i + batch]).argmax(1).numpy() for i in range(0, len(images), batch)])
         scores.append(hard_dice(pred, classes))
     model.train()
-    return np.nanmean(np.stack(scores), axis=0)
+    with warnings.catch_warnings():  # a class absent from every validation slice stays NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(np.stack(scores), axis=0)
 
 
 # --- one training stage -------------------------------------------------------------------------
@@ -297,7 +300,7 @@ def label_dir_sources(folders: list[str], table="auto") -> list[Source]:
     return [s for folder in folders for s in label_map_sources(folder, table)]
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, configure_logging: bool = True) -> int:
     parser = argparse.ArgumentParser(prog="python -m heartmodel.segmentation.train", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", required=True, help="folder for unet_<view>.pt, checkpoints and the log")
@@ -317,8 +320,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--log", help="also log to this file")
     args = parser.parse_args(argv)
 
-    handlers = [logging.StreamHandler(sys.stderr)] + ([logging.FileHandler(args.log)] if args.log else [])
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s", handlers=handlers)
+    if configure_logging:
+        handlers = [logging.StreamHandler(sys.stderr)] + ([logging.FileHandler(args.log)] if args.log else [])
+        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s", handlers=handlers)
     section = {}
     if args.config:
         import yaml
@@ -349,14 +353,17 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _apply_overrides(params: TrainParams, items: list[str]) -> TrainParams:
+    """`key=JSON` overrides; `sample.size=96` or `sample={"size": 96}` for the nested groups."""
     for item in items:
-        key, _, value = item.partition("=")
-        value = json.loads(value)
-        if "." in key:
-            group, sub = key.split(".", 1)
+        key, _, text = item.partition("=")
+        value = json.loads(text)
+        group, _, sub = key.partition(".")
+        if group not in TrainParams.__dataclass_fields__:
+            raise SystemExit(f"--set {key}: unknown training parameter")
+        if group in ("sample", "synth"):
             inner = getattr(params, group)
-            value = tuple(value) if isinstance(value, list) else value
-            params = replace(params, **{group: replace(inner, **{sub: value})})
+            updates = value if not sub else {sub: value}
+            params = replace(params, **{group: replace(inner, **_tuples(updates, type(inner)))})
         else:
             params = replace(params, **{key: value})
     return params

@@ -1,0 +1,279 @@
+"""Stage 7: tetrahedral volume mesh of the capped, remeshed model, boundary tags kept.
+
+Backends:
+- `gmsh` (HXT Delaunay): keeps the input surface triangles exactly, so tags and cap planarity
+  carry over unchanged; about a second for an LV model at 1.5 mm.
+- `pytetwild` (fTetWild): does not keep the surface; its boundary faces take the tag of the
+  nearest input face and cap nodes are projected back onto their cap planes; the boundary
+  deviation from the input surface is measured and returned. Slow (tens of seconds at 1.5 mm).
+- `auto`: gmsh when it is installed, else pytetwild.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from ..errors import StageError
+from .meshutil import TriMesh
+from .planes import Plane
+from .quality import dihedral_angles, signed_tet_volumes
+from .remesh import cap_planes
+
+# the four faces of a positively oriented VTK tetra, each ordered so that its normal points out
+TET_FACES = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
+
+
+@dataclass
+class TetmeshParams:
+    edge_mm: float = 1.5                 # target tet edge length inside
+    backend: str = "auto"                # auto | gmsh | pytetwild
+    min_dihedral_deg: float = 5.0        # refuse meshes with a smaller dihedral angle
+    optimize_passes: int = 4             # gmsh optimisation passes tried when the angle is too small
+    pytetwild_epsilon: float = 1e-3      # fTetWild envelope, fraction of the bounding-box diagonal
+    pytetwild_stop_energy: float = 10.0  # fTetWild AMIPS energy to stop optimising at
+    max_boundary_deviation_mm: float = 0.5  # pytetwild: refuse a boundary further than this from the surface
+
+    @classmethod
+    def from_config(cls, cfg: dict | None) -> "TetmeshParams":
+        cfg = dict(cfg or {})
+        types = {f.name: f.type for f in fields(cls)}
+        unknown = set(cfg) - set(types)
+        if unknown:
+            raise ValueError(f"unknown tetmesh keys: {sorted(unknown)}")
+        conv = {"int": int, "float": float, "str": str, int: int, float: float, str: str}
+        return cls(**{k: conv[types[k]](v) for k, v in cfg.items()})
+
+
+@dataclass
+class TetModel:
+    points: np.ndarray        # (n, 3)
+    tets: np.ndarray          # (k, 4) VTK order, positive volume
+    faces: np.ndarray         # (m, 3) boundary triangles, outward
+    face_ids: np.ndarray      # (m,) ModelFaceID
+    info: dict = field(default_factory=dict)
+
+
+def boundary_faces(tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Faces used by exactly one tet, oriented outward, and the index of that parent tet."""
+    faces = tets[:, TET_FACES].reshape(-1, 3)
+    parent = np.repeat(np.arange(len(tets)), 4)
+    _, inverse, counts = np.unique(face_keys(faces), return_inverse=True, return_counts=True)
+    once = counts[inverse.ravel()] == 1
+    return faces[once], parent[once]
+
+
+def face_keys(faces: np.ndarray) -> np.ndarray:
+    """Order-independent key of each triangle (a view usable with np.unique / searchsorted)."""
+    s = np.sort(np.asarray(faces, dtype=np.int64), axis=1)
+    return s[:, 0] * (2 ** 42) + s[:, 1] * (2 ** 21) + s[:, 2]
+
+
+def gmsh_available() -> bool:
+    try:
+        import gmsh  # noqa: F401
+    except (ImportError, OSError, AttributeError):
+        return False
+    return True
+
+
+def _gmsh_tets(model: TriMesh, params: TetmeshParams, threads: int, log) -> tuple[np.ndarray, np.ndarray]:
+    import gmsh
+
+    try:
+        gmsh.initialize(interruptible=False)
+    except TypeError:  # older API
+        gmsh.initialize()
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.option.setNumber("General.NumThreads", max(1, threads))
+        gmsh.model.add("lv")
+        surf = gmsh.model.addDiscreteEntity(2)
+        n = len(model.points)
+        gmsh.model.mesh.addNodes(2, surf, np.arange(1, n + 1), model.points.ravel())
+        gmsh.model.mesh.addElementsByType(surf, 2, [], (model.triangles + 1).ravel())
+        loop = gmsh.model.geo.addSurfaceLoop([surf])
+        gmsh.model.geo.addVolume([loop])
+        gmsh.model.geo.synchronize()
+        for name, value in (("Mesh.MeshSizeExtendFromBoundary", 0), ("Mesh.MeshSizeFromPoints", 0),
+                            ("Mesh.MeshSizeFromCurvature", 0), ("Mesh.MeshSizeMax", params.edge_mm),
+                            ("Mesh.MeshSizeMin", params.edge_mm), ("Mesh.Algorithm3D", 10),
+                            ("Mesh.Optimize", 1)):
+            gmsh.option.setNumber(name, value)
+        gmsh.model.mesh.generate(3)
+        points, tets = _gmsh_arrays(gmsh)
+        for attempt in range(params.optimize_passes):
+            worst = dihedral_angles(points, tets).min()
+            if worst >= params.min_dihedral_deg:
+                break
+            method = "" if attempt < params.optimize_passes - 1 else "Netgen"
+            log(f"gmsh: min dihedral {worst:.2f} deg, optimising ({method or 'default'})")
+            gmsh.model.mesh.optimize(method, force=True)
+            points, tets = _gmsh_arrays(gmsh)
+        return points, tets
+    finally:
+        gmsh.finalize()
+
+
+def _gmsh_arrays(gmsh) -> tuple[np.ndarray, np.ndarray]:
+    tags, coords, _ = gmsh.model.mesh.getNodes()
+    order = np.argsort(tags)
+    tags = tags[order]
+    points = coords.reshape(-1, 3)[order]
+    _, nodes = gmsh.model.mesh.getElementsByType(4)
+    tets = np.searchsorted(tags, nodes.reshape(-1, 4)).astype(np.int64)
+    return points, tets
+
+
+def _pytetwild_tets(model: TriMesh, params: TetmeshParams, threads: int) -> tuple[np.ndarray, np.ndarray]:
+    import pytetwild
+
+    points, tets = pytetwild.tetrahedralize(
+        np.asarray(model.points, float), np.asarray(model.triangles, np.int32),
+        edge_length_abs=params.edge_mm, epsilon=params.pytetwild_epsilon,
+        stop_energy=params.pytetwild_stop_energy, simplify=False, vtk_ordering=True,
+        num_threads=max(1, threads), quiet=True)
+    return np.asarray(points, float), np.asarray(tets, np.int64)
+
+
+def _orient(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    vol = signed_tet_volumes(points, tets)
+    tets = tets.copy()
+    flip = vol < 0
+    tets[flip] = tets[flip][:, [0, 2, 1, 3]]
+    return tets
+
+
+def _drop_unused(points: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    used = np.unique(tets)
+    if len(used) == len(points):
+        return points, tets
+    remap = np.full(len(points), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    return points[used], remap[tets]
+
+
+def _tags_exact(model: TriMesh, faces: np.ndarray) -> np.ndarray:
+    """Tags of boundary faces that are input triangles (same node ids): exact lookup."""
+    in_keys = face_keys(model.triangles)
+    order = np.argsort(in_keys)
+    keys = face_keys(faces)
+    pos = np.clip(np.searchsorted(in_keys[order], keys), 0, len(order) - 1)
+    found = in_keys[order][pos] == keys
+    if not found.all():
+        raise StageError(f"the tet mesh boundary differs from the surface ({(~found).sum()} faces)")
+    return model.face_ids[order][pos]
+
+
+def _tags_nearest(model: TriMesh, points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Tag of the input face nearest to each boundary face's centroid."""
+    from scipy.spatial import cKDTree
+
+    centres = model.points[model.triangles].mean(axis=1)
+    _, nearest = cKDTree(centres).query(points[faces].mean(axis=1))
+    return model.face_ids[nearest]
+
+
+def point_to_surface_distance(points: np.ndarray, mesh: TriMesh) -> np.ndarray:
+    """Unsigned distance (mm) from each point to the triangle surface `mesh`."""
+    import vtk
+
+    from .meshutil import to_polydata
+
+    locator = vtk.vtkStaticCellLocator()
+    locator.SetDataSet(to_polydata(TriMesh(mesh.points, mesh.triangles)))
+    locator.BuildLocator()
+    closest = [0.0, 0.0, 0.0]
+    cell, sub = vtk.reference(0), vtk.reference(0)
+    d2 = vtk.reference(0.0)
+    out = np.empty(len(points))
+    for i, p in enumerate(np.asarray(points, float)):
+        locator.FindClosestPoint(p, closest, cell, sub, d2)
+        out[i] = float(d2)
+    return np.sqrt(out)
+
+
+def tetrahedralize(model: TriMesh, params: TetmeshParams | None = None, threads: int = 1, log=None) -> TetModel:
+    """Closed tagged surface -> tet mesh with tagged, outward boundary faces."""
+    params = params or TetmeshParams()
+    log = log or (lambda message: None)
+    backend = params.backend
+    if backend == "auto":
+        backend = "gmsh" if gmsh_available() else "pytetwild"
+    elif backend == "gmsh" and not gmsh_available():
+        raise StageError("tetmesh.backend is gmsh but gmsh is not installed (pip install gmsh)")
+    if backend not in ("gmsh", "pytetwild"):
+        raise StageError(f"unknown tetmesh.backend '{params.backend}' (auto, gmsh or pytetwild)")
+    start = time.perf_counter()
+    if backend == "gmsh":
+        points, tets = _gmsh_tets(model, params, threads, log)
+    else:
+        points, tets = _pytetwild_tets(model, params, threads)
+    points, tets = _drop_unused(points, tets)
+    tets = _orient(points, tets)
+    faces, _ = boundary_faces(tets)
+    info = {"backend": backend, "mesh_time_s": round(time.perf_counter() - start, 3)}
+    if backend == "gmsh":
+        face_ids = _tags_exact(model, faces)
+        info["boundary_deviation_mm"] = {"max": 0.0, "mean": 0.0, "note": "input surface kept exactly"}
+    else:
+        face_ids = _tags_nearest(model, points, faces)
+        planes = cap_planes(model)
+        _project_caps(points, faces, face_ids, planes)
+        nodes = np.unique(faces)
+        dev = point_to_surface_distance(points[nodes], model)
+        info["boundary_deviation_mm"] = {"max": float(dev.max()), "mean": float(dev.mean()),
+                                         "note": "tet boundary nodes to the remeshed surface"}
+        if dev.max() > params.max_boundary_deviation_mm:
+            raise StageError(f"the tet boundary deviates {dev.max():.2f} mm from the surface "
+                             f"(> tetmesh.max_boundary_deviation_mm = {params.max_boundary_deviation_mm})")
+    vol = signed_tet_volumes(points, tets)
+    if (vol <= 0).any():
+        raise StageError(f"{int((vol <= 0).sum())} tetrahedra have non-positive volume")
+    worst = float(dihedral_angles(points, tets).min())
+    if worst < params.min_dihedral_deg:
+        raise StageError(f"the tet mesh has a dihedral angle of {worst:.2f} deg "
+                         f"(< tetmesh.min_dihedral_deg = {params.min_dihedral_deg})")
+    missing = set(np.unique(model.face_ids)) - set(np.unique(face_ids))
+    if missing:
+        raise StageError(f"faces {sorted(missing)} were lost in tetrahedralisation")
+    info["min_dihedral_deg"] = worst
+    return TetModel(points, tets, faces, face_ids.astype(np.int32), info)
+
+
+def _project_caps(points: np.ndarray, faces: np.ndarray, face_ids: np.ndarray, planes: dict[int, Plane]) -> None:
+    """Move the nodes of each cap's faces onto the cap plane (in place)."""
+    for fid, plane in planes.items():
+        nodes = np.unique(faces[face_ids == fid])
+        points[nodes] -= plane.signed_distance(points[nodes])[:, None] * plane.normal
+
+
+# --- volume.vtu: tets + the tagged boundary as field data ------------------------------------
+BOUNDARY_FACES = "BoundaryTriangles"
+BOUNDARY_IDS = "BoundaryModelFaceID"
+
+
+def to_vtu(tm: TetModel):
+    from .meshutil import int32_array, to_unstructured_grid
+
+    ug = to_unstructured_grid(tm.points, tm.tets)
+    fd = ug.GetFieldData()
+    fd.AddArray(int32_array(tm.faces, BOUNDARY_FACES, components=3))
+    fd.AddArray(int32_array(tm.face_ids, BOUNDARY_IDS))
+    return ug
+
+
+def from_vtu(ug) -> TetModel:
+    from vtk.util import numpy_support as nps
+
+    from .meshutil import from_unstructured_grid
+
+    points, tets = from_unstructured_grid(ug)
+    fd = ug.GetFieldData()
+    if fd.GetArray(BOUNDARY_FACES) is None or fd.GetArray(BOUNDARY_IDS) is None:
+        raise StageError("volume mesh has no tagged boundary (field data BoundaryTriangles / BoundaryModelFaceID)")
+    faces = nps.vtk_to_numpy(fd.GetArray(BOUNDARY_FACES)).reshape(-1, 3).astype(np.int64)
+    ids = nps.vtk_to_numpy(fd.GetArray(BOUNDARY_IDS)).astype(np.int32)
+    return TetModel(points, tets, faces, ids)

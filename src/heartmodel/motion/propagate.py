@@ -1,0 +1,159 @@
+"""Move the reference tet mesh into a frame with a registration displacement field (stage 8).
+
+Every node moves by the field (trilinear sampling in physical space); the nodes of each cap
+are then projected onto the cap's least-squares plane, so the openings stay planar. A tet
+that would collapse (volume below `min_volume_ratio` of its reference volume, inverted
+included) is repaired by Laplacian relaxation of the displacement of the interior nodes
+around it (boundary fixed: the boundary motion is what the solver will impose); only if that
+fails, the displacement of nearby boundary nodes is smoothed too, within a limit. A frame that
+still has a collapsed tet fails with a StageError: an inverted mesh is never written.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+import scipy.sparse as sp
+import SimpleITK as sitk
+from scipy.ndimage import map_coordinates
+
+from ..errors import StageError
+from .meshops import fit_plane, node_adjacency, planarity_mm, project_to_plane
+from .model import CAP_NAMES, MeshModel
+
+
+@dataclass
+class PropagationParams:
+    min_volume_ratio: float = 0.02          # a tet must keep this fraction of its reference volume
+    relax_sweeps: int = 20                  # Jacobi sweeps between checks
+    relax_rounds: int = 30                  # checks (each grows the relaxed region by one ring)
+    relax_rings: int = 2                    # initial neighbourhood (node rings) around bad tets
+    boundary_relax: bool = True             # last resort: smooth boundary displacement too
+    max_boundary_correction_mm: float = 0.5  # ... but never move a boundary node more than this
+
+    @classmethod
+    def from_config(cls, cfg: dict | None) -> "PropagationParams":
+        cfg = dict(cfg or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(cfg) - known)
+        if unknown:
+            raise StageError(f"unknown registration.propagation keys: {', '.join(unknown)}")
+        return cls(**cfg)
+
+
+@dataclass
+class PropagationResult:
+    points: np.ndarray
+    info: dict
+
+
+def sample_field(field: sitk.Image, points: np.ndarray) -> tuple[np.ndarray, int]:
+    """Displacement (n, 3) at physical points (trilinear) and how many lie outside the field."""
+    array = sitk.GetArrayViewFromImage(field)                 # (z, y, x, 3)
+    direction = np.asarray(field.GetDirection()).reshape(3, 3)
+    index = ((points - np.asarray(field.GetOrigin())) @ direction) / np.asarray(field.GetSpacing())
+    size = np.asarray(field.GetSize())
+    outside = int(np.sum(np.any((index < -0.5) | (index > size - 0.5), axis=1)))
+    coords = index[:, ::-1].T                                 # numpy axis order (z, y, x)
+    disp = np.stack([map_coordinates(np.ascontiguousarray(array[..., c]), coords, order=1, mode="nearest")
+                     for c in range(3)], axis=1)
+    return disp.astype(np.float64), outside
+
+
+def project_caps(model: MeshModel, points: np.ndarray) -> tuple[np.ndarray, dict]:
+    """Project each cap's nodes onto its least-squares plane; returns points and planarity (mm)."""
+    points = points.copy()
+    planarity = {}
+    for name in CAP_NAMES:
+        nodes = model.faces.get(name)
+        if nodes is None or len(nodes) < 3:
+            continue
+        centroid, normal = fit_plane(points[nodes])
+        points[nodes] = project_to_plane(points[nodes], centroid, normal)
+        planarity[name] = float(planarity_mm(points[nodes]))
+    return points, planarity
+
+
+def collapsed_tets(model: MeshModel, points: np.ndarray, min_ratio: float,
+                   reference_volumes: np.ndarray | None = None) -> np.ndarray:
+    ref = model.volumes() if reference_volumes is None else reference_volumes
+    return np.nonzero(model.volumes(points) < min_ratio * ref)[0]
+
+
+def propagate_mesh(model: MeshModel, field: sitk.Image, params: PropagationParams,
+              what: str = "frame") -> PropagationResult:
+    """Reference mesh moved by `field` (reference -> frame displacement), caps planar, no collapse."""
+    disp, outside = sample_field(field, model.points)
+    if outside:
+        raise StageError(f"{what}: {outside} mesh nodes lie outside the registration field; "
+                         f"increase registration.crop_margin_mm")
+    points, _ = project_caps(model, model.points + disp)
+    points, info = repair(model, points, params, what)
+    _, planarity = project_caps(model, points)
+    info.update({"max_displacement_mm": float(np.linalg.norm(points - model.points, axis=1).max()),
+                 "cap_planarity_mm": planarity})
+    return PropagationResult(points=points, info=info)
+
+
+def repair(model: MeshModel, points: np.ndarray, params: PropagationParams,
+           what: str = "frame") -> tuple[np.ndarray, dict]:
+    """Relax the displacement around collapsed tets; StageError if some remain."""
+    ref_vol = model.volumes()
+    bad = collapsed_tets(model, points, params.min_volume_ratio, ref_vol)
+    info = {"collapsed_tets_initial": int(len(bad)), "relaxed_interior_nodes": 0,
+            "boundary_correction_mm": 0.0}
+    if len(bad) == 0:
+        info["min_volume_ratio"] = float((model.volumes(points) / ref_vol).min())
+        return points, info
+    adjacency = node_adjacency(model.tets, model.n_points)
+    boundary = model.boundary
+    points, bad, n_relaxed = _relax(model, points, bad, ~boundary, adjacency, params, ref_vol)
+    info["relaxed_interior_nodes"] = n_relaxed
+    if len(bad) and params.boundary_relax:
+        before = points.copy()
+        free = np.ones(model.n_points, bool)
+        points, bad, _ = _relax(model, points, bad, free, adjacency, params, ref_vol, reproject=True)
+        correction = float(np.linalg.norm(points - before, axis=1)[boundary].max())
+        info["boundary_correction_mm"] = correction
+        if correction > params.max_boundary_correction_mm:
+            raise StageError(
+                f"{what}: repairing collapsed tets would move boundary nodes by {correction:.2f} mm "
+                f"(limit registration.propagation.max_boundary_correction_mm = "
+                f"{params.max_boundary_correction_mm}); the registration folds the mesh")
+    if len(bad):
+        ratio = (model.volumes(points) / ref_vol).min()
+        raise StageError(f"{what}: {len(bad)} tets stay collapsed or inverted after relaxation "
+                         f"(min volume ratio {ratio:.3f} < {params.min_volume_ratio}); "
+                         f"the registration folds the mesh (try a larger registration.field_sigma_mm)")
+    info["min_volume_ratio"] = float((model.volumes(points) / ref_vol).min())
+    return points, info
+
+
+def _relax(model, points, bad, movable, adjacency, params, ref_vol, reproject=False):
+    """Jacobi smoothing of the displacement of movable nodes near bad tets, growing the region."""
+    disp = points - model.points
+    degree = np.asarray(adjacency.sum(axis=1)).ravel()
+    region = np.zeros(model.n_points, bool)
+    region[model.tets[bad].ravel()] = True
+    for _ in range(params.relax_rings):
+        region |= (adjacency @ region.astype(np.float32)) > 0
+    touched = np.zeros(model.n_points, bool)
+    for _ in range(params.relax_rounds):
+        free = np.nonzero(region & movable)[0]
+        if len(free):
+            rows = adjacency[free]
+            inv_deg = sp.diags(1.0 / degree[free])
+            for _ in range(params.relax_sweeps):
+                disp[free] = inv_deg @ (rows @ disp)
+            touched[free] = True
+        points = model.points + disp
+        if reproject:
+            points, _ = project_caps(model, points)
+            disp = points - model.points
+        bad = collapsed_tets(model, points, params.min_volume_ratio, ref_vol)
+        if len(bad) == 0:
+            break
+        region[model.tets[bad].ravel()] = True
+        region |= (adjacency @ region.astype(np.float32)) > 0
+    return points, bad, int(touched.sum())

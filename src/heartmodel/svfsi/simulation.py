@@ -1,0 +1,221 @@
+"""Assemble a ready-to-run svMultiPhysics simulation folder (stage 10).
+
+    simulation/
+      mesh-complete/...                    copy of the mesh-complete export (the solver's mesh)
+      wall_displacement.dat                prescribed motion, one file per face
+      mitral_displacement.dat
+      aortic_displacement.dat
+      solver_01_systole.xml, ...           one XML per phase segment, run in order
+      run_svmultiphysics.sh                runs the segments, each continuing the previous
+      simulation.json                      segments, time step, units, phases
+
+Valve phases: in systole (LV volume falling, from end diastole to end systole) the aortic
+opening is open (Neumann pressure) and the mitral one closed (it moves with the prescribed,
+wall-like motion); in diastole the reverse. The mesh equation moves the whole boundary
+(wall and both caps) as prescribed in every segment. svMultiPhysics cannot switch a boundary
+condition's type in time, so each phase is its own XML, restarting from the previous
+segment's restart file; time and time-step index continue across segments.
+
+Units: the mesh is in mm, time in s; with mass in g, pressure comes out in Pa. Blood density
+1.06 g/cm^3 = 1.06e-3 g/mm^3, viscosity 4.0e-3 Pa s = 4.0e-3 g/(mm s).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import write_json, write_text
+from ..errors import StageError
+from ..vtkio import read_mesh
+from .displacement import check_times, write_displacement_file
+from .solver_xml import TEMPLATE, check_solver_xml, render
+
+FACES = ("wall", "mitral", "aortic")
+SYSTOLE, DIASTOLE = "systole", "diastole"
+OPEN_IN = {SYSTOLE: "aortic", DIASTOLE: "mitral"}
+
+
+@dataclass
+class SimulationParams:
+    n_cycles: int = 1                   # cardiac cycles to simulate
+    steps_per_interval: int = 10        # solver steps between two motion-file times
+    density_g_cm3: float = 1.06         # blood
+    viscosity_pa_s: float = 4.0e-3      # blood (Newtonian)
+    open_cap_pressure_pa: float = 0.0   # Neumann pressure on the open opening
+    backflow_stabilization: float = 0.2
+    spectral_radius: float = 0.5        # generalised-alpha rho_infinity
+    fsi_min_iterations: int = 1
+    fsi_max_iterations: int = 10
+    fsi_tolerance: float = 1.0e-4
+    ls_tolerance: float = 1.0e-4
+    ls_max_iterations: int = 100
+    mesh_poisson_ratio: float = 0.3
+    mesh_max_iterations: int = 5
+    mesh_tolerance: float = 1.0e-4
+    vtk_increment: int = 20             # save results every this many steps
+    restart_increment: int = 100        # write the restart file every this many steps
+    decimals: int = 5                   # displacement digits after the point (mm)
+    executable: str = "svmultiphysics"  # default solver command in run_svmultiphysics.sh
+
+    @classmethod
+    def from_config(cls, cfg: dict | None) -> "SimulationParams":
+        cfg = dict(cfg or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(cfg) - known)
+        if unknown:
+            raise StageError(f"unknown simulation config keys: {', '.join(unknown)}")
+        params = cls(**cfg)
+        if params.n_cycles < 1 or params.steps_per_interval < 1:
+            raise StageError("simulation.n_cycles and simulation.steps_per_interval must be >= 1")
+        return params
+
+    @property
+    def density(self) -> float:             # g/mm^3
+        return self.density_g_cm3 * 1e-3
+
+    @property
+    def viscosity(self) -> float:           # g/(mm s): 1 Pa s = 1 kg/(m s) = 1 g/(mm s)
+        return self.viscosity_pa_s
+
+
+@dataclass
+class Segment:
+    index: int
+    phase: str
+    first_step: int         # 1-based index of the segment's first time step
+    last_step: int
+    dt: float
+    continue_previous: bool
+
+    @property
+    def start_time(self) -> float:
+        return (self.first_step - 1) * self.dt
+
+    @property
+    def end_time(self) -> float:
+        return self.last_step * self.dt
+
+    @property
+    def xml_name(self) -> str:
+        return f"solver_{self.index:02d}_{self.phase}.xml"
+
+
+def phase_segments(period: float, n_intervals: int, params: SimulationParams,
+                   ed_tau: float, es_tau: float) -> list[Segment]:
+    """Consecutive runs of time steps with the same valve phase over all cycles."""
+    steps_per_cycle = n_intervals * params.steps_per_interval
+    dt = period / steps_per_cycle
+    n_steps = steps_per_cycle * params.n_cycles
+    mid = (np.arange(1, n_steps + 1) - 0.5) * dt            # step k covers ((k-1) dt, k dt]
+    since_ed = np.mod(mid - ed_tau, period)
+    systole = since_ed < np.mod(es_tau - ed_tau, period)
+    phases = np.where(systole, SYSTOLE, DIASTOLE)
+    segments, start = [], 0
+    for k in range(1, n_steps + 1):
+        if k == n_steps or phases[k] != phases[start]:
+            segments.append(Segment(index=len(segments) + 1, phase=str(phases[start]), first_step=start + 1,
+                                    last_step=k, dt=dt, continue_previous=bool(segments)))
+            start = k
+    return segments
+
+
+def face_global_ids(face_path: str | os.PathLike) -> np.ndarray:
+    from vtk.util.numpy_support import vtk_to_numpy
+
+    face = read_mesh(face_path)
+    array = face.GetPointData().GetArray("GlobalNodeID")
+    if array is None:
+        raise StageError(f"{face_path}: point array GlobalNodeID is missing")
+    return vtk_to_numpy(array).astype(np.int64)
+
+
+def build_simulation(out_dir: str | os.PathLike, mesh_complete_dir: str | os.PathLike, trajectory: dict,
+                     params: SimulationParams, case: str, template: str | os.PathLike = TEMPLATE) -> dict:
+    """Write the simulation folder; returns the description written to simulation.json."""
+    out, src = Path(out_dir), Path(mesh_complete_dir)
+    taus = np.asarray(trajectory["taus"], float)
+    period = float(trajectory["period"])
+    check_times(taus, period, "interpolated motion")
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    shutil.copytree(src, out / "mesh-complete")
+    index_of = {int(g): i for i, g in enumerate(np.asarray(trajectory["boundary_global_ids"]).tolist())}
+    disp = np.asarray(trajectory["boundary_displacement"])
+    faces = []
+    for name in FACES:
+        face_file = Path("mesh-complete") / "mesh-surfaces" / f"{name}.vtp"
+        if not (out / face_file).exists():
+            raise StageError(f"mesh-complete has no face {face_file}")
+        ids = face_global_ids(out / face_file)
+        missing = [g for g in ids.tolist() if g not in index_of]
+        if missing:
+            raise StageError(f"face {name}: {len(missing)} nodes have no motion (GlobalNodeID {missing[:5]}...)")
+        rows = np.array([index_of[g] for g in ids.tolist()])
+        motion_file = f"{name}_displacement.dat"
+        write_displacement_file(out / motion_file, taus, ids, disp[:, rows], params.decimals)
+        faces.append({"name": name, "face_file": face_file.as_posix(), "motion_file": motion_file,
+                      "n_nodes": int(len(ids))})
+    segments = phase_segments(period, len(taus) - 1, params, float(trajectory["ed_tau"]),
+                              float(trajectory["es_tau"]))
+    reference_frame = str(np.asarray(trajectory.get("reference_frame", "")))
+    for seg in segments:
+        open_cap = OPEN_IN[seg.phase]
+        closed_cap = "mitral" if open_cap == "aortic" else "aortic"
+        seg_faces = []
+        for f in faces:
+            entry = dict(f)
+            if f["name"] == open_cap:
+                entry.update(fluid_bc="pressure", note=f"open in {seg.phase}: Neumann pressure")
+            elif f["name"] == "wall":
+                entry.update(fluid_bc="motion", note="wall: prescribed motion")
+            else:
+                entry.update(fluid_bc="motion", note=f"closed in {seg.phase}: moves like the wall")
+            seg_faces.append(entry)
+        text = render(template, case=case, segment=seg, n_segments=len(segments), open_cap=open_cap,
+                      closed_cap=closed_cap, faces=seg_faces, dt=seg.dt, period=period,
+                      reference_frame=reference_frame, mesh_name="lv",
+                      mesh_file="mesh-complete/mesh-complete.mesh.vtu", results_folder="results",
+                      restart_name="stFile", density=params.density, viscosity=params.viscosity,
+                      density_g_cm3=params.density_g_cm3, viscosity_pa_s=params.viscosity_pa_s,
+                      open_pressure=params.open_cap_pressure_pa,
+                      **{k: getattr(params, k) for k in (
+                          "spectral_radius", "vtk_increment", "restart_increment", "fsi_min_iterations",
+                          "fsi_max_iterations", "fsi_tolerance", "backflow_stabilization", "ls_tolerance",
+                          "ls_max_iterations", "mesh_max_iterations", "mesh_tolerance", "mesh_poisson_ratio")})
+        check_solver_xml(text, out)
+        write_text(out / seg.xml_name, text)
+    write_text(out / "run_svmultiphysics.sh", _run_script(segments, params))
+    os.chmod(out / "run_svmultiphysics.sh", 0o755)
+    description = {
+        "case": case, "units": {"length": "mm", "time": "s", "mass": "g", "pressure": "Pa",
+                                "density": "g/mm^3", "viscosity": "g/(mm s) = Pa s"},
+        "density_g_mm3": params.density, "viscosity_g_mm_s": params.viscosity,
+        "period_s": period, "n_cycles": params.n_cycles, "time_step_s": segments[0].dt,
+        "n_time_steps": segments[-1].last_step, "motion_times": int(len(taus)),
+        "ed_time_s": float(trajectory["ed_tau"]), "es_time_s": float(trajectory["es_tau"]),
+        "faces": faces,
+        "segments": [{"xml": s.xml_name, "phase": s.phase, "open": OPEN_IN[s.phase],
+                      "first_step": s.first_step, "last_step": s.last_step,
+                      "start_time_s": s.start_time, "end_time_s": s.end_time} for s in segments],
+    }
+    write_json(out / "simulation.json", description)
+    return description
+
+
+def _run_script(segments: list[Segment], params: SimulationParams) -> str:
+    lines = ["#!/usr/bin/env bash",
+             "# Run the phase segments in order; each continues from the previous restart file.",
+             "# SVMP: solver command (default %s); NPROC: MPI ranks (default 1)." % params.executable,
+             "set -euo pipefail", 'cd "$(dirname "$0")"',
+             f'SVMP="${{SVMP:-{params.executable}}}"', 'NPROC="${NPROC:-1}"', ""]
+    for seg in segments:
+        lines.append(f'echo "segment {seg.index}/{len(segments)}: {seg.phase}, steps '
+                     f'{seg.first_step}-{seg.last_step}"')
+        lines.append(f'mpiexec -n "$NPROC" "$SVMP" {seg.xml_name}')
+    return "\n".join(lines) + "\n"

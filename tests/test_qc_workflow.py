@@ -1,0 +1,76 @@
+"""The QC rules inside Snakemake: lint-clean, and a real run from stage outputs to the report.
+
+The stage rules are being written by others, so the run uses a small Snakefile that includes
+only `common.smk` and `qc.smk`, on results folders shaped like the stage outputs.
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import SimpleITK as sitk
+
+from heartmodel.imageio import write_image
+from heartmodel.qc import synthetic
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def workflow(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("qcflow")
+    cohort = tmp / "cohort"
+    grid = synthetic.frame_grid()
+    for case, frames in (("cycle", 2),):          # one case keeps the run short: 7 jobs
+        for f in range(frames):
+            write_image(sitk.Cast(grid, sitk.sitkInt16), cohort / case / f"phase{f}.nii.gz")
+        synthetic.write_case(tmp / "results", tmp / "logs", case, n_frames=frames, truth_dir=tmp / "truth")
+    (cohort / "empty").mkdir()                    # a discovery problem
+    snakefile = tmp / "Snakefile"
+    snakefile.write_text(
+        f'configfile: "{ROOT}/config/config.yaml"\n'
+        f'include: "{ROOT}/workflow/rules/common.smk"\n'
+        f'include: "{ROOT}/workflow/rules/qc.smk"\n\n'
+        "rule all:\n    input:\n        [p for c in CASES for p in QC_OUTPUTS[c]] + QC_COHORT_OUTPUTS,\n"
+        "    default_target: True\n")
+    overrides = tmp / "overrides.yaml"
+    overrides.write_text(json.dumps({"cohort": str(cohort), "results": str(tmp / "results"),
+                                     "logs": str(tmp / "logs"),
+                                     "qc": {"truth_dir": str(tmp / "truth"), "renderer": "matplotlib",
+                                            "figure_dpi": 50}}))
+    return tmp, snakefile, overrides
+
+
+def run(workflow, *args, check=True):
+    tmp, snakefile, overrides = workflow
+    proc = subprocess.run([sys.executable, "-m", "snakemake", "-s", str(snakefile), "--configfile", str(overrides),
+                           "--cores", "2", *args], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    if check and proc.returncode:
+        raise AssertionError(proc.stdout[-3000:] + proc.stderr[-6000:])
+    return proc
+
+
+def test_qc_rules_are_lint_clean(workflow):
+    proc = run(workflow, "--lint", check=False)
+    lints = [line for line in (proc.stdout + proc.stderr).splitlines() if line.startswith("Lints for") and
+             ("qc.smk" in line or "rule qc_" in line or "rule cohort_summary" in line)]
+    assert not lints, proc.stdout[-4000:]
+
+
+def test_run_writes_every_qc_output_and_the_report(workflow):
+    tmp, _, _ = workflow
+    run(workflow)
+    results = tmp / "results"
+    for name in ["overlay.png", "model.png", "tet_quality.png", "volume_curve.png", "metrics.json", "evaluation.csv"]:
+        assert (results / "cycle" / "qc" / name).stat().st_size > 0, name
+    assert (tmp / "logs" / "cycle" / "qc_metrics.log").exists()
+    summary = pd.read_csv(results / "cohort_summary.csv").set_index("case")
+    assert summary.loc["cycle", "status"] == "ok" and summary.loc["cycle", "n_frames"] == 2
+    assert summary.loc["empty", "status"] == "failed" and summary.loc["empty", "failed_stage"] == "discovery"
+    evaluation = pd.read_csv(results / "evaluation.csv", dtype={"frame": str})
+    assert set(evaluation["frame"]) == {"00", "01"} and evaluation["dice"].gt(0.5).all()
+    page = (results / "report.html").read_text()
+    assert page.count('<tr class="case-row"') == 2 and page.count("data:image/png;base64,") == 4

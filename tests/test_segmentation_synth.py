@@ -1,0 +1,83 @@
+"""Domain randomisation and training-slice sampling."""
+
+import numpy as np
+import SimpleITK as sitk
+
+from heartmodel import labels as L
+from heartmodel.segmentation.dataset import OUTSIDE, SampleParams, Source, classes_from_mmwhs, sample_slice
+from heartmodel.segmentation.synth import (BLOOD_CLASSES, MYO_CLASS, SynthParams, _tie_blood, intensity_augment,
+                                          synthesise)
+from heartmodel.segmentation.toy import toy_heart_image, toy_heart_labels
+from imaging import rotation
+
+
+def slice_classes(seed=0):
+    labels = toy_heart_labels(size=(48, 44, 1), spacing=(3.0, 3.0, 3.0), seed=seed)
+    return sitk.GetArrayFromImage(classes_from_mmwhs(labels))[0]
+
+
+def test_synthetic_image_range_shape_and_reproducibility():
+    classes = slice_classes()
+    a = synthesise(classes, np.random.default_rng(5))
+    b = synthesise(classes, np.random.default_rng(5))
+    c = synthesise(classes, np.random.default_rng(6))
+    assert a.shape == classes.shape and a.dtype == np.float32
+    assert a.min() >= -1.0 and a.max() <= 1.0
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test_tied_blood_gives_every_cavity_one_intensity_and_a_distinct_myocardium():
+    params = SynthParams(dark_blood_probability=0.0)
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        means = rng.uniform(0.0, 1.0, L.N_CLASSES + 3)
+        _tie_blood(means, rng, params)
+        blood = means[BLOOD_CLASSES]
+        assert np.ptp(blood) < 0.25 and blood.mean() > 0.4  # one bright blood intensity (+ small jitter)
+        assert abs(means[MYO_CLASS] - blood.mean()) > params.min_myo_contrast - 0.05
+
+
+def test_random_contrasts_differ_between_draws():
+    classes = slice_classes()
+    means = np.array([[synthesise(classes, np.random.default_rng(s))[classes == c].mean()
+                       for c in (MYO_CLASS, 3)] for s in range(8)])
+    assert means[:, 0].std() > 0.1 and means[:, 1].std() > 0.1
+
+
+def test_intensity_augment_keeps_padding():
+    image = np.full((20, 20), -1.0, np.float32)
+    image[5:15, 5:15] = 0.3
+    out = intensity_augment(image, np.random.default_rng(0))
+    assert (out[:5] == -1.0).all() and out.min() >= -1.0 and out.max() <= 1.0
+
+
+def test_sampled_slices_have_labels_images_and_padding_outside_the_source():
+    labels = toy_heart_labels(size=(30, 28, 24), spacing=(3.0, 3.2, 3.5), direction=rotation((1, 2, 3), 27.0))
+    source = Source("toy", classes_from_mmwhs(labels), None)
+    rng = np.random.default_rng(1)
+    params = SampleParams(size=64, spacing_mm=(2.0, 2.5), foreground_probability=1.0)
+    seen = set()
+    for view in ("axial", "coronal", "sagittal"):
+        image, classes = sample_slice(source, view, rng, params, SynthParams())
+        assert image.shape == classes.shape == (64, 64)
+        assert classes.max() < L.N_CLASSES and OUTSIDE not in classes
+        assert (classes > 0).any()
+        seen |= set(np.unique(classes).tolist())
+    assert {3} <= seen  # the LV is always hit by foreground slices of this toy heart
+    # a slice wider than the source grid: the part outside is padding (-1) and background
+    wide = SampleParams(size=64, spacing_mm=(4.0, 4.0), foreground_probability=1.0, shift_mm=0.0)
+    image, classes = sample_slice(source, "axial", np.random.default_rng(2), wide,
+                                  SynthParams(padding_probability=0.0))
+    assert (image == -1.0).mean() > 0.2
+
+
+def test_real_image_is_used_when_asked():
+    labels = toy_heart_labels(size=(30, 28, 24), spacing=(3.0, 3.2, 3.5))
+    image = toy_heart_image(labels, "CT")
+    normalised = sitk.Clamp(image, sitk.sitkFloat32, -750.0, 750.0) / 750.0
+    source = Source("toy", classes_from_mmwhs(labels), normalised)
+    params = SampleParams(size=48, spacing_mm=(2.0, 2.0), real_image_probability=1.0, rotation_deg=0.0)
+    synth = SynthParams(blur_px=(0.0, 0.0), bias_amplitude=(0.0, 0.0), noise_std=(0.0, 0.0), gamma_log_std=0.0)
+    img, classes = sample_slice(source, "axial", np.random.default_rng(3), params, synth)
+    # contrast CT: LV blood (380 HU) brighter than myocardium (80 HU)
+    assert img[classes == 3].mean() > img[classes == 1].mean() + 0.2
