@@ -26,6 +26,8 @@ properties:
     properties:
       seed: {type: integer}
       truth_dir: {type: string}
+      frames: {type: integer, minimum: 1, maximum: 60}
+      coarsen: {type: number, minimum: 0.25, maximum: 8}
     required: [seed, truth_dir]
   preprocess:
     type: object
@@ -133,6 +135,8 @@ properties:
       min_distance_mm: {type: number, exclusiveMinimum: 0}
       min_overhang_mm: {type: number, minimum: 0}
       min_label_fraction: {type: number, minimum: 0, maximum: 1}
+      max_stub_length_factor: {type: number, exclusiveMinimum: 0}
+      max_rim_diameter_factor: {type: number, exclusiveMinimum: 0}
       snap_mm: {type: number, minimum: 0}
       rim_smoothing_mm: {type: number, minimum: 0}
       rim_smoothing_iterations: {type: integer, minimum: 0}
@@ -143,6 +147,7 @@ properties:
       edge_mm: {type: number, exclusiveMinimum: 0}
       iterations: {type: integer, minimum: 1}
       feature_angle_deg: {type: number, minimum: 0, maximum: 180}
+      check_surface_distance: {type: boolean}
       max_surface_distance_mm: {type: number, exclusiveMinimum: 0}
       cap_min_angle_deg: {type: number, minimum: 0, maximum: 34}
     additionalProperties: false
@@ -153,6 +158,7 @@ properties:
       backend: {type: string, enum: [auto, gmsh, pytetwild]}
       min_dihedral_deg: {type: number, minimum: 0, maximum: 70}
       optimize_passes: {type: integer, minimum: 0}
+      sliver_target_deg: {type: number, minimum: 0, maximum: 70}
       pytetwild_epsilon: {type: number, exclusiveMinimum: 0}
       pytetwild_stop_energy: {type: number, exclusiveMinimum: 0}
       max_boundary_deviation_mm: {type: number, exclusiveMinimum: 0}
@@ -161,10 +167,76 @@ properties:
     additionalProperties: false
   registration:
     type: object
+    properties:
+      on: {type: string, enum: [segmentation, image]}
+      method: {type: string, enum: [demons, diffeomorphic_demons, bspline]}
+      affine: {type: boolean}
+      crop_margin_mm: {type: number, minimum: 0}
+      label_weights:
+        type: object
+        properties:
+          LV: {type: number, minimum: 0}
+          LA: {type: number, minimum: 0}
+          Ao: {type: number, minimum: 0}
+        additionalProperties: false
+      clamp_mm: {type: number, exclusiveMinimum: 0}
+      feature_smooth_mm: {type: number, minimum: 0}
+      shrink_factors:
+        type: array
+        items: {type: integer, minimum: 1}
+        minItems: 1
+      demons_iterations:
+        type: array
+        items: {type: integer, minimum: 0}
+        minItems: 1
+      field_sigma_mm: {type: number, exclusiveMinimum: 0}
+      affine_iterations: {type: integer, minimum: 1}
+      bspline_mesh_size: {type: integer, minimum: 1}
+      bspline_iterations: {type: integer, minimum: 1}
+      bspline_sampling: {type: number, exclusiveMinimum: 0, maximum: 1}
+      seed: {type: integer}
+      propagation:
+        type: object
+        properties:
+          min_volume_ratio: {type: number, minimum: 0, exclusiveMaximum: 1}
+          relax_sweeps: {type: integer, minimum: 1}
+          relax_rounds: {type: integer, minimum: 1}
+          relax_rings: {type: integer, minimum: 0}
+          boundary_relax: {type: boolean}
+          max_boundary_correction_mm: {type: number, minimum: 0}
+        additionalProperties: false
+    additionalProperties: false
   interpolation:
     type: object
+    properties:
+      n_times: {type: integer, minimum: 3}
+      method: {type: string, enum: [cubic, linear]}
+      pvd_states: {type: integer, minimum: 0}
+      ed_tolerance_percent: {type: number, minimum: 0}
+    additionalProperties: false
   simulation:
     type: object
+    properties:
+      n_cycles: {type: integer, minimum: 1}
+      steps_per_interval: {type: integer, minimum: 1}
+      density_g_cm3: {type: number, exclusiveMinimum: 0}
+      viscosity_pa_s: {type: number, exclusiveMinimum: 0}
+      open_cap_pressure_pa: {type: number}
+      backflow_stabilization: {type: number, minimum: 0}
+      spectral_radius: {type: number, minimum: 0, maximum: 1}
+      fsi_min_iterations: {type: integer, minimum: 1}
+      fsi_max_iterations: {type: integer, minimum: 1}
+      fsi_tolerance: {type: number, exclusiveMinimum: 0}
+      ls_tolerance: {type: number, exclusiveMinimum: 0}
+      ls_max_iterations: {type: integer, minimum: 1}
+      mesh_poisson_ratio: {type: number, minimum: 0, exclusiveMaximum: 0.5}
+      mesh_max_iterations: {type: integer, minimum: 1}
+      mesh_tolerance: {type: number, exclusiveMinimum: 0}
+      vtk_increment: {type: integer, minimum: 1}
+      restart_increment: {type: integer, minimum: 1}
+      decimals: {type: integer, minimum: 1, maximum: 12}
+      executable: {type: string}
+    additionalProperties: false
   qc:
     type: object
     properties:

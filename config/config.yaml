@@ -14,6 +14,8 @@ cycle_duration_s: 1.0              # cardiac cycle length when the sheet/DICOM d
 demo:
   seed: 2026
   truth_dir: resources/demo_truth
+  frames: 10                      # frames of the beating CT case (demo_ct_cycle)
+  coarsen: 1.0                    # >1: larger voxels over the same field of view (quick runs)
 
 # --- preprocessing (stage 1) ---------------------------------------------------
 preprocess:
@@ -61,7 +63,7 @@ segmentation:
     view_epochs: 8                # fine-tuning epochs per view
     validation_slices: 48         # per view
     seed: 0
-    threads: 2                    # torch threads of the training process
+    threads: 1                    # torch threads of the training process (2 spin-waited on a busy 2-core machine)
     workers: 1                    # sample-drawing processes beside it (0: inline)
     sample:                       # geometric augmentation of the training slices
       size: 128                   # network input side at inference (recorded in the weights)
@@ -71,7 +73,7 @@ segmentation:
       rotation_deg: 25.0          # random 3D rotation of the slice plane
       flip_probability: 0.0       # per in-plane axis; 0 keeps the left/right cues (LV vs RV, LA vs RA)
       foreground_probability: 0.85  # slice through a heart voxel
-      real_image_probability: 0.35  # phantom sources: their own image instead of a synthetic one
+      real_image_probability: 0.5   # phantom sources: their own image instead of a synthetic one
     synth:                        # domain randomisation of synthetic images (SynthSeg-like)
       background_tissues: [2, 6]
       background_smoothness_px: [3.0, 16.0]
@@ -104,20 +106,24 @@ trim:
   min_distance_mm: 5.0            # ... but not closer than this to the valve
   min_overhang_mm: 3.0            # the vessel must reach this far beyond a cut
   min_label_fraction: 0.5         # share of the trimmed piece that must be the vessel
+  max_stub_length_factor: 2.0     # kept vessel wall may reach factor x distance + valve diameter (else: a bend was cut)
+  max_rim_diameter_factor: 2.5    # an opening may be this many valve diameters across (else: cut along the vessel)
   snap_mm: 0.15                   # vertices this close to a cut plane move onto it (no slivers)
   rim_smoothing_mm: 3.0           # smooth the wall this close to a rim after cutting
   rim_smoothing_iterations: 5
 remesh:
   edge_mm: 1.0                    # target surface edge length
-  iterations: 10                  # isotropic remeshing iterations
+  iterations: 6                   # isotropic remeshing iterations
   feature_angle_deg: 60.0         # wall creases sharper than this are kept
-  max_surface_distance_mm: 0.1    # remeshed wall stays this close to the trimmed wall
+  check_surface_distance: false   # refuse edits moving the wall further than the next key (slower)
+  max_surface_distance_mm: 0.1    # ... (vertices are re-projected onto the trimmed wall anyway)
   cap_min_angle_deg: 28.0         # minimum triangle angle in the re-triangulated caps
 tetmesh:
   edge_mm: 1.5                    # target tet edge length
   backend: auto                   # auto (gmsh if installed, else pytetwild) | gmsh | pytetwild
   min_dihedral_deg: 5.0           # refuse a mesh with a smaller dihedral angle
-  optimize_passes: 4              # gmsh optimisation passes when the angle is too small
+  optimize_passes: 2              # gmsh optimisation passes when the angle is still too small
+  sliver_target_deg: 8.0          # free nodes of tets with a smaller dihedral angle are moved (sliver repair)
   pytetwild_epsilon: 0.001        # fTetWild envelope (fraction of the bounding-box diagonal)
   pytetwild_stop_energy: 10.0     # fTetWild optimisation stops at this AMIPS energy
   max_boundary_deviation_mm: 0.5  # pytetwild: refuse a boundary further than this from the surface
@@ -125,9 +131,54 @@ tetmesh:
   max_surface_to_label_mean_mm: 0.7  # QC: mean distance of the wall from the cleaned mask's boundary
 
 # --- motion and solver input (stages 8-10) -------------------------------------
-registration: {}
-interpolation: {}
-simulation: {}
+registration:
+  on: segmentation                # segmentation (cleaned label maps, as the paper) | image
+  method: demons                  # demons (fast symmetric forces) | diffeomorphic_demons | bspline
+  affine: true                    # affine pre-alignment (mean squares) before the deformable stage
+  crop_margin_mm: 15.0            # registration domain: heart bounding box + this margin
+  label_weights: {LV: 1.0, LA: 0.3, Ao: 0.3}   # weights of the per-label distance maps
+  clamp_mm: 3.0                   # distance maps saturate at +-this (a soft mask edge)
+  feature_smooth_mm: 1.0          # Gaussian sigma applied to the feature images
+  shrink_factors: [4, 2, 1]       # resolution pyramid (coarse to fine)
+  demons_iterations: [60, 40, 20] # demons iterations per pyramid level
+  field_sigma_mm: 2.4             # demons regulariser: Gaussian sigma of the displacement field
+  affine_iterations: 60
+  bspline_mesh_size: 8            # method bspline: control grid cells per axis
+  bspline_iterations: 30          # method bspline: LBFGSB iterations per level
+  bspline_sampling: 0.1           # method bspline: fraction of voxels sampled by the metric
+  seed: 1                         # random sampling seed (bspline)
+  propagation:
+    min_volume_ratio: 0.02        # every tet keeps >= this fraction of its reference volume
+    relax_sweeps: 20              # repair: Jacobi sweeps between checks
+    relax_rounds: 30              # repair: checks, each growing the relaxed region by one ring
+    relax_rings: 2                # repair: initial node rings around collapsed tets
+    boundary_relax: true          # repair, last resort: smooth boundary displacement too
+    max_boundary_correction_mm: 0.5   # ... moving no boundary node more than this
+interpolation:
+  n_times: 201                    # motion states per cycle incl. t=0 and t=T (paper: 2000)
+  method: cubic                   # cubic (periodic spline) | linear
+  pvd_states: 25                  # interpolated states in motion/motion.pvd (0: the frames)
+  ed_tolerance_percent: 1.0       # reference frame stays end diastole within this of max volume
+simulation:
+  n_cycles: 1                     # cardiac cycles simulated
+  steps_per_interval: 10          # solver steps per motion-file interval (201 times -> 2000 steps)
+  density_g_cm3: 1.06             # blood density (written as g/mm^3)
+  viscosity_pa_s: 4.0e-3          # blood viscosity (written as g/(mm s), numerically equal)
+  open_cap_pressure_pa: 0.0       # Neumann pressure on the open opening
+  backflow_stabilization: 0.2
+  spectral_radius: 0.5            # generalised-alpha rho_infinity
+  fsi_min_iterations: 1
+  fsi_max_iterations: 10
+  fsi_tolerance: 1.0e-4
+  ls_tolerance: 1.0e-4
+  ls_max_iterations: 100
+  mesh_poisson_ratio: 0.3         # mesh-motion equation
+  mesh_max_iterations: 5
+  mesh_tolerance: 1.0e-4
+  vtk_increment: 20               # save results every this many steps
+  restart_increment: 100          # write the restart file every this many steps
+  decimals: 5                     # digits after the point in the motion files (mm)
+  executable: svmultiphysics      # solver command used by run_svmultiphysics.sh (SVMP overrides)
 
 # --- quality control: figures, metrics, cohort report, truth evaluation ---------
 qc:

@@ -237,11 +237,28 @@ def test_demo_cohort_layout(tmp_path):
     assert sorted(p.name for p in cohort.iterdir()) == ["demo_ct_cycle", "demo_ct_labels", "demo_mr_single"]
     assert sorted(p.name for p in (cohort / "demo_ct_cycle").iterdir()) == sorted(
         f"phase{k}.nii.gz" for k in range(10))
-    assert [p.name for p in (cohort / "demo_mr_single").iterdir()] == ["image.nii.gz"]
+    mr_files = sorted(p.name for p in (cohort / "demo_mr_single").iterdir())
+    assert mr_files[0] == "slice0000.dcm" and all(f.endswith(".dcm") for f in mr_files)
     assert sorted(p.name for p in (cohort / "demo_ct_labels").iterdir()) == ["image.nii.gz", "image_label.nii.gz"]
     for name in summary:
         truth = json.loads((tmp_path / "truth" / name / "truth.json").read_text())
         assert 100.0 < truth["edv_ml"] < 170.0
+        assert (truth["ef"] is None) == (truth["n_frames"] == 1)
+    # the cohort reads back as the pipeline sees it: modality, frames, label-map import, geometry
+    from heartmodel.cohort import discover_cohort
+    from heartmodel.imageio import read_image
+    cases, problems = discover_cohort(cohort)
+    assert not problems and set(cases) == set(summary)
+    assert cases["demo_mr_single"].modality == "MR" and cases["demo_ct_cycle"].modality == "CT"
+    assert cases["demo_ct_cycle"].frames == [f"{k:02d}" for k in range(10)]
+    assert cases["demo_ct_labels"].has_label_maps and not cases["demo_ct_cycle"].has_label_maps
+    mr = read_image(cohort / "demo_mr_single")
+    truth_label = sitk.ReadImage(str(tmp_path / "truth" / "demo_mr_single" / "labels" / "frame00.nii.gz"))
+    assert mr.GetSize() == truth_label.GetSize()
+    assert np.allclose(mr.GetOrigin(), truth_label.GetOrigin(), atol=1e-3)
+    assert np.allclose(mr.GetDirection(), truth_label.GetDirection(), atol=1e-5)
+    assert np.allclose(mr.GetSpacing(), truth_label.GetSpacing(), atol=1e-4)
+    assert not list(tmp_path.glob(".*partial*"))           # staging folders are gone
     assert 0.5 <= summary["demo_ct_cycle"]["ef"] <= 0.65
     mr = json.loads((tmp_path / "truth" / "demo_mr_single" / "truth.json").read_text())
     ct = json.loads((tmp_path / "truth" / "demo_ct_cycle" / "truth.json").read_text())

@@ -60,6 +60,7 @@ def test_qc_rules_are_lint_clean(workflow):
     assert not lints, proc.stdout[-4000:]
 
 
+@pytest.mark.slow
 def test_run_writes_every_qc_output_and_the_report(workflow):
     tmp, _, _ = workflow
     run(workflow)
@@ -74,3 +75,58 @@ def test_run_writes_every_qc_output_and_the_report(workflow):
     assert set(evaluation["frame"]) == {"00", "01"} and evaluation["dice"].gt(0.5).all()
     page = (results / "report.html").read_text()
     assert page.count('<tr class="case-row"') == 2 and page.count("data:image/png;base64,") == 4
+
+
+HANDLER = """
+from heartmodel.qc.params import QCParams
+from heartmodel.qc.summary import write_cohort_summary
+
+
+def write_qc_summary():
+    try:
+        write_cohort_summary(RESULTS, CASES, COHORT_PROBLEMS, f"{RESULTS}/cohort_summary.csv",
+                             f"{RESULTS}/report.html", logs_dir=LOGS, params=QCParams.from_config(config.get("qc")),
+                             out_evaluation=QC_EVALUATION or None)
+    except Exception as exc:  # the summary must never hide the run's own error
+        print(f"WARNING: cohort summary not written: {exc}", file=sys.stderr)
+
+
+onsuccess:
+    write_qc_summary()
+
+
+onerror:
+    write_qc_summary()
+"""
+
+
+@pytest.mark.slow
+def test_onerror_handler_writes_the_summary_when_a_case_fails(tmp_path):
+    """The handler snippet given to the lead: after a failed run the summary names the stage."""
+    cohort = tmp_path / "cohort"
+    write_image(sitk.Cast(synthetic.frame_grid(), sitk.sitkInt16), cohort / "broken" / "image.nii.gz")
+    synthetic.write_case(tmp_path / "results", tmp_path / "logs", "broken", n_frames=1)
+    (tmp_path / "results" / "broken" / "mesh-complete" / "mesh-complete.mesh.vtu").unlink()
+    snakefile = tmp_path / "Snakefile"
+    snakefile.write_text(
+        f'configfile: "{ROOT}/config/config.yaml"\n'
+        f'include: "{ROOT}/workflow/rules/common.smk"\n'
+        f'include: "{ROOT}/workflow/rules/qc.smk"\n'
+        + HANDLER +
+        "\nrule all:\n    input:\n        f\"{RESULTS}/broken/mesh-complete/mesh-complete.mesh.vtu\",\n\n"
+        "rule fail_tetmesh:\n    output:\n        f\"{RESULTS}/{{case}}/mesh-complete/mesh-complete.mesh.vtu\",\n"
+        "    run:\n"
+        "        from heartmodel.atomic import write_text\n"
+        "        from heartmodel.stage import failure_marker\n"
+        "        write_text(failure_marker(RESULTS, wildcards.case, 'tetmesh'),\n"
+        "                   f\"case '{wildcards.case}' stage 'tetmesh': fTetWild gave no tets\")\n"
+        "        raise ValueError('tetmesh failed')\n")
+    overrides = tmp_path / "overrides.yaml"
+    overrides.write_text(json.dumps({"cohort": str(cohort), "results": str(tmp_path / "results"),
+                                     "logs": str(tmp_path / "logs")}))
+    proc = run((tmp_path, snakefile, overrides), "--keep-going", check=False)
+    assert proc.returncode != 0, proc.stderr[-3000:]
+    summary = pd.read_csv(tmp_path / "results" / "cohort_summary.csv").set_index("case")
+    assert summary.loc["broken", "status"] == "failed" and summary.loc["broken", "failed_stage"] == "tetmesh"
+    assert summary.loc["broken", "reason"] == "fTetWild gave no tets"
+    assert "fTetWild gave no tets" in (tmp_path / "results" / "report.html").read_text()

@@ -181,3 +181,16 @@ def test_missing_weights_is_a_clear_error(tmp_path):
 
     with pytest.raises(StageError, match="weights .* are missing"):
         load_models(tmp_path)
+
+
+@pytest.mark.parametrize("coarse, fine", [(8, 16), (10, 25), (12, 12)])
+def test_boundary_only_upsampling_equals_full_trilinear_argmax(coarse, fine):
+    from heartmodel.segmentation.infer import _argmax_upsampled
+
+    torch.manual_seed(coarse)
+    logits = torch.nn.functional.interpolate(torch.randn(1, L.N_CLASSES, 3, 3, 3) * 4, size=(coarse,) * 3,
+                                             mode="trilinear")[0]
+    probs = torch.softmax(logits, 0)
+    expected = torch.nn.functional.interpolate(probs[None], size=(fine,) * 3, mode="trilinear",
+                                               align_corners=False)[0].argmax(0)
+    assert torch.equal(_argmax_upsampled(probs, fine).long(), expected)

@@ -19,7 +19,7 @@ def _ensure_demo_cohort():
     from heartmodel.phantom import make_demo_cohort
 
     print(f"Generating the demo cohort in {DEMO_COHORT} (seed {config['demo']['seed']}) ...", file=sys.stderr)
-    make_demo_cohort(DEMO_COHORT, config["demo"]["truth_dir"], seed=config["demo"]["seed"])
+    make_demo_cohort(DEMO_COHORT, **config["demo"])
 
 
 _ensure_demo_cohort()

@@ -134,17 +134,22 @@ def edges_of(triangles: np.ndarray) -> np.ndarray:
     return np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
 
 
+def edge_keys(edges: np.ndarray) -> np.ndarray:
+    """Order-independent int64 key per edge (faster than np.unique(axis=0))."""
+    e = np.sort(np.asarray(edges, dtype=np.int64), axis=1)
+    return e[:, 0] * (int(e.max(initial=0)) + 1) + e[:, 1]
+
+
 def undirected_edge_counts(triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     e = np.sort(edges_of(triangles), axis=1)
-    uniq, counts = np.unique(e, axis=0, return_counts=True)
-    return uniq, counts
+    _, first, counts = np.unique(edge_keys(e), return_index=True, return_counts=True)
+    return e[first], counts
 
 
 def boundary_loops(triangles: np.ndarray) -> list[np.ndarray]:
     """Ordered vertex loops of the boundary (edges used by one triangle), oriented as the triangles."""
     half = edges_of(triangles)
-    key = np.sort(half, axis=1)
-    uniq, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    _, inverse, counts = np.unique(edge_keys(half), return_inverse=True, return_counts=True)
     border = half[counts[inverse.ravel()] == 1]
     nxt: dict[int, int] = {}
     for a, b in border:

@@ -17,20 +17,22 @@ from .surface import index_to_physical
 class Plane:
     origin: np.ndarray   # (3,) LPS mm
     normal: np.ndarray   # (3,) unit
+    diameter_mm: float = 0.0  # valve planes: diameter of the contact patch (disc-equivalent)
 
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         return (np.asarray(points, dtype=float) - self.origin) @ self.normal
 
     def shifted(self, distance_mm: float) -> "Plane":
-        return Plane(self.origin + distance_mm * self.normal, self.normal.copy())
+        return Plane(self.origin + distance_mm * self.normal, self.normal.copy(), self.diameter_mm)
 
     def to_dict(self) -> dict:
-        return {"origin": [float(v) for v in self.origin], "normal": [float(v) for v in self.normal]}
+        return {"origin": [float(v) for v in self.origin], "normal": [float(v) for v in self.normal],
+                "diameter_mm": float(self.diameter_mm)}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Plane":
         n = np.asarray(d["normal"], dtype=float)
-        return cls(np.asarray(d["origin"], dtype=float), n / np.linalg.norm(n))
+        return cls(np.asarray(d["origin"], dtype=float), n / np.linalg.norm(n), float(d.get("diameter_mm", 0.0)))
 
 
 def interface_points(label_map: sitk.Image, a: int, b: int) -> np.ndarray:
@@ -58,6 +60,9 @@ def valve_plane(label_map: sitk.Image, other: int, lv: int = LV, min_points: int
     if len(pts) < min_points:
         raise StageError(f"the LV and the {name} share only {len(pts)} voxel faces: no valve plane")
     origin, normal = fit_plane(pts)
+    # a uniform disc of radius R has variance R^2/4 along every in-plane axis
+    in_plane = np.sort(np.linalg.eigvalsh(np.cov((pts - origin).T)))[1:]
+    diameter = 4.0 * float(np.sqrt(in_plane.mean()))
     # orient with the structures near the valve only (a whole aorta may curve back past the LV)
     arr = sitk.GetArrayViewFromImage(label_map)
     side = []
@@ -67,7 +72,7 @@ def valve_plane(label_map: sitk.Image, other: int, lv: int = LV, min_points: int
         side.append((near if len(near) else pts_v).mean(axis=0))
     if (side[1] - side[0]) @ normal < 0:
         normal = -normal
-    return Plane(origin, normal)
+    return Plane(origin, normal, diameter)
 
 
 def mitral_plane(label_map: sitk.Image) -> Plane:

@@ -140,7 +140,8 @@ def surface_checks(points: np.ndarray, triangles: np.ndarray) -> dict:
     _, counts = undirected_edge_counts(tri)
     half = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
     # consistent orientation: every directed half-edge appears once
-    _, dir_counts = np.unique(half, axis=0, return_counts=True)
+    half = half.astype(np.int64)
+    _, dir_counts = np.unique(half[:, 0] * (int(half.max(initial=0)) + 1) + half[:, 1], return_counts=True)
     used = np.unique(tri)
     n_components = int(len(np.unique(triangle_components(tri, len(points))))) if len(tri) else 0
     euler = len(used) - len(counts) + len(tri)

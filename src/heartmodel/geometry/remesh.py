@@ -23,10 +23,12 @@ from .quality import fit_plane, is_closed_manifold
 @dataclass
 class RemeshParams:
     edge_mm: float = 1.0             # target edge length
-    iterations: int = 10             # remeshing iterations
+    iterations: int = 6              # remeshing iterations
     feature_angle_deg: float = 60.0  # wall edges sharper than this stay as creases
-    max_surface_distance_mm: float = 0.1  # the remeshed wall stays this close to the input wall
+    check_surface_distance: bool = False  # refuse edits that move the wall further than the next key
+    max_surface_distance_mm: float = 0.1  # (vertices are re-projected onto the input wall anyway)
     cap_min_angle_deg: float = 28.0  # minimum triangle angle inside the caps
+    wall_min_angle_deg: float = 20.0  # wall triangles with a smaller angle get their vertices relaxed
 
     @classmethod
     def from_config(cls, cfg: dict | None) -> "RemeshParams":
@@ -35,7 +37,8 @@ class RemeshParams:
         unknown = set(cfg) - set(types)
         if unknown:
             raise ValueError(f"unknown remesh keys: {sorted(unknown)}")
-        return cls(**{k: (int(v) if types[k] in (int, "int") else float(v)) for k, v in cfg.items()})
+        conv = {"int": int, "float": float, "bool": bool, int: int, float: float, bool: bool}
+        return cls(**{k: conv[types[k]](v) for k, v in cfg.items()})
 
 
 def cap_planes(mesh: TriMesh) -> dict[int, Plane]:
@@ -61,10 +64,58 @@ def remesh_wall(points: np.ndarray, triangles: np.ndarray, params: RemeshParams)
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(points, float), face_matrix=np.asarray(triangles, np.int32)))
     ms.meshing_isotropic_explicit_remeshing(
         iterations=int(params.iterations), targetlen=pymeshlab.PureValue(params.edge_mm),
-        featuredeg=float(params.feature_angle_deg), checksurfdist=True,
+        featuredeg=float(params.feature_angle_deg), checksurfdist=bool(params.check_surface_distance),
         maxsurfdist=pymeshlab.PureValue(params.max_surface_distance_mm))
     m = ms.current_mesh()
     return np.asarray(m.vertex_matrix(), float), np.asarray(m.face_matrix(), np.int64)
+
+
+def triangle_min_angles(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    p = points[triangles]
+    out = np.full(len(triangles), 180.0)
+    for k in range(3):
+        a = p[:, (k + 1) % 3] - p[:, k]
+        b = p[:, (k + 2) % 3] - p[:, k]
+        cos = np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+        out = np.minimum(out, np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    return out
+
+
+def relax_bad_triangles(points: np.ndarray, triangles: np.ndarray, min_angle_deg: float,
+                        rounds: int = 10, relax: float = 0.5) -> np.ndarray:
+    """Tangential Laplacian relaxation of the vertices around triangles with a small angle.
+
+    The remesher leaves a few needles where the wall has a sharp groove (e.g. where LA and Ao
+    were separated); moving their vertices within the tangent plane fixes them and moves the
+    wall by far less than an edge length. Boundary (rim) vertices stay fixed.
+    """
+    from .meshutil import vertex_adjacency
+    from .quality import triangle_normals
+
+    points = points.copy()
+    rim = np.zeros(len(points), bool)
+    for loop in boundary_loops(triangles):
+        rim[loop] = True
+    adj = vertex_adjacency(len(points), triangles).astype(float).tocsr()
+    degree = np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
+    for _ in range(rounds):
+        bad = triangle_min_angles(points, triangles) < min_angle_deg
+        if not bad.any():
+            break
+        # the bad triangles' vertices and their neighbours move
+        move = np.zeros(len(points), bool)
+        move[triangles[bad].ravel()] = True
+        move = (np.asarray(adj @ move.astype(float)).ravel() > 0) | move
+        move &= ~rim
+        normals = np.zeros_like(points)
+        tn = triangle_normals(points, triangles)
+        for k in range(3):
+            np.add.at(normals, triangles[:, k], tn)
+        normals /= np.maximum(np.linalg.norm(normals, axis=1), 1e-300)[:, None]
+        step = (adj @ points) / degree[:, None] - points
+        step -= np.einsum("ij,ij->i", step, normals)[:, None] * normals  # tangential part only
+        points[move] += relax * step[move]
+    return points
 
 
 def remesh_model(model: TriMesh, params: RemeshParams | None = None) -> TriMesh:
@@ -78,6 +129,7 @@ def remesh_model(model: TriMesh, params: RemeshParams | None = None) -> TriMesh:
     wall = compact(TriMesh(model.points, model.triangles[model.face_ids == WALL]))
     points, triangles = remesh_wall(wall.points, wall.triangles, params)
     wall = compact(TriMesh(points, triangles))
+    wall.points = relax_bad_triangles(wall.points, wall.triangles, params.wall_min_angle_deg)
     loops = boundary_loops(wall.triangles)
     if len(loops) < len(planes):
         raise StageError(f"the remeshed wall has {len(loops)} openings for {len(planes)} caps")

@@ -31,7 +31,8 @@ class TetmeshParams:
     edge_mm: float = 1.5                 # target tet edge length inside
     backend: str = "auto"                # auto | gmsh | pytetwild
     min_dihedral_deg: float = 5.0        # refuse meshes with a smaller dihedral angle
-    optimize_passes: int = 4             # gmsh optimisation passes tried when the angle is too small
+    optimize_passes: int = 2             # gmsh optimisation passes tried when the angle is still too small
+    sliver_target_deg: float = 8.0       # free nodes of tets with a smaller dihedral angle are moved
     pytetwild_epsilon: float = 1e-3      # fTetWild envelope, fraction of the bounding-box diagonal
     pytetwild_stop_energy: float = 10.0  # fTetWild AMIPS energy to stop optimising at
     max_boundary_deviation_mm: float = 0.5  # pytetwild: refuse a boundary further than this from the surface
@@ -104,14 +105,17 @@ def _gmsh_tets(model: TriMesh, params: TetmeshParams, threads: int, log) -> tupl
             gmsh.option.setNumber(name, value)
         gmsh.model.mesh.generate(3)
         points, tets = _gmsh_arrays(gmsh)
+        fixed = np.zeros(len(points), bool)
+        fixed[np.searchsorted(np.sort(gmsh.model.mesh.getNodes()[0]), np.arange(1, n + 1))] = True
+        points = improve_slivers(points, _orient(points, tets), fixed, params.sliver_target_deg, log=log)
         for attempt in range(params.optimize_passes):
             worst = dihedral_angles(points, tets).min()
             if worst >= params.min_dihedral_deg:
                 break
-            method = "" if attempt < params.optimize_passes - 1 else "Netgen"
-            log(f"gmsh: min dihedral {worst:.2f} deg, optimising ({method or 'default'})")
-            gmsh.model.mesh.optimize(method, force=True)
+            log(f"gmsh: min dihedral {worst:.2f} deg, gmsh optimisation pass {attempt + 1}")
+            gmsh.model.mesh.optimize("", force=True)
             points, tets = _gmsh_arrays(gmsh)
+            points = improve_slivers(points, _orient(points, tets), fixed, params.sliver_target_deg, log=log)
         return points, tets
     finally:
         gmsh.finalize()
@@ -125,6 +129,58 @@ def _gmsh_arrays(gmsh) -> tuple[np.ndarray, np.ndarray]:
     _, nodes = gmsh.model.mesh.getElementsByType(4)
     tets = np.searchsorted(tags, nodes.reshape(-1, 4)).astype(np.int64)
     return points, tets
+
+
+def improve_slivers(points: np.ndarray, tets: np.ndarray, fixed: np.ndarray, target_deg: float,
+                    rounds: int = 6, log=None) -> np.ndarray:
+    """Move free nodes of tets with a dihedral angle below target_deg where that helps.
+
+    Each candidate position (towards the centroid of the node's neighbours, or along the normal
+    of the opposite face) is kept only if the worst dihedral angle of the node's tets improves
+    and all of them keep a positive volume. Boundary (fixed) nodes never move.
+    """
+    points = points.copy()
+    order = np.argsort(tets.ravel(), kind="stable")
+    starts = np.searchsorted(tets.ravel()[order], np.arange(len(points) + 1))
+    def incident(node):
+        return order[starts[node]:starts[node + 1]] // 4
+    for _ in range(rounds):
+        worst = dihedral_angles(points, tets).min(axis=1)
+        bad = np.flatnonzero(worst < target_deg)
+        if len(bad) == 0:
+            break
+        moved = 0
+        for node in np.unique(tets[bad]):
+            if fixed[node]:
+                continue
+            inc = incident(node)
+            local = tets[inc]
+            before = dihedral_angles(points, local).min()
+            old = points[node].copy()
+            neighbours = np.unique(local)
+            centre = points[neighbours[neighbours != node]].mean(axis=0)
+            scale = np.linalg.norm(points[neighbours] - old, axis=1).mean()
+            candidates = [old + a * (centre - old) for a in (1.0, 0.6, 0.3)]
+            for t in bad[np.isin(bad, inc)]:  # along the opposite face's normal, both ways
+                k = int(np.flatnonzero(tets[t] == node)[0])
+                face = points[np.delete(tets[t], k)]
+                nrm = np.cross(face[1] - face[0], face[2] - face[0])
+                nrm /= max(np.linalg.norm(nrm), 1e-12)
+                candidates += [old + f * scale * nrm for f in (0.15, -0.15, 0.3, -0.3)]
+            best, best_q = None, before
+            for cand in candidates:
+                points[node] = cand
+                if (signed_tet_volumes(points, local) > 0).all():
+                    q = dihedral_angles(points, local).min()
+                    if q > best_q + 1e-6:
+                        best, best_q = cand, q
+            points[node] = best if best is not None else old
+            moved += best is not None
+        if moved == 0:
+            break
+    if log:
+        log(f"sliver repair: min dihedral {dihedral_angles(points, tets).min():.2f} deg")
+    return points
 
 
 def _pytetwild_tets(model: TriMesh, params: TetmeshParams, threads: int) -> tuple[np.ndarray, np.ndarray]:
@@ -229,6 +285,9 @@ def tetrahedralize(model: TriMesh, params: TetmeshParams | None = None, threads:
         if dev.max() > params.max_boundary_deviation_mm:
             raise StageError(f"the tet boundary deviates {dev.max():.2f} mm from the surface "
                              f"(> tetmesh.max_boundary_deviation_mm = {params.max_boundary_deviation_mm})")
+        fixed = np.zeros(len(points), bool)
+        fixed[nodes] = True
+        points = improve_slivers(points, tets, fixed, params.sliver_target_deg, log=log)
     vol = signed_tet_volumes(points, tets)
     if (vol <= 0).any():
         raise StageError(f"{int((vol <= 0).sum())} tetrahedra have non-positive volume")

@@ -33,7 +33,8 @@ class TrimParams:
     min_distance_mm: float = 5.0          # give up below this distance
     min_overhang_mm: float = 3.0          # the vessel must reach this far beyond a cut
     min_label_fraction: float = 0.5       # share of trimmer vertices that must belong to the vessel
-    max_stub_length_factor: float = 2.0   # kept vessel wall may reach factor x distance + rim diameter
+    max_stub_length_factor: float = 2.0   # kept vessel wall may reach factor x distance + valve diameter
+    max_rim_diameter_factor: float = 2.5  # an opening may be this many valve diameters across
     snap_mm: float = 0.15                 # vertices this close to a cut plane are moved onto it (no slivers)
     rim_smoothing_mm: float = 3.0         # vertices this close to a rim are smoothed after cutting
     rim_smoothing_iterations: int = 5
@@ -72,13 +73,14 @@ def _clip(mesh: TriMesh, s: np.ndarray, removed: np.ndarray) -> TriMesh:
     tri = mesh.triangles
     rem_t = removed[tri]
     keep_all = ~rem_t.any(axis=1)
+    mixed = rem_t.any(axis=1) & ~rem_t.all(axis=1)  # fully removed triangles just go
     points = [mesh.points]
     n_pts = len(mesh.points)
     new_index: dict[tuple[int, int], int] = {}
     new_pts = []
     out_tris = [tri[keep_all]]
     out_ids = [mesh.face_ids[keep_all]] if mesh.face_ids is not None else None
-    for t_index in np.flatnonzero(~keep_all):
+    for t_index in np.flatnonzero(mixed):
         t = tri[t_index]
         poly = []
         for k in range(3):
@@ -177,15 +179,24 @@ def cut_vessel(mesh: TriMesh, cut: Plane, vessel: int, params: TrimParams,
         return None, f"the cut would separate {dropped_lv} LV vertices from the model"
     # a plane through a curving vessel (e.g. the aortic arch) leaves more than a stub: the
     # vessel wall then reaches far further from the valve (along the wall) than the cut distance
-    rim = np.abs(cut.signed_distance(clipped.points)) < 1e-9
-    rim_points = clipped.points[rim]
-    if len(rim_points):
-        rim_diameter = float(np.linalg.norm(rim_points.max(axis=0) - rim_points.min(axis=0)))
-        allowed = params.max_stub_length_factor * distance_mm + rim_diameter
-        reach = stub_reach(clipped, vessel)
-        if reach > allowed:
-            return None, (f"the cut leaves {reach:.0f} mm of vessel wall beyond the valve (more than "
-                          f"{allowed:.0f} mm): the plane crosses a bend of the vessel")
+    loops = _loops_on_plane(clipped, cut)
+    if not loops:
+        return None, "no opening on the cut plane"
+    valve_diameter = max(cut.diameter_mm, 1.0)
+    for loop in loops:
+        rim = clipped.points[loop]
+        rim_diameter = float(np.max(np.linalg.norm(rim[:, None] - rim[None, ::max(1, len(rim) // 64)], axis=2)))
+        if rim_diameter > params.max_rim_diameter_factor * valve_diameter:
+            return None, (f"the opening is {rim_diameter:.0f} mm across, more than "
+                          f"{params.max_rim_diameter_factor:g} x the valve ({valve_diameter:.0f} mm): "
+                          "the plane runs along the vessel")
+    allowed = params.max_stub_length_factor * distance_mm + valve_diameter
+    reach = stub_reach(clipped, vessel)
+    if reach > allowed:
+        return None, (f"the cut leaves {reach:.0f} mm of vessel wall beyond the valve (more than "
+                      f"{allowed:.0f} mm): the plane crosses a bend of the vessel")
+    for loop in loops:  # the openings must be capable of a cap
+        triangulate_cap(clipped.points[loop], cut.origin, cut.normal)
     return clipped, ""
 
 
@@ -261,10 +272,13 @@ def trim_and_cap(surface: TriMesh, label_map: sitk.Image, params: TrimParams | N
         distance, reasons = configured, []
         while distance >= params.min_distance_mm - 1e-9:
             cut = valve.shifted(distance)
-            result, why = cut_vessel(mesh, cut, vessel, params, distance)
-            if result is not None and _loops_on_plane(result, cut):
+            try:
+                result, why = cut_vessel(mesh, cut, vessel, params, distance)
+            except StageError as exc:  # e.g. a rim that cannot be capped
+                result, why = None, exc.reason
+            if result is not None:
                 break
-            reasons.append(f"{distance:g} mm: {why or 'no rim on the cut plane'}")
+            reasons.append(f"{distance:g} mm: {why}")
             distance -= params.retry_step_mm
         else:
             raise StageError(f"the {name} is too short to cut between {params.min_distance_mm:g} and "

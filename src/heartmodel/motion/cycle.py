@@ -53,6 +53,7 @@ class CycleMotion:
             "cycle_duration_s": self.period,
             "n_times": int(len(self.taus)),
             "lv_edv_ml": float(lv.max()), "lv_esv_ml": float(lv.min()),
+            "ef": self.ef,                                  # LV ejection fraction (fraction)
             "lv_ef_percent": 100.0 * self.ef,
             "model_ef_percent": 100.0 * ejection_fraction(self.model_volume_ml),
             "frame_lv_ef_percent": 100.0 * ejection_fraction(self.frame_lv_volume_ml),
@@ -105,7 +106,7 @@ def interpolate_cycle(model: MeshModel, frame_points: list[np.ndarray], frames: 
         frame_taus=trajectory.frame_taus.copy(),
         frame_model_volume_ml=frame_vol.sum(axis=1) / 1000.0,
         frame_lv_volume_ml=frame_vol[:, lv_tet_mask].sum(axis=1) / 1000.0,
-        phases=cardiac_phases(taus, lv_ml, period), cap_planarity_mm=planarity,
+        phases=cardiac_phases(taus, lv_ml, period, params.ed_tolerance_percent), cap_planarity_mm=planarity,
         repaired_states=repaired, pvd_states=pvd)
 
 

@@ -4,9 +4,11 @@ Binary masks give the registration a force only at their boundary and nothing ab
 the LV ends and the LA or aorta begins. Per label we take the signed distance (mm, positive
 inside), clamp it to +-`clamp_mm`, shift it so the far field is 0 (the value registration
 pads with outside the image) and add the labels with different weights: the result is
-smooth, varies ~1 per mm everywhere within the clamp band (demons forces are then directly in
-mm), and has a ramp across the LV/LA and LV/Ao interfaces, so the motion of the valve planes
-along the long axis is seen too.
+smooth, varies ~1 per mm within the clamp band (demons forces are then directly in mm), and
+has a ramp across the LV/LA and LV/Ao interfaces, so the motion of the valve planes along the
+long axis is seen too. A narrow band (a few mm: a soft mask edge) works best: deep-interior
+distances change non-rigidly as a chamber contracts and pull correspondences off the wall;
+the capture range then comes from the affine stage and the coarse pyramid levels.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ LABEL_VALUES = {"LV": lab.LV, "LA": lab.LA, "Ao": lab.AO}
 @dataclass
 class FeatureParams:
     label_weights: dict[str, float]     # label name -> weight of its clamped distance map
-    clamp_mm: float = 12.0              # distance maps saturate this far from each boundary
+    clamp_mm: float = 3.0               # distance maps saturate this far from each boundary
     smooth_mm: float = 1.0              # Gaussian sigma applied to the feature image
 
 

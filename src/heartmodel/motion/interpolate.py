@@ -33,6 +33,7 @@ class InterpolationParams:
     n_times: int = 201          # states per cycle incl. tau = 0 and tau = T (paper: 2000)
     method: str = "cubic"       # cubic (periodic cubic spline) | linear
     pvd_states: int = 25        # states written to the ParaView series (0: the frames only)
+    ed_tolerance_percent: float = 1.0   # reference frame stays end diastole within this of max LV volume
 
     @classmethod
     def from_config(cls, cfg: dict | None) -> "InterpolationParams":

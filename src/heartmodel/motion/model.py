@@ -52,7 +52,7 @@ def tets_from_grid(grid: vtk.vtkUnstructuredGrid, what: str = "mesh") -> np.ndar
     n_cells = grid.GetNumberOfCells()
     if n_cells == 0:
         raise StageError(f"{what}: mesh has no cells")
-    types = vtk_to_numpy(grid.GetCellTypesArray())
+    types = vtk_to_numpy(grid.GetCellTypes())
     if not np.all(types == vtk.VTK_TETRA):
         raise StageError(f"{what}: mesh has non-tetrahedral cells (VTK types {sorted(set(types.tolist()))})")
     conn = vtk_to_numpy(grid.GetCells().GetConnectivityArray())

@@ -31,11 +31,11 @@ class RegistrationParams:
     method: str = "demons"              # demons | diffeomorphic_demons | bspline
     affine: bool = True                 # affine pre-alignment before the deformable stage
     crop_margin_mm: float = 15.0        # registration domain: heart bounding box + this margin
-    label_weights: dict = field(default_factory=lambda: {"LV": 1.0, "LA": 0.6, "Ao": 0.6})
-    clamp_mm: float = 12.0              # signed distance maps saturate here
+    label_weights: dict = field(default_factory=lambda: {"LV": 1.0, "LA": 0.3, "Ao": 0.3})
+    clamp_mm: float = 3.0               # signed distance maps saturate here (a soft mask edge)
     feature_smooth_mm: float = 1.0      # Gaussian sigma of the feature images
     shrink_factors: list = field(default_factory=lambda: [4, 2, 1])
-    demons_iterations: list = field(default_factory=lambda: [80, 50, 25])
+    demons_iterations: list = field(default_factory=lambda: [60, 40, 20])
     field_sigma_mm: float = 2.4         # demons regulariser: Gaussian sigma of the field
     affine_iterations: int = 60
     bspline_mesh_size: int = 8          # B-spline control grid cells per axis

@@ -67,11 +67,18 @@ class Phases:
         return np.where(since_ed < systole_length, SYSTOLE, DIASTOLE)
 
 
-def cardiac_phases(taus: np.ndarray, lv_volume: np.ndarray, period: float) -> Phases:
+def cardiac_phases(taus: np.ndarray, lv_volume: np.ndarray, period: float,
+                   ed_tolerance_percent: float = 1.0) -> Phases:
+    """ED at the largest LV volume, ES at the smallest. The reference frame (tau = 0) is the
+    chosen end diastole: it stays ED when its volume is within `ed_tolerance_percent` of the
+    largest one (a cubic spline overshoots a little next to the maximum)."""
     taus = np.asarray(taus, float)
     keep = taus < period - 1e-12          # the last state (tau = T) repeats the first
     t, v = taus[keep], np.asarray(lv_volume, float)[keep]
-    return Phases(ed_tau=float(t[np.argmax(v)]), es_tau=float(t[np.argmin(v)]), period=float(period))
+    ed = float(t[np.argmax(v)])
+    if v[0] >= v.max() * (1.0 - ed_tolerance_percent / 100.0):
+        ed = float(t[0])
+    return Phases(ed_tau=ed, es_tau=float(t[np.argmin(v)]), period=float(period))
 
 
 def plot_volume_curve(path: str | os.PathLike, taus: np.ndarray, lv: np.ndarray, model: np.ndarray,

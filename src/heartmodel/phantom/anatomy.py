@@ -23,14 +23,16 @@ from .shapes import Ellipsoid, PointIndex, Tube, in_box
 
 # tissue codes beyond the heart labels (1-7 follow labels.CLASS_TO_LABEL)
 AIR, MYO, LA, LV, RA, RV, AO, PA = 0, 1, 2, 3, 4, 5, 6, 7
-SOFT, FAT, LUNG, BONE, WALL, MARROW = 8, 9, 10, 11, 12, 13
+SOFT, FAT, LUNG, BONE, WALL, MARROW, LIVER, PAPILLARY = 8, 9, 10, 11, 12, 13, 14, 15
 TISSUE_NAMES = {AIR: "air", MYO: "lv_myocardium", LA: "la", LV: "lv", RA: "ra", RV: "rv", AO: "ao",
                 PA: "pa", SOFT: "soft_tissue", FAT: "fat", LUNG: "lung", BONE: "bone", WALL: "heart_wall",
-                MARROW: "marrow"}
+                MARROW: "marrow", LIVER: "liver", PAPILLARY: "papillary_muscle"}
+LABEL_OF_CODE = {PAPILLARY: LV}   # tissues inside a heart label (papillary muscles belong to the LV cavity)
 HEART_CODES = (MYO, LA, LV, RA, RV, AO, PA)
 
 BASAL_CAP_MM = 4.0      # myocardial roof over the base outside the two openings
 WALL_MM = 2.5           # unlabelled chamber walls (RV free wall, atrial walls)
+LA_AO_OVERLAP_MM = 2.0  # the LA reaches this far into the aortic sinus (they share a boundary)
 EPICARDIAL_FAT_MM = 7.0  # fat layer around the heart before the lungs start
 
 
@@ -70,8 +72,10 @@ class LVGeometry:
 
 
 class Anatomy:
-    def __init__(self, lv: LVGeometry, shapes: dict, landmarks: dict, thorax: dict):
+    def __init__(self, lv: LVGeometry, shapes: dict, landmarks: dict, thorax: dict,
+                 papillary: dict | None = None):
         self.lv = lv
+        self.papillary = papillary or {}   # muscles inside the LV cavity (labelled LV)
         self.shapes = shapes          # name -> Ellipsoid | Tube (heart chambers and vessels)
         self.landmarks = landmarks    # name -> point or vector (body mm)
         self.thorax = thorax
@@ -84,6 +88,7 @@ class Anatomy:
         local = self.lv.to_local(points)
         index = PointIndex(points)
         inside = {name: shape.inside_all(index, grows) for name, shape in s.items()}
+        inside.update({name: shape.inside_all(index, grows) for name, shape in self.papillary.items()})
         results = []
         for g, grow in enumerate(grows):
             codes = np.zeros(n, np.uint8)
@@ -102,7 +107,10 @@ class Anatomy:
                 return out
 
             if grow == 0.0:
-                claim(self.lv.blood_inside(local), LV)
+                blood = self.lv.blood_inside(local)
+                for name in self.papillary:
+                    claim(blood & inside[name][g], PAPILLARY)
+                claim(blood, LV)
                 openings = (inside["ao"][g] | inside["la_neck"][g]) & (local[:, 2] > self.lv.length)
                 claim(self.lv.outer_inside(local, top=BASAL_CAP_MM) & ~openings, MYO)
             else:
@@ -129,8 +137,11 @@ class Anatomy:
         in_body = body_r <= 1.0
         codes[in_body] = SOFT
         codes[in_body & (body_r > 1.0 - th["subcut_fat_mm"] / th["body_semi"].min())] = FAT
-        for lung in th["lungs"]:
-            codes[lung.inside(points) & in_body] = LUNG
+        below = points[:, 2] < _diaphragm_z(points, th["diaphragm"])
+        for lung, medial_x in zip(th["lungs"], th["lung_medial_x"]):
+            side = points[:, 0] * np.sign(medial_x) > abs(medial_x)
+            codes[lung.inside(points) & in_body & side & ~below] = LUNG
+        codes[below & in_body & (points[:, 0] < th["liver_left_x"]) & (body_r < 0.9)] = LIVER
         codes[near[fat_near > 0]] = FAT
         spine_xy = points[:, :2] - th["spine_center"]
         spine_r = np.hypot(spine_xy[:, 0], spine_xy[:, 1])
@@ -175,6 +186,15 @@ class Anatomy:
         keep = (codes > 0) & ~peripheral
         keep &= ~((codes == AO) & (grid[:, 2] < apex_z + 30.0))
         return grid[keep]
+
+
+def _diaphragm_z(points: np.ndarray, dome: dict) -> np.ndarray:
+    """Height of the diaphragm under each point: two domes (the right one higher) over a floor."""
+    x, y = points[:, 0], points[:, 1]
+    bowl = dome["floor"] - dome["ap_curve"] * (y - dome["y0"]) ** 2
+    right = dome["right"] * np.exp(-((x - dome["right_x"]) / dome["width"]) ** 2)
+    left = dome["left"] * np.exp(-((x - dome["left_x"]) / dome["width"]) ** 2)
+    return bowl + right + left
 
 
 def _ellipsoid(center, axes_rows, semi) -> Ellipsoid:
@@ -261,13 +281,30 @@ def build_anatomy(params: PhantomParams, rng: np.random.Generator) -> Anatomy:
     la_center = mitral + 27.0 * s * la_dir + jv(s) * 0.5
     la_semi = np.array([j(29.0 * s), j(19.0 * s), j(21.0 * s)])
     la = _ellipsoid(la_center, [left, posterior, superior], la_semi)
+    # the LA's anterior wall lies against the aortic root (sinus): move the LA towards the root
+    # until it overlaps the sinus tube by `LA_AO_OVERLAP_MM` (the aorta wins the overlap)
+    sinus_center = aorta.point_at(3.0 + 14.0 * s)
+    toward = sinus_center - la.center
+    w = toward / np.linalg.norm(toward)
+    reach = 1.0 / np.linalg.norm((la.axes @ w) / la.semi)
+    need = np.linalg.norm(toward) - (1.12 * r_asc - LA_AO_OVERLAP_MM)
+    if reach < need:
+        la = Ellipsoid(la.center + (need - reach) * w, la.axes, la.semi)
+    la_center = la.center
     la_neck = Tube([mitral - 3.0 * ez, mitral + 5.0 * s * ez, mitral + 10.0 * s * ez + 6.0 * s * la_dir,
                     la_center], [r_m, r_m, 1.05 * r_m, 1.2 * r_m])
     pvs = {}
     for k, (side, up) in enumerate(((-1, 1), (-1, -1), (1, 1), (1, -1))):
         start = la_center + side * 0.75 * la_semi[0] * left + up * 0.45 * la_semi[2] * superior
-        end = start + 26.0 * s * _unit(side * 0.8 * left + 0.8 * posterior + up * 0.3 * superior)
-        pvs[f"pv_{k}"] = Tube([start, end], [j(6.5 * s), j(5.5 * s)])
+        radii = [j(6.5 * s), j(5.5 * s)]
+        planned = _unit(side * 0.9 * left + (0.8 if side < 0 else 0.45) * posterior + up * 0.3 * superior)
+        # veins run clear of the LV wall: turn a vein that would pass through it backwards/upwards
+        for turn in np.linspace(0.0, 1.5, 7):
+            direction = _unit(planned + turn * (posterior + 0.5 * superior))
+            path = start + np.linspace(0.3, 1.0, 8)[:, None] * 26.0 * s * direction
+            if not lv.outer_inside(lv.to_local(path), grow=radii[0] + 2.0, top=BASAL_CAP_MM + radii[0] + 2.0).any():
+                break
+        pvs[f"pv_{k}"] = Tube([start, start + 26.0 * s * direction], radii)
 
     # --- right ventricle: crescent on the septal side (carved by the LV)
     rv_center = lv.to_body(np.array([[a + t - 7.0 * s, 2.0 * s, 0.47 * L]]))[0] + jv(s) * 0.3
@@ -312,16 +349,34 @@ def build_anatomy(params: PhantomParams, rng: np.random.Generator) -> Anatomy:
         "body_center": np.array([0.0, 10.0 * s]),
         "body_semi": np.array([165.0 * s, 118.0 * s]),
         "subcut_fat_mm": 14.0 * s,
-        "lungs": [_ellipsoid([-78.0 * s, 22.0 * s, 20.0], [left, posterior, superior], [68.0 * s, 88.0 * s, 140.0]),
-                  _ellipsoid([82.0 * s, 26.0 * s, 20.0], [left, posterior, superior], [64.0 * s, 84.0 * s, 140.0])],
+        # lungs reach the heart (the fat around it carves them) and the spine, not the midline
+        "lungs": [_ellipsoid([-72.0 * s, 20.0 * s, 20.0], [left, posterior, superior], [78.0 * s, 96.0 * s, 160.0]),
+                  _ellipsoid([74.0 * s, 22.0 * s, 20.0], [left, posterior, superior], [76.0 * s, 94.0 * s, 160.0])],
+        "lung_medial_x": [-11.0 * s, 9.0 * s],
+        # the heart rests on the central tendon; the right dome (liver) rises beside it
+        "diaphragm": {"floor": apex[2] - t - 10.0 * s, "ap_curve": 0.0015 / s, "y0": 10.0 * s,
+                      "right": 32.0 * s, "right_x": -70.0 * s, "left": 16.0 * s, "left_x": 75.0 * s,
+                      "width": 48.0 * s},
+        "liver_left_x": 25.0 * s,
         "spine_center": spine_center,
         "spine_radius": 17.0 * s,
         "cortex_mm": 2.5,
         "sternum": _ellipsoid([0.0, -96.0 * s, 0.0], [left, posterior, superior], [13.0 * s, 6.0 * s, 400.0]),
     }
+    papillary = {}
+    if params.papillary_muscles:
+        for name, angle in (("papillary_anterolateral", 235.0), ("papillary_posteromedial", 150.0)):
+            th = np.deg2rad(angle)
+            radial = np.array([np.cos(th), np.sin(th), 0.0])
+            z0 = 0.42 * L
+            r_wall = a * np.sqrt(1.0 - ((z0 - L) / L) ** 2)
+            centre = lv.to_body(((r_wall - 4.0 * s) * radial + [0.0, 0.0, z0])[None])[0]
+            papillary[name] = _ellipsoid(centre, [frame @ radial, frame @ np.cross([0.0, 0.0, 1.0], radial), ez],
+                                         [j(5.5 * s), j(5.0 * s), j(15.0 * s)])
+
     landmarks = {"mitral_center": mitral, "aortic_center": aortic, "base_center": base_center,
                  "apex": apex.copy(), "arch_top": aorta.centerline[np.argmax(aorta.centerline[:, 2])],
                  "mitral_radius": r_m, "aortic_radius": r_v, "pulmonary_center": pulm_valve,
                  "pulmonary_normal": pa_trunk.tangent_at(pa_trunk.arclength[np.argmin(
                      np.linalg.norm(pa_trunk.centerline - pulm_valve, axis=1))])}
-    return Anatomy(lv, shapes, landmarks, thorax)
+    return Anatomy(lv, shapes, landmarks, thorax, papillary)

@@ -16,6 +16,7 @@ from ..atomic import write_json
 from ..imageio import write_image
 from . import anatomy as A
 from .anatomy import Anatomy, build_anatomy
+from .dicom import write_dicom_series
 from .imaging import (bias_field, fov_center, grid_direction, intensity_table, make_reference, render, shift_to_cut,
                       supersample_offsets, voxel_points)
 from .motion import LVDeformation, volume_curve
@@ -23,6 +24,8 @@ from .params import PhantomParams
 
 CODE_TO_LABEL = np.zeros(max(A.TISSUE_NAMES) + 1, np.uint16)
 CODE_TO_LABEL[: len(L.CLASS_TO_LABEL)] = L.CLASS_TO_LABEL
+for _code, _inside in A.LABEL_OF_CODE.items():
+    CODE_TO_LABEL[_code] = L.CLASS_TO_LABEL[_inside]
 LABEL_NAMES = {v: k for k, v in L.MMWHS_LABELS.items()}
 
 
@@ -113,10 +116,11 @@ def generate_phantom(params: PhantomParams | None = None, seed: int = 0) -> Phan
         "ed_frame": ed,
         "es_frame": es,
         "edv_ml": lv_ml[ed],
-        "esv_ml": lv_ml[es],
-        "ef": (lv_ml[ed] - lv_ml[es]) / lv_ml[ed],
+        # one frame holds no cycle: no end-systolic volume, no ejection fraction
+        "esv_ml": lv_ml[es] if len(lv_ml) > 1 else None,
+        "ef": (lv_ml[ed] - lv_ml[es]) / lv_ml[ed] if len(lv_ml) > 1 else None,
         "edv_continuous_ml": float(targets.max()),
-        "ef_continuous": float((targets.max() - targets.min()) / targets.max()),
+        "ef_continuous": float((targets.max() - targets.min()) / targets.max()) if len(lv_ml) > 1 else None,
         "frames": [_frame_truth(anat, d) for d in deformations],
         "lv_long_axis_ed_mm": lv.length,
         "lv_radius_ed_mm": lv.radius,
@@ -177,7 +181,9 @@ def _frame_truth(anat: Anatomy, deform: LVDeformation) -> dict:
 def write_phantom_case(case: PhantomCase, image_dir: str | os.PathLike, truth_dir: str | os.PathLike | None,
                        layout: str = "frames", frame_pattern: str = "phase{:02d}",
                        label_in_case: bool = False) -> list[Path]:
-    """Write the images (layout 'frames' | '4d' | 'single') and the ground truth.
+    """Write the images and the ground truth. Layouts: 'frames' (one file per frame,
+    `frame_pattern`.nii.gz), '4d' (image.nii.gz, 4th axis time), 'single' (image.nii.gz, frame 0),
+    'dicom' (frame 0 as a DICOM series slice0000.dcm ..., int16, modality tag from the contrast).
 
     `truth_dir` gets labels/frameNN.nii.gz and truth.json. With `label_in_case` the frame-0 label
     map is also written beside the image as image_label.nii.gz (label-map import).
@@ -197,17 +203,20 @@ def write_phantom_case(case: PhantomCase, image_dir: str | os.PathLike, truth_di
         path = image_dir / "image.nii.gz"
         write_image(case.images[0], path)
         written.append(path)
+    elif layout == "dicom":
+        written += write_dicom_series(case.images[0], image_dir, case.params.contrast.upper(),
+                                      key=f"{case.seed}/{image_dir.name}")
     else:
-        raise ValueError(f"layout must be 'frames', '4d' or 'single', not {layout!r}")
+        raise ValueError(f"layout must be 'frames', '4d', 'single' or 'dicom', not {layout!r}")
     if label_in_case:
         path = image_dir / "image_label.nii.gz"
         write_image(case.labels[0], path)
         written.append(path)
     if truth_dir is not None:
         truth_dir = Path(truth_dir)
-        n = len(case.labels) if layout != "single" else 1
+        n = len(case.labels) if layout in ("frames", "4d") else 1
         for k in range(n):
             write_image(case.labels[k], truth_dir / "labels" / f"frame{k:02d}.nii.gz")
-        truth = dict(case.truth, layout=layout, files=[p.name for p in written])
+        truth = dict(case.truth, layout=layout, files=[p.name for p in written][:100])
         write_json(truth_dir / "truth.json", truth)
     return written

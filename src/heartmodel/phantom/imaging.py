@@ -12,10 +12,10 @@ from .params import PhantomParams
 # CT (HU) and bSSFP-like MR (a.u.) intensity per tissue code
 CT_HU = {A.AIR: -1000.0, A.MYO: 100.0, A.LA: None, A.LV: None, A.AO: None, A.RA: "right", A.RV: "right",
          A.PA: "right", A.SOFT: 45.0, A.FAT: -95.0, A.LUNG: -820.0, A.BONE: 700.0, A.WALL: 70.0,
-         A.MARROW: 260.0}
+         A.MARROW: 260.0, A.LIVER: 75.0, A.PAPILLARY: 100.0}
 MR_AU = {A.AIR: 0.0, A.MYO: 230.0, A.LA: 880.0, A.LV: 900.0, A.AO: 870.0, A.RA: 840.0, A.RV: 850.0,
          A.PA: 830.0, A.SOFT: 300.0, A.FAT: 650.0, A.LUNG: 40.0, A.BONE: 60.0, A.WALL: 260.0,
-         A.MARROW: 480.0}
+         A.MARROW: 480.0, A.LIVER: 330.0, A.PAPILLARY: 230.0}
 
 
 def grid_direction(rotation_deg) -> np.ndarray:

@@ -19,6 +19,7 @@ class PhantomParams:
     aortic_diameter_mm: float = 22.0    # LV/Ao opening (valve) at ED
     aorta_diameter_mm: float = 27.0     # ascending aorta tube
     aorta_length_mm: float = 60.0       # valve to start of the arch (ascending part)
+    papillary_muscles: bool = True     # two muscles in the cavity (labelled LV, imaged as muscle)
     scale: float = 1.0                  # multiplies every length except those setting the EDV
     heart_rotation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # heart tilt in the body (xyz Euler)
     anatomy_jitter: float = 0.04        # seeded relative size/position jitter of the other chambers

@@ -163,6 +163,8 @@ def flags_for(metrics: dict, params: QCParams) -> list[str]:
         flags.append(f"inverted tets (min volume {v:.3g} mm3)")
     if (v := finite(metrics.get("ef"))) is not None and not (f.ef_range[0] <= v <= f.ef_range[1]):
         flags.append(f"EF {v:.0%} outside {f.ef_range[0]:.0%}-{f.ef_range[1]:.0%}")
+    if (metrics.get("mesh_record") or {}).get("valid") is False:
+        flags.append("geometry stage marked the mesh not valid")
     if metrics.get("warnings"):
         flags.append(f"{len(metrics['warnings'])} warning(s)")
     return flags

@@ -40,7 +40,7 @@ class SampleParams:
     rotation_deg: float = 25.0                        # random 3D rotation of the slice plane
     flip_probability: float = 0.0                     # per in-plane axis; 0: keep left/right cues
     foreground_probability: float = 0.85              # slice plane through a heart voxel
-    real_image_probability: float = 0.35              # use the source's own image when it has one
+    real_image_probability: float = 0.5               # use the source's own image when it has one
 
 
 @dataclass

@@ -1,0 +1,115 @@
+"""Propagation (stage 8b): the reference mesh moved by a field, caps planar, no collapsed tet."""
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+from scipy.spatial import cKDTree
+
+from heartmodel.errors import StageError
+from heartmodel.motion.meshops import planarity_mm
+from heartmodel.motion.model import load_mesh_model, moved_grid, read_points
+from heartmodel.motion.propagate import PropagationParams, project_caps, propagate_mesh, sample_field
+from heartmodel.motion.synthetic import SyntheticHeart, grid_points, write_mesh_complete
+from heartmodel.vtkio import read_mesh, write_mesh
+
+
+def field_from(grid: sitk.Image, function) -> sitk.Image:
+    """Vector image of function(points) (n, 3) sampled at every voxel of `grid`."""
+    values = function(grid_points(grid)).reshape(tuple(grid.GetSize()[::-1]) + (3,))
+    field = sitk.GetImageFromArray(values.astype(np.float32), isVector=True)
+    field.CopyInformation(grid)
+    return field
+
+
+@pytest.fixture(scope="module")
+def case(tmp_path_factory):
+    h = SyntheticHeart()
+    folder = tmp_path_factory.mktemp("mesh")
+    points, tets, faces = h.tet_mesh(edge_mm=4.0)
+    paths = write_mesh_complete(folder / "mesh-complete", points, tets, faces)
+    model = load_mesh_model(paths["mesh"], {k: paths[k] for k in ("wall", "mitral", "aortic")})
+    grid = h.reference_grid(spacing=1.5)
+    return h, model, grid, folder
+
+
+def test_model_reads_faces_and_ids(case):
+    _, model, _, _ = case
+    assert set(model.faces) == {"wall", "mitral", "aortic"}
+    assert (model.volumes() > 0).all()
+    assert model.boundary.sum() < model.n_points            # there are interior nodes
+    for name in ("mitral", "aortic"):
+        assert planarity_mm(model.points[model.faces[name]]) < 1e-9
+    # rim nodes of a cap are wall nodes too
+    assert np.intersect1d(model.faces["mitral"], model.faces["wall"]).size > 0
+
+
+def test_known_motion_is_reproduced(case, tmp_path):
+    h, model, grid, _ = case
+    t = 0.3
+    field = field_from(grid, lambda p: h.displacement(p, t))
+    result = propagate_mesh(model, field, PropagationParams())
+    truth = model.points + h.displacement(model.points, t)
+    # the true motion bends the aortic cap slightly: compare with its projection too
+    truth, _ = project_caps(model, truth)
+    error = np.linalg.norm(result.points - truth, axis=1)
+    assert error.max() < 0.3           # trilinear sampling of a smooth field
+    assert result.info["cap_planarity_mm"]["mitral"] < 0.01
+    assert result.info["cap_planarity_mm"]["aortic"] < 0.01
+    assert result.info["min_volume_ratio"] >= 0.02
+    # written mesh: same connectivity and arrays, new points, a displacement array
+    path = tmp_path / "frame.vtu"
+    write_mesh(moved_grid(model, result.points), path)
+    grid_out = read_mesh(path)
+    assert grid_out.GetNumberOfCells() == len(model.tets)
+    assert grid_out.GetPointData().GetArray("GlobalNodeID") is not None
+    assert grid_out.GetCellData().GetArray("GlobalElementID") is not None
+    np.testing.assert_allclose(read_points(path, model), result.points)
+
+
+def test_interior_collapse_is_repaired(case):
+    """A sharp bump pushing one interior region through its neighbours inverts tets there;
+    relaxing the interior displacement (boundary fixed) removes the inversion."""
+    _, model, grid, _ = case
+    interior = np.nonzero(~model.boundary)[0]
+    depth = cKDTree(model.points[model.boundary]).query(model.points[interior])[0]
+    centre = model.points[interior[np.argmax(depth)]]
+    assert depth.max() > 6.0
+
+    def bump(p):
+        d = np.linalg.norm(p - centre, axis=1)
+        return np.outer(6.0 * np.exp(-(d / 2.0) ** 2), [1.0, 0.0, 0.0])
+
+    field = field_from(grid, bump)
+    raw = model.points + sample_field(field, model.points)[0]
+    assert (model.volumes(raw) <= 0).any()                     # the field does invert tets
+    result = propagate_mesh(model, field, PropagationParams())
+    assert result.info["collapsed_tets_initial"] > 0
+    assert (model.volumes(result.points) >= 0.02 * model.volumes()).all()
+    assert result.info["boundary_correction_mm"] <= 0.5
+
+
+def test_folding_boundary_fails_clearly(case):
+    _, model, grid, _ = case
+    rng = np.random.default_rng(0)
+    noise = rng.normal(0, 6.0, size=tuple(grid.GetSize()[::-1]) + (3,)).astype(np.float32)
+    field = sitk.GetImageFromArray(noise, isVector=True)
+    field.CopyInformation(grid)
+    with pytest.raises(StageError, match="fold|collapsed"):
+        propagate_mesh(model, field, PropagationParams(), what="frame 03")
+
+
+def test_nodes_outside_the_field_fail(case):
+    _, model, grid, _ = case
+    small = sitk.RegionOfInterest(field_from(grid, lambda p: np.zeros_like(p)), [5, 5, 5], [0, 0, 0])
+    with pytest.raises(StageError, match="outside the registration field"):
+        propagate_mesh(model, small, PropagationParams())
+
+
+def test_mixed_orientation_mesh_is_refused(case, tmp_path):
+    h, _, _, _ = case
+    points, tets, faces = h.tet_mesh(edge_mm=4.0)
+    tets = tets.copy()
+    tets[0] = tets[0][[1, 0, 2, 3]]
+    paths = write_mesh_complete(tmp_path / "mc", points, tets, faces)
+    with pytest.raises(StageError, match="orientation"):
+        load_mesh_model(paths["mesh"], {k: paths[k] for k in ("wall", "mitral", "aortic")})

@@ -1,0 +1,125 @@
+"""Registration (stage 8a): direction of the transform, accuracy on a known motion, identity."""
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+
+from heartmodel import labels as lab
+from heartmodel.errors import StageError
+from heartmodel.motion.features import FeatureParams, label_feature
+from heartmodel.motion.model import MeshModel
+from heartmodel.motion.propagate import sample_field
+from heartmodel.motion.registration import (RegistrationParams, identity_field, jacobian_determinant,
+                                            on_reference_grid, register_frame)
+from heartmodel.motion.synthetic import SyntheticHeart
+
+FAST = dict(shrink_factors=[2, 1], demons_iterations=[30, 15], affine_iterations=30)
+
+
+@pytest.fixture(scope="module")
+def heart():
+    sitk.ProcessObject.SetGlobalDefaultNumberOfThreads(1)
+    h = SyntheticHeart()
+    grid = h.reference_grid(spacing=2.0)            # oblique direction, see reference_grid
+    points, tets, faces = h.tet_mesh(edge_mm=4.0)
+    model = MeshModel(points=points, tets=tets, global_ids=np.arange(1, len(points) + 1),
+                      faces={k: np.unique(v) for k, v in faces.items()})
+    return h, grid, h.label_map(grid, 0.0), model
+
+
+def test_grid_is_oblique(heart):
+    _, grid, _, _ = heart
+    assert not np.allclose(np.asarray(grid.GetDirection()).reshape(3, 3), np.eye(3), atol=0.1)
+
+
+def test_translation_recovered_with_the_right_sign(heart):
+    """Fixed = reference, moving = frame: the field sends reference points to where they are in the
+    frame, so a frame whose anatomy moved by +s gives u = +s."""
+    h, grid, ref, model = heart
+    # a whole number of voxels along each grid axis: nearest resampling then moves it exactly
+    direction = np.asarray(grid.GetDirection()).reshape(3, 3)
+    shift = direction @ (np.asarray(grid.GetSpacing()) * np.array([2, -1, 1]))
+    moved = sitk.Resample(ref, ref, sitk.TranslationTransform(3, (-shift).tolist()), sitk.sitkNearestNeighbor, 0)
+    result = register_frame(ref, moved, RegistrationParams(**FAST))
+    disp, outside = sample_field(result.field, model.points)
+    assert outside == 0
+    np.testing.assert_allclose(np.median(disp, axis=0), shift, atol=0.4)
+    assert result.info["rms_difference_after"] < 0.3 * result.info["rms_difference_before"]
+
+
+def test_cardiac_motion_volume_and_surface(heart):
+    h, grid, ref, model = heart
+    t_es = h.es_fraction
+    es = h.label_map(grid, t_es)
+    result = register_frame(ref, es, RegistrationParams(**FAST))
+    disp, _ = sample_field(result.field, model.points)
+    moved = model.points + disp
+    truth = model.points + h.displacement(model.points, t_es)
+    v_est, v_true = model.volumes(moved).sum(), model.volumes(truth).sum()
+    assert abs(v_est - v_true) / v_true < 0.03
+    assert (model.volumes(moved) > 0).all()
+    # true motion is ~10 mm; what is left is mostly sliding along the wall (invisible to masks)
+    assert np.linalg.norm(moved - truth, axis=1).mean() < 2.0
+    assert np.linalg.norm(truth - model.points, axis=1).max() > 6.0
+    assert result.info["min_jacobian"] > 0
+
+
+def test_frame_on_another_grid_is_resampled(heart):
+    h, grid, ref, model = heart
+    other = h.reference_grid(spacing=2.3, direction_deg=(-20.0, 5.0, 12.0))
+    frame = h.label_map(other, 0.2)
+    assert on_reference_grid(frame, ref, True).GetSize() == ref.GetSize()
+    result = register_frame(ref, frame, RegistrationParams(**FAST))
+    disp, _ = sample_field(result.field, model.points)
+    truth = h.displacement(model.points, 0.2)
+    v_est = model.volumes(model.points + disp).sum()
+    v_true = model.volumes(model.points + truth).sum()
+    assert abs(v_est - v_true) / v_true < 0.04
+
+
+def test_identity_field_for_the_reference(heart):
+    _, _, ref, model = heart
+    field = identity_field(ref, 15.0)
+    assert field.GetNumberOfComponentsPerPixel() == 3
+    disp, outside = sample_field(field, model.points)
+    assert outside == 0 and np.abs(disp).max() == 0.0
+    np.testing.assert_allclose(field.GetDirection(), ref.GetDirection())
+
+
+def test_jacobian_of_a_known_field_honours_direction(heart):
+    _, grid, _, _ = heart
+    # u = A x (linear): det(I + A) everywhere, whatever the grid direction
+    a = np.array([[0.1, 0.05, 0.0], [0.0, -0.2, 0.1], [0.02, 0.0, 0.05]])
+    size = grid.GetSize()
+    k, j, i = np.meshgrid(*[np.arange(s) for s in size[::-1]], indexing="ij")
+    idx = np.stack([i, j, k], -1).reshape(-1, 3).astype(float)
+    direction = np.asarray(grid.GetDirection()).reshape(3, 3)
+    x = np.asarray(grid.GetOrigin()) + (idx * grid.GetSpacing()) @ direction.T
+    field = sitk.GetImageFromArray((x @ a.T).reshape(tuple(size[::-1]) + (3,)), isVector=True)
+    field.CopyInformation(grid)
+    np.testing.assert_allclose(jacobian_determinant(field), np.linalg.det(np.eye(3) + a), rtol=1e-6)
+
+
+def test_feature_is_zero_far_away_and_ramps_at_interfaces(heart):
+    _, _, ref, _ = heart
+    feature = sitk.GetArrayFromImage(label_feature(ref, FeatureParams({"LV": 1.0, "LA": 0.3, "Ao": 0.3})))
+    labels = sitk.GetArrayFromImage(ref)
+    assert abs(np.median(feature[labels == 0])) < 1e-3
+    assert np.median(feature[labels == lab.LV]) > np.median(feature[labels == lab.LA]) > 0
+
+
+def test_bad_config_is_refused():
+    with pytest.raises(StageError, match="unknown registration config"):
+        RegistrationParams.from_config({"nonsense": 1})
+    with pytest.raises(StageError, match="method"):
+        RegistrationParams.from_config({"method": "elastix"})
+    with pytest.raises(StageError, match="per shrink factor"):
+        RegistrationParams.from_config({"shrink_factors": [4, 2, 1], "demons_iterations": [10]})
+
+
+def test_empty_frame_is_a_stage_error(heart):
+    _, _, ref, _ = heart
+    empty = sitk.Image(ref.GetSize(), ref.GetPixelID())
+    empty.CopyInformation(ref)
+    with pytest.raises(StageError):
+        register_frame(ref, empty, RegistrationParams(**FAST))

@@ -1,0 +1,133 @@
+# Stages 8-10 (time series only): registration, mesh motion, time interpolation, solver input.
+# Single-frame cases stop at the static model: targets request these outputs only when
+# is_time_series(case) (see motion_targets below).
+
+
+def motion_targets(case):
+    """What a time-series case builds beyond the static model (nothing for a single frame)."""
+    if not is_time_series(case):
+        return []
+    return [f"{RESULTS}/{case}/motion/volume_curve.csv", f"{RESULTS}/{case}/motion/volume_curve.png",
+            f"{RESULTS}/{case}/motion/motion.pvd", f"{RESULTS}/{case}/simulation"]
+
+
+def _mesh_complete(case=None):
+    base = f"{RESULTS}/{{case}}/mesh-complete" if case is None else f"{RESULTS}/{case}/mesh-complete"
+    return {"mesh": f"{base}/mesh-complete.mesh.vtu",
+            "wall": f"{base}/mesh-surfaces/wall.vtp",
+            "mitral": f"{base}/mesh-surfaces/mitral.vtp",
+            "aortic": f"{base}/mesh-surfaces/aortic.vtp"}
+
+
+def _registration_images(wildcards):
+    # image mode registers images/frameNN; the reference frame is only known at run time
+    if config["registration"].get("on", "segmentation") != "image":
+        return []
+    return [f"{RESULTS}/{wildcards.case}/images/frame{f}.nii.gz" for f in case_frames(wildcards)]
+
+
+rule register_frame:
+    input:
+        reference=f"{RESULTS}/{{case}}/reference.json",
+        reference_mask=f"{RESULTS}/{{case}}/model/reference_mask.nii.gz",
+        frame_mask=f"{RESULTS}/{{case}}/cleanup/frame{{frame}}.nii.gz",
+        images=_registration_images,
+    output:
+        field=f"{RESULTS}/{{case}}/registration/frame{{frame}}.nii.gz",
+        info=f"{RESULTS}/{{case}}/registration/frame{{frame}}.json",
+    params:
+        registration=config["registration"],
+        frames=case_frames,
+    log:
+        case_log("register_frame{frame}"),
+    benchmark:
+        f"{RESULTS}/{{case}}/benchmarks/register_frame{{frame}}.tsv"
+    threads: 1
+    conda:
+        "../envs/heartmodel.yaml"
+    resources:
+        mem_mb=lambda wc, attempt: 3000 * attempt,
+        runtime=15,
+    script:
+        "../scripts/register_frame.py"
+
+
+rule propagate_frame:
+    input:
+        field=rules.register_frame.output.field,
+        **_mesh_complete(),
+    output:
+        mesh=f"{RESULTS}/{{case}}/motion/frame{{frame}}.vtu",
+        info=f"{RESULTS}/{{case}}/motion/frame{{frame}}.json",
+    params:
+        registration=config["registration"],
+    log:
+        case_log("propagate_frame{frame}"),
+    benchmark:
+        f"{RESULTS}/{{case}}/benchmarks/propagate_frame{{frame}}.tsv"
+    threads: 1
+    conda:
+        "../envs/heartmodel.yaml"
+    resources:
+        mem_mb=lambda wc, attempt: 2000 * attempt,
+        runtime=10,
+    script:
+        "../scripts/propagate_frame.py"
+
+
+rule interpolate_motion:
+    input:
+        frames=lambda wc: [f"{RESULTS}/{wc.case}/motion/frame{f}.vtu" for f in case_frames(wc)],
+        masks=lambda wc: [f"{RESULTS}/{wc.case}/cleanup/frame{f}.nii.gz" for f in case_frames(wc)],
+        reference=f"{RESULTS}/{{case}}/reference.json",
+        reference_mask=f"{RESULTS}/{{case}}/model/reference_mask.nii.gz",
+        **_mesh_complete(),
+    output:
+        csv=f"{RESULTS}/{{case}}/motion/volume_curve.csv",
+        png=f"{RESULTS}/{{case}}/motion/volume_curve.png",
+        summary=f"{RESULTS}/{{case}}/motion/summary.json",
+        trajectory=f"{RESULTS}/{{case}}/motion/trajectory.npz",
+        pvd=f"{RESULTS}/{{case}}/motion/motion.pvd",
+        states=directory(f"{RESULTS}/{{case}}/motion/states"),
+    params:
+        frames=case_frames,
+        cycle_duration_s=lambda wc: CASES[wc.case].cycle_duration_s,
+        interpolation=config["interpolation"],
+        registration=config["registration"],
+    log:
+        case_log("interpolate_motion"),
+    benchmark:
+        f"{RESULTS}/{{case}}/benchmarks/interpolate_motion.tsv"
+    threads: 1
+    conda:
+        "../envs/heartmodel.yaml"
+    resources:
+        mem_mb=lambda wc, attempt: 4000 * attempt,
+        runtime=20,
+    script:
+        "../scripts/interpolate_motion.py"
+
+
+rule simulation_input:
+    input:
+        trajectory=rules.interpolate_motion.output.trajectory,
+        template="resources/templates/svMultiPhysics_lv_ale.xml",
+        exterior=f"{RESULTS}/{{case}}/mesh-complete/mesh-complete.exterior.vtp",
+        walls=f"{RESULTS}/{{case}}/mesh-complete/walls_combined.vtp",
+        **_mesh_complete(),
+    output:
+        folder=directory(f"{RESULTS}/{{case}}/simulation"),
+    params:
+        simulation=config["simulation"],
+    log:
+        case_log("simulation_input"),
+    benchmark:
+        f"{RESULTS}/{{case}}/benchmarks/simulation_input.tsv"
+    threads: 1
+    conda:
+        "../envs/heartmodel.yaml"
+    resources:
+        mem_mb=lambda wc, attempt: 2000 * attempt,
+        runtime=20,
+    script:
+        "../scripts/simulation_input.py"

@@ -1,0 +1,26 @@
+"""Stage 8b: the reference tet mesh moved into one frame (caps planar, no collapsed tet)."""
+
+import _srcpath  # noqa: F401  (makes src/ importable)
+
+from heartmodel.atomic import write_json
+from heartmodel.imageio import read_image
+from heartmodel.motion.model import load_mesh_model, moved_grid
+from heartmodel.motion.propagate import PropagationParams, propagate_mesh
+from heartmodel.stage import run_stage
+from heartmodel.vtkio import write_mesh
+
+
+def main(ctx):
+    inp = snakemake.input
+    params = PropagationParams.from_config(snakemake.params.registration.get("propagation"))
+    model = load_mesh_model(inp.mesh, {"wall": inp.wall, "mitral": inp.mitral, "aortic": inp.aortic})
+    result = propagate_mesh(model, read_image(inp.field), params, what=f"frame {ctx.frame}")
+    if result.info["collapsed_tets_initial"]:
+        ctx.warn(f"{result.info['collapsed_tets_initial']} tets collapsed under the registration and "
+                 f"were repaired (boundary correction {result.info['boundary_correction_mm']:.3f} mm)")
+    ctx.logger.info("frame %s: %s", ctx.frame, result.info)
+    write_mesh(moved_grid(model, result.points), snakemake.output.mesh)
+    write_json(snakemake.output.info, result.info)
+
+
+run_stage(snakemake, "propagate_frame", main)  # noqa: F821
