@@ -76,9 +76,9 @@ SLURMD = ("[t] launch task StepId=11.0 request from UID:0\n"
           "[t] launch task StepId=12.0 request from UID:0\n")
 
 
-def scontrol_line(job_id, wildcards, state="COMPLETED", exit_code="0:0", name="abc-1"):
+def scontrol_line(job_id, wildcards, state="COMPLETED", exit_code="0:0", name="abc-1", unit="rule_preprocess_frame"):
     return (f"JobId={job_id} JobName={name} JobState={state} ExitCode={exit_code} "
-            f"Comment=rule_preprocess_frame_wildcards_{wildcards}  StdOut=x\n")
+            f"Comment=rule_preprocess_frame_wildcards_{wildcards}  StdOut=/l/{unit}/{wildcards}/{job_id}.log\n")
 
 
 SCONTROL = scontrol_line(11, "a_00") + scontrol_line(12, "b_00") + scontrol_line(5, "a_00", name="older-run")
@@ -87,16 +87,31 @@ SCONTROL = scontrol_line(11, "a_00") + scontrol_line(12, "b_00") + scontrol_line
 def test_submission_check_accepts_one_completed_sbatch_job_per_cluster_job():
     report = check(DRY_RUN, RUN, CTLD, SLURMD, SCONTROL)
     assert report["ok"], report["problems"]
-    assert report["expected_submissions"] == {"preprocess_frame": 2}
-    assert report["local_rules"] == ["all"]
+    assert report["expected_cluster_jobs"] == {"preprocess_frame": 2}
+    assert report["local_rules"] == ["all"] and report["slurm_jobs"] == {"rule preprocess_frame": 2}
+
+
+def test_submission_check_counts_a_group_job_as_one_submission():
+    run = ("SLURM run ID: abc-1\nGroup job frameprep (jobs in lexicogr. order):\n"
+           "    rule preprocess_frame:\n    rule preprocess_frame:\n"
+           "Job e11f has been submitted with SLURM jobid 11 (log: x/11.log).\nlocalrule all:\n")
+    group = scontrol_line(11, "", unit="group_frameprep_preprocess_frame")
+    report = check(DRY_RUN, run, CTLD.splitlines(True)[0], SLURMD, group)
+    assert report["ok"], report["problems"]
+    assert report["group_jobs"] == 1 and report["sbatch_submissions"] == 1
+    # The same group job seen as two submissions is wrong.
+    assert not check(DRY_RUN, run, CTLD, SLURMD, group)["ok"]
 
 
 @pytest.mark.parametrize("what, texts", [
     ("a job that never reached sbatch", dict(ctld=CTLD.splitlines(True)[0], scontrol=scontrol_line(11, "a_00"))),
     ("a failed job", dict(scontrol=scontrol_line(11, "a_00") + scontrol_line(12, "b_00", "FAILED", "1:0"))),
     ("a job without its srun step", dict(slurmd=SLURMD.splitlines(True)[0])),
-    ("a job run locally", dict(run=RUN.replace("Job 2 has been submitted with SLURM jobid 12 (log: x/12.log).\n", ""),
-                               ctld=CTLD.splitlines(True)[0], scontrol=scontrol_line(11, "a_00"))),
+    ("a planned job never sent to the cluster",
+     dict(run=RUN.replace("rule preprocess_frame:\nJob 2 has been submitted with SLURM jobid 12 (log: x/12.log).\n", ""),
+          ctld=CTLD.splitlines(True)[0], scontrol=scontrol_line(11, "a_00"))),
+    ("a job resubmitted (retry)", dict(ctld=CTLD + CTLD.splitlines(True)[1].replace("12", "13"),
+                                       scontrol=SCONTROL + scontrol_line(13, "b_00"))),
 ])
 def test_submission_check_reports_what_is_missing(what, texts):
     report = check(DRY_RUN, texts.get("run", RUN), texts.get("ctld", CTLD), texts.get("slurmd", SLURMD),
@@ -215,12 +230,13 @@ def test_workflow_on_slurm_submits_every_job_and_matches_local_run(tmp_path):
     summary = json.loads(summary_path.read_text())
     run = summary["runs"]["slurm"]
     submissions, comparison = run["submissions"], run["comparison"]
-    expected = submissions["expected_submissions"]
-    # 3 frames in the generated cohort (1 + 2): at least their preprocessing went through sbatch.
+    expected = submissions["expected_cluster_jobs"]
+    # 3 frames in the generated cohort (1 + 2): at least their preprocessing went to the cluster.
     assert expected.get("preprocess_frame") == 3
     assert "all" in submissions["local_rules"] and "all" not in expected
-    assert submissions["sbatch_submissions"] == sum(expected.values()) == len(submissions["slurm_job_ids"])
-    assert submissions["slurm_jobs_per_rule"] == expected
+    assert submissions["sbatch_submissions"] == len(submissions["slurm_job_ids"]) == sum(submissions["slurm_jobs"].values())
+    if not submissions["group_jobs"]:  # one sbatch per rule job unless rules are grouped
+        assert submissions["slurm_jobs"] == {f"rule {rule}": n for rule, n in expected.items()}
     assert submissions["ok"] and not submissions["problems"]
 
     compared = comparison["byte_identical"] + comparison["equal_values"]

@@ -4,6 +4,9 @@
 # with it; `--workflow-profile none` switches it off. Any option given on the command
 # line overrides the same top-level key here. See docs/cluster.md.
 
+# Plain `snakemake` uses every core of this machine; `--cores N` overrides it.
+cores: all
+
 # One bad case or frame must not stop the rest of the cohort.
 keep-going: true
 

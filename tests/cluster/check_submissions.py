@@ -4,9 +4,10 @@ Inputs are the texts the cluster test collects: the dry run's output (what was p
 the Slurm run's output, the part of the slurmctld log written during that run, the slurmd
 log and `scontrol show job -o`.
 A rule is local when the Slurm run printed `localrule <name>:` for it; every other planned
-job must appear as exactly one Slurm job whose comment names its rule (the plugin sets
-`--comment rule_<rule>_wildcards_<values>`), in state COMPLETED with exit code 0:0, with a
-job step started by slurmd (the plugin's `srun` inside the job).
+job must have been sent to the cluster, alone (one Slurm job whose log folder names its rule)
+or inside a group job (one Slurm job per group job), and every Slurm job of the run must
+have one sbatch submission, a job step started by slurmd (the plugin's `srun` inside the
+job) and end COMPLETED with exit code 0:0.
 Usage: python check_submissions.py --dry-run F --run F --slurmctld-log F --slurmd-log F
        --scontrol F [--json OUT]      (exit status 0 when all checks pass)
 """
@@ -41,6 +42,15 @@ def local_rules(run_output: str) -> set[str]:
     return set(re.findall(r"^localrule (\S+):$", run_output, flags=re.M))
 
 
+def dispatched(run_output: str) -> tuple[Counter, int, int]:
+    """Rule jobs sent to the cluster (alone or inside a group job), and the number of
+    submissions that needs: one per ungrouped rule job plus one per group job."""
+    rule_jobs = Counter(re.findall(r"^\s*rule (\S+):$", run_output, flags=re.M))
+    single = len(re.findall(r"^rule \S+:$", run_output, flags=re.M))
+    groups = len(re.findall(r"^Group job \S+ \(jobs in lexicogr\. order\):$", run_output, flags=re.M))
+    return rule_jobs, single, groups
+
+
 def slurm_jobs(scontrol: str) -> list[dict[str, str]]:
     """One dict per line of `scontrol show job -o` (key=value fields)."""
     jobs = []
@@ -51,10 +61,15 @@ def slurm_jobs(scontrol: str) -> list[dict[str, str]]:
     return jobs
 
 
-def rule_of(comment: str, rules: set[str]) -> str | None:
-    # The longest matching name wins, so rule "a_b" is not counted as rule "a".
-    matches = [r for r in rules if comment == f"rule_{r}" or comment.startswith(f"rule_{r}_wildcards_")]
-    return max(matches, key=len) if matches else None
+def unit_of(job: dict[str, str]) -> str:
+    """'rule <name>' or 'group <id>' from the job's Slurm log path, which the plugin builds as
+    <slurm logdir>/rule_<rule>/<wildcards>/<jobid>.log or <logdir>/group_<...>/<jobid>.log."""
+    for part in Path(job.get("StdOut", "")).parts:
+        if part.startswith("rule_"):
+            return f"rule {part[5:]}"
+        if part.startswith("group_"):
+            return f"group {part[6:]}"
+    return "unknown"
 
 
 def check(dry_run: str, run_output: str, slurmctld_log: str, slurmd_log: str, scontrol: str) -> dict:
@@ -62,10 +77,11 @@ def check(dry_run: str, run_output: str, slurmctld_log: str, slurmd_log: str, sc
     planned = planned_jobs(dry_run)
     local = local_rules(run_output) & set(planned)
     expected = {rule: n for rule, n in planned.items() if rule not in local}
+    rule_jobs, single, groups = dispatched(run_output)
     # The plugin names every job of one Snakemake run after that run's id.
     run_id = re.search(r"^SLURM run ID: (\S+)$", run_output, flags=re.M)
     jobs = [job for job in slurm_jobs(scontrol) if run_id and job.get("JobName") == run_id.group(1)]
-    by_rule = Counter(rule_of(job.get("Comment", ""), set(planned)) for job in jobs)
+    units = Counter(unit_of(job) for job in jobs)
     submitted_ids = re.findall(r"_slurm_rpc_submit_batch_job: JobId=(\d+)", slurmctld_log)
     stepped_ids = set(re.findall(r"launch task StepId=(\d+)\.0\b", slurmd_log))
     announced = re.findall(r"has been submitted with SLURM jobid (\d+)", run_output)
@@ -74,14 +90,18 @@ def check(dry_run: str, run_output: str, slurmctld_log: str, slurmd_log: str, sc
     problems = []
     if not expected:
         problems.append("the dry run planned no job that runs on the cluster")
-    for rule, n in sorted(expected.items()):
-        if by_rule.get(rule, 0) != n:
-            problems.append(f"rule {rule}: {n} job(s) planned, {by_rule.get(rule, 0)} Slurm job(s) seen")
-    if None in by_rule:
-        problems.append(f"{by_rule[None]} Slurm job(s) with no planned rule in their comment")
-    if len(submitted_ids) != sum(expected.values()):
-        problems.append(f"slurmctld logged {len(submitted_ids)} sbatch submission(s), "
-                        f"expected {sum(expected.values())}")
+    if dict(rule_jobs) != expected:
+        problems.append(f"planned cluster jobs {expected}, sent to the cluster {dict(rule_jobs)}")
+    for rule in expected:
+        top_level = len(re.findall(rf"^rule {re.escape(rule)}:$", run_output, flags=re.M))
+        if units.get(f"rule {rule}", 0) != top_level:
+            problems.append(f"rule {rule}: {top_level} job(s) submitted alone, "
+                            f"{units.get(f'rule {rule}', 0)} Slurm job(s) seen")
+    if len(jobs) != single + groups or units.get("unknown"):
+        problems.append(f"{len(jobs)} Slurm job(s) of this run, expected {single + groups} "
+                        f"({single} rule job(s), {groups} group job(s)): {dict(units)}")
+    if len(submitted_ids) != single + groups:
+        problems.append(f"slurmctld logged {len(submitted_ids)} sbatch submission(s), expected {single + groups}")
     if sorted(announced) != sorted(submitted_ids):
         problems.append(f"Snakemake reported Slurm job ids {sorted(announced)}, slurmctld {sorted(submitted_ids)}")
     if missing_steps := sorted(set(submitted_ids) - stepped_ids):
@@ -89,8 +109,8 @@ def check(dry_run: str, run_output: str, slurmctld_log: str, slurmd_log: str, sc
     if not_completed:
         problems.append(f"jobs not completed cleanly: {not_completed}")
     return {"run_id": run_id.group(1) if run_id else None, "planned": planned,
-            "local_rules": sorted(local), "expected_submissions": expected,
-            "slurm_jobs_per_rule": {str(k): v for k, v in by_rule.items()},
+            "local_rules": sorted(local), "expected_cluster_jobs": expected,
+            "group_jobs": groups, "slurm_jobs": dict(units),
             "sbatch_submissions": len(submitted_ids), "slurm_job_ids": submitted_ids,
             "problems": problems, "ok": not problems}
 
@@ -107,7 +127,7 @@ def main(argv=None) -> int:
     if args.json:
         args.json.write_text(json.dumps(report, indent=1))
     print(f"planned {report['planned']}, local {report['local_rules']}, "
-          f"sbatch submissions {report['sbatch_submissions']}, Slurm jobs per rule {report['slurm_jobs_per_rule']}")
+          f"sbatch submissions {report['sbatch_submissions']}, Slurm jobs {report['slurm_jobs']}")
     for problem in report["problems"]:
         print(f"  PROBLEM: {problem}")
     return 0 if report["ok"] else 1

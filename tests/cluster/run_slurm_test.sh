@@ -62,46 +62,20 @@ skip() { echo "SKIP: $*" >&2; exit 77; }
 fail() { echo "FAIL: $*" >&2; exit 1; }
 now() { date +%s.%N; }
 since() { awk -v a="$1" -v b="$(now)" 'BEGIN { printf "%.1f", b - a }'; }
+CHILD_PID=""
+bounded() {  # seconds, command...: run it in the background and wait, so TERM/INT reach our trap at once
+    local limit=$1 rc=0
+    shift
+    timeout --kill-after=20 "$limit" "$@" &
+    CHILD_PID=$!
+    wait "$CHILD_PID" || rc=$?
+    CHILD_PID=""
+    return $rc
+}
 
-[[ $(uname -s) == Linux ]] || skip "needs Linux (runs a local Slurm cluster)"
-[[ $(id -u) == 0 ]] || skip "needs root (installs slurm-wlm/munge, runs slurmctld and slurmd)"
-
-# One cluster test at a time on a machine: they would share /etc/slurm/slurm.conf.
-if command -v flock > /dev/null; then
-    exec 9> /tmp/heartmodel-slurm-test.lock
-    flock -w 600 9 || skip "another cluster test has held /tmp/heartmodel-slurm-test.lock for 10 minutes"
-fi
-
-TIMINGS=()
-T0=$(now)
-TOOLS=(sbatch squeue scontrol sinfo scancel slurmctld slurmd munged mungekey)
-missing_tools() { for t in "${TOOLS[@]}"; do command -v "$t" > /dev/null || echo "$t"; done; }
-if [[ -n $(missing_tools) ]]; then
-    [[ $INSTALL == 1 ]] || skip "missing: $(missing_tools | xargs) (and --no-install given)"
-    command -v apt-get > /dev/null || skip "missing: $(missing_tools | xargs), and no apt-get to install slurm-wlm/munge"
-    log "installing slurm-wlm and munge (apt-get) ..."
-    export DEBIAN_FRONTEND=noninteractive
-    timeout 300 apt-get update -qq > /tmp/heartmodel-slurm-apt.log 2>&1 \
-        && timeout 600 apt-get install -y -qq --no-install-recommends slurm-wlm munge >> /tmp/heartmodel-slurm-apt.log 2>&1 \
-        || { tail -20 /tmp/heartmodel-slurm-apt.log >&2; echo "apt-get failed (log: /tmp/heartmodel-slurm-apt.log)" >&2; exit 2; }
-    [[ -z $(missing_tools) ]] || { echo "still missing after install: $(missing_tools | xargs)" >&2; exit 2; }
-fi
-TIMINGS+=("install_s=$(since "$T0")")
-
-if pids=$(for d in slurmctld slurmd slurmdbd; do pgrep -x "$d"; done | xargs); [[ -n $pids ]]; then
-    skip "a Slurm daemon is already running here (PIDs $pids); refusing to replace its configuration"
-fi
+# --- clean-up (set before anything is changed) ----------------------------------------------
+TMP=""
 SYSTEM_CONF=/etc/slurm/slurm.conf
-MARKER="# written by heartmodel tests/cluster/run_slurm_test.sh"
-if [[ -e $SYSTEM_CONF ]] && ! grep -qF "$MARKER" "$SYSTEM_CONF" && [[ ${HEARTMODEL_SLURM_REPLACE_CONF:-0} != 1 ]]; then
-    skip "$SYSTEM_CONF belongs to another Slurm setup; set HEARTMODEL_SLURM_REPLACE_CONF=1 to replace it for the test (it is restored)"
-fi
-
-# --- temporary folder and clean-up ------------------------------------------------------
-TMP=$(mktemp -d /tmp/heartmodel-slurm.XXXXXX)
-chmod 711 "$TMP"   # munged wants execute permission for all on every folder above its socket
-mkdir -p "$TMP"/{munge,state,spool,daemons,run}
-chmod 755 "$TMP/munge"
 MUNGED_PID="" SLURMCTLD_PID="" SLURMD_PID=""
 CONF_BACKUP="" CONF_WRITTEN=0 CREATED_ETC_SLURM=0
 
@@ -114,10 +88,17 @@ stop_pid() {  # name pid: TERM, up to 10 s, then KILL; always by PID
     wait "$pid" 2> /dev/null || true
 }
 
+exec 3>&1 4>&2   # the script's own output: a trap can fire inside a redirected command
 cleanup() {
     local rc=$?
     set +e
-    trap - EXIT INT TERM
+    exec 1>&3 2>&4
+    trap - EXIT
+    trap "" INT TERM   # finish cleaning up even when signalled again
+    if [[ -n $CHILD_PID ]]; then  # interrupted: stop the running command (timeout passes TERM on, KILLs 20 s later)
+        kill -TERM "$CHILD_PID" 2> /dev/null
+        wait "$CHILD_PID" 2> /dev/null
+    fi
     if [[ -n $SLURMCTLD_PID ]] && kill -0 "$SLURMCTLD_PID" 2> /dev/null; then
         local ids
         ids=$(timeout 10 squeue -h -o %i 2> /dev/null | xargs)
@@ -139,12 +120,54 @@ cleanup() {
     for pid in $MUNGED_PID $SLURMCTLD_PID $SLURMD_PID; do
         kill -0 "$pid" 2> /dev/null && { echo "WARNING: daemon $pid still running" >&2; rc=1; }
     done
-    if [[ $KEEP == 1 ]]; then log "kept $TMP"; else rm -rf "$TMP"; fi
+    if [[ -n $TMP ]]; then
+        if [[ $KEEP == 1 ]]; then log "kept $TMP"; else rm -rf "$TMP"; fi
+    fi
     exit $rc
 }
 trap cleanup EXIT
 trap 'exit 130' INT
 trap 'exit 143' TERM
+
+[[ $(uname -s) == Linux ]] || skip "needs Linux (runs a local Slurm cluster)"
+[[ $(id -u) == 0 ]] || skip "needs root (installs slurm-wlm/munge, runs slurmctld and slurmd)"
+
+# One cluster test at a time on a machine: they would share /etc/slurm/slurm.conf.
+if command -v flock > /dev/null; then
+    exec 9> /tmp/heartmodel-slurm-test.lock
+    flock -w 600 9 || skip "another cluster test has held /tmp/heartmodel-slurm-test.lock for 10 minutes"
+fi
+
+TIMINGS=()
+T0=$(now)
+TOOLS=(sbatch squeue scontrol sinfo scancel slurmctld slurmd munged mungekey)
+missing_tools() { for t in "${TOOLS[@]}"; do command -v "$t" > /dev/null || echo "$t"; done; }
+if [[ -n $(missing_tools) ]]; then
+    [[ $INSTALL == 1 ]] || skip "missing: $(missing_tools | xargs) (and --no-install given)"
+    command -v apt-get > /dev/null || skip "missing: $(missing_tools | xargs), and no apt-get to install slurm-wlm/munge"
+    log "installing slurm-wlm and munge (apt-get) ..."
+    export DEBIAN_FRONTEND=noninteractive
+    bounded 300 apt-get update -qq > /tmp/heartmodel-slurm-apt.log 2>&1 \
+        && bounded 600 apt-get install -y -qq --no-install-recommends slurm-wlm munge >> /tmp/heartmodel-slurm-apt.log 2>&1 \
+        || { tail -20 /tmp/heartmodel-slurm-apt.log >&2; echo "apt-get failed (log: /tmp/heartmodel-slurm-apt.log)" >&2; exit 2; }
+    [[ -z $(missing_tools) ]] || { echo "still missing after install: $(missing_tools | xargs)" >&2; exit 2; }
+fi
+TIMINGS+=("install_s=$(since "$T0")")
+
+if pids=$(for d in slurmctld slurmd slurmdbd; do pgrep -x "$d"; done | xargs); [[ -n $pids ]]; then
+    skip "a Slurm daemon is already running here (PIDs $pids); refusing to replace its configuration"
+fi
+MARKER="# written by heartmodel tests/cluster/run_slurm_test.sh"
+if [[ -e $SYSTEM_CONF ]] && ! grep -qF "$MARKER" "$SYSTEM_CONF" && [[ ${HEARTMODEL_SLURM_REPLACE_CONF:-0} != 1 ]]; then
+    skip "$SYSTEM_CONF belongs to another Slurm setup; set HEARTMODEL_SLURM_REPLACE_CONF=1 to replace it for the test (it is restored)"
+fi
+
+
+# --- temporary folder -----------------------------------------------------------------------
+TMP=$(mktemp -d /tmp/heartmodel-slurm.XXXXXX)
+chmod 711 "$TMP"   # munged wants execute permission for all on every folder above its socket
+mkdir -p "$TMP"/{munge,state,spool,daemons,run}
+chmod 755 "$TMP/munge"
 
 # --- configuration -----------------------------------------------------------------------
 NODE=$(hostname -s)
@@ -215,16 +238,18 @@ export SLURM_CONF=$SYSTEM_CONF
 # --- daemons -----------------------------------------------------------------------------
 T1=$(now)
 mungekey --create --keyfile="$TMP/munge/munge.key"
-munged --foreground --key-file="$TMP/munge/munge.key" --socket="$MUNGE_SOCKET" \
+# Each daemon in its own session: a signal to this script's process group (Ctrl-C, a test
+# runner's timeout) reaches only the script, whose EXIT trap cancels jobs, then stops them.
+setsid munged --foreground --key-file="$TMP/munge/munge.key" --socket="$MUNGE_SOCKET" \
     --pid-file="$TMP/run/munged.pid" --seed-file="$TMP/munge/munged.seed" \
     > "$TMP/daemons/munged.log" 2>&1 &
 MUNGED_PID=$!
 for _ in $(seq 50); do [[ -S $MUNGE_SOCKET ]] && break; sleep 0.2; done
 [[ -S $MUNGE_SOCKET ]] || { cat "$TMP/daemons/munged.log" >&2; echo "munged did not start" >&2; exit 2; }
 
-slurmctld -D -f "$SYSTEM_CONF" > "$TMP/daemons/slurmctld.out" 2>&1 &
+setsid slurmctld -D -f "$SYSTEM_CONF" > "$TMP/daemons/slurmctld.out" 2>&1 &
 SLURMCTLD_PID=$!
-slurmd -D -f "$SYSTEM_CONF" -N "$NODE" > "$TMP/daemons/slurmd.out" 2>&1 &
+setsid slurmd -D -f "$SYSTEM_CONF" -N "$NODE" > "$TMP/daemons/slurmd.out" 2>&1 &
 SLURMD_PID=$!
 log "started munged ($MUNGED_PID), slurmctld ($SLURMCTLD_PID), slurmd ($SLURMD_PID) for node $NODE: ${HARDWARE%% UpTime*}"
 
@@ -253,7 +278,7 @@ snakemake_run() {  # label, then snakemake arguments; output to $TMP/<label>.out
     [[ $label == local ]] && results=$TMP/local/results
     for target in ${TARGETS[@]+"${TARGETS[@]}"}; do targets+=("${target//\{results\}/$results}"); done
     # Targets first: --config and --forcerun take every word after them.
-    timeout --kill-after=30 "$RUN_TIMEOUT" "$PYTHON" -m snakemake ${targets[@]+"${targets[@]}"} "$@" \
+    bounded "$RUN_TIMEOUT" "$PYTHON" -m snakemake ${targets[@]+"${targets[@]}"} "$@" \
         > "$TMP/$label.out" 2>&1 || rc=$?
     if [[ $rc != 0 ]]; then
         tail -n 40 "$TMP/$label.out" >&2

@@ -1,6 +1,7 @@
 """Stage 3: clean a label map down to LV, LA and Ao on an isotropic grid.
 
-Per structure: largest connected component; shape-based resampling (the signed distance map on
+Per structure: largest connected component (for LA and Ao: the component touching the LV most,
+which is the largest one unless the field of view splits the vessel); shape-based resampling (the signed distance map on
 the native grid, linearly interpolated onto the isotropic grid: smoother than resampling the
 binary mask when slices are thick); closing then opening with a Euclidean ball given in mm
 (exact distance-transform morphology, so anisotropic grids get a true physical ball); largest
@@ -57,8 +58,13 @@ def isotropic_grid(image: sitk.Image, spacing_mm: float) -> sitk.Image:
     return grid
 
 
-def largest_component(mask: np.ndarray) -> np.ndarray:
-    """The largest face-connected component of a boolean array."""
+def largest_component(mask: np.ndarray, anchor: np.ndarray | None = None) -> np.ndarray:
+    """The largest face-connected component of a boolean array.
+
+    With `anchor`, the component that touches the anchor most (face neighbours) wins instead, the
+    largest one only if none touches: e.g. the ascending aorta (touching the LV) rather than a
+    longer descending aorta when the field of view cuts the arch.
+    """
     box = bounding_box(mask)
     out = np.zeros(mask.shape, dtype=bool)
     if box is None:
@@ -67,9 +73,14 @@ def largest_component(mask: np.ndarray) -> np.ndarray:
     if n <= 1:
         out[box] = labels > 0
         return out
-    sizes = np.bincount(labels.ravel())
-    sizes[0] = 0
-    out[box] = labels == sizes.argmax()
+    score = np.bincount(labels.ravel(), minlength=n + 1).astype(float)
+    if anchor is not None:
+        near = ndi.binary_dilation(anchor[box]) & (labels > 0)
+        contact = np.bincount(labels[near], minlength=n + 1).astype(float)
+        if contact[1:].any():
+            score = contact + score / (score.max() + 1.0)  # contact first, size breaks ties
+    score[0] = -1
+    out[box] = labels == score.argmax()
     return out
 
 
@@ -131,15 +142,16 @@ def _structure_on_grid(mask: np.ndarray, native: sitk.Image, grid: sitk.Image) -
     return sitk.GetArrayFromImage(resampled)
 
 
-def _morphology_on_grid(mask: np.ndarray, spacing_mm: float, params: CleanupParams) -> np.ndarray:
-    """Closing/opening + largest component, computed in the structure's box only (fast)."""
+def _morphology_on_grid(mask: np.ndarray, spacing_mm: float, params: CleanupParams,
+                        anchor: np.ndarray | None = None) -> np.ndarray:
+    """Closing/opening + main component, computed in the structure's box only (fast)."""
     margin = int(np.ceil(params.closing_diameter_mm / spacing_mm)) + 2
     box = bounding_box(mask, margin)
     if box is None:
         return mask
     out = np.zeros_like(mask)
     sub = close_open(mask[box], (spacing_mm,) * 3, params.closing_diameter_mm / 2, params.opening_diameter_mm / 2)
-    out[box] = largest_component(sub)
+    out[box] = largest_component(sub, None if anchor is None else anchor[box])
     return out
 
 
@@ -180,13 +192,17 @@ def cleanup_label_map(label_map: sitk.Image, params: CleanupParams | None = None
     labels = sitk.GetArrayViewFromImage(label_map)
     grid = isotropic_grid(label_map, params.spacing_mm)
     sdfs, masks = {}, {}
-    for name, value in STRUCTURES.items():
+    lv_native = None
+    for name, value in STRUCTURES.items():  # LV first: LA and Ao keep their part touching it
         native = labels == value
         if not native.any():
             raise StageError(f"the segmentation has no {name} (label {value})")
-        native = largest_component(native)
+        native = largest_component(native, lv_native)
+        if name == "LV":
+            lv_native = native
         sdfs[name] = _structure_on_grid(native, label_map, grid)
-        masks[name] = _morphology_on_grid(sdfs[name] < 0, params.spacing_mm, params)
+        masks[name] = _morphology_on_grid(sdfs[name] < 0, params.spacing_mm, params,
+                                          None if name == "LV" else masks["LV"])
         if not masks[name].any():
             raise StageError(f"the {name} vanished in cleanup (thinner than the "
                              f"{params.opening_diameter_mm} mm opening or smaller than a voxel)")
@@ -200,7 +216,7 @@ def cleanup_label_map(label_map: sitk.Image, params: CleanupParams | None = None
     final = {n: inside & (owner == i) for i, n in enumerate(names)}
     final["LA"], final["Ao"] = separate_touching(final["LA"], final["Ao"], params.spacing_mm, params.separation_mm)
     for name in names:
-        final[name] = largest_component(final[name])
+        final[name] = largest_component(final[name], None if name == "LV" else final["LV"])
         if not final[name].any():
             raise StageError(f"the {name} vanished in cleanup")
     for other in ("LA", "Ao"):

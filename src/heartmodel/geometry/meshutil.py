@@ -113,7 +113,7 @@ def to_unstructured_grid(points: np.ndarray, tets: np.ndarray) -> vtk.vtkUnstruc
 def from_unstructured_grid(ug: vtk.vtkUnstructuredGrid) -> tuple[np.ndarray, np.ndarray]:
     """(points, tets) of a tetrahedral grid; other cell types are refused."""
     points = nps.vtk_to_numpy(ug.GetPoints().GetData()).astype(np.float64)
-    types = nps.vtk_to_numpy(ug.GetCellTypesArray())
+    types = nps.vtk_to_numpy(ug.GetDistinctCellTypesArray())
     if not np.all(types == vtk.VTK_TETRA):
         raise ValueError("grid holds cells that are not linear tetrahedra")
     tets = nps.vtk_to_numpy(ug.GetCells().GetConnectivityArray()).astype(np.int64).reshape(-1, 4)
@@ -137,7 +137,7 @@ def edges_of(triangles: np.ndarray) -> np.ndarray:
 def edge_keys(edges: np.ndarray) -> np.ndarray:
     """Order-independent int64 key per edge (faster than np.unique(axis=0))."""
     e = np.sort(np.asarray(edges, dtype=np.int64), axis=1)
-    return e[:, 0] * (int(e.max(initial=0)) + 1) + e[:, 1]
+    return e[:, 0] * (1 << 32) + e[:, 1]  # fixed base: keys of different calls compare
 
 
 def undirected_edge_counts(triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -33,6 +33,7 @@ class TetmeshParams:
     min_dihedral_deg: float = 5.0        # refuse meshes with a smaller dihedral angle
     optimize_passes: int = 2             # gmsh optimisation passes tried when the angle is still too small
     sliver_target_deg: float = 8.0       # free nodes of tets with a smaller dihedral angle are moved
+    sliver_peel_rounds: int = 5          # rounds of removing flat wall tets (all nodes on the wall); 0 = never
     pytetwild_epsilon: float = 1e-3      # fTetWild envelope, fraction of the bounding-box diagonal
     pytetwild_stop_energy: float = 10.0  # fTetWild AMIPS energy to stop optimising at
     max_boundary_deviation_mm: float = 0.5  # pytetwild: refuse a boundary further than this from the surface
@@ -183,6 +184,59 @@ def improve_slivers(points: np.ndarray, tets: np.ndarray, fixed: np.ndarray, tar
     return points
 
 
+def peel_boundary_slivers(points: np.ndarray, tets: np.ndarray, faces: np.ndarray, face_ids: np.ndarray,
+                          min_dihedral_deg: float, rounds: int = 5) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Remove flat wall tets that no node move can fix (all four nodes on the wall).
+
+    Such slivers sit in sharp grooves of the surface (e.g. where LA and Ao were separated);
+    removing one exposes its two inner faces, moving the wall by the sliver's thickness (a small
+    fraction of an edge). A sliver is only removed when its exposed edge is not already a
+    boundary edge, so the boundary stays a closed manifold. Returns (tets, faces, ids, removed).
+    """
+    from .meshutil import edge_keys
+
+    wall_only = np.zeros(len(points), bool)
+    wall_only[np.unique(faces[face_ids == 1])] = True
+    for fid in np.unique(face_ids):
+        if fid != 1:
+            wall_only[np.unique(faces[face_ids == fid])] = False
+    removed_total = 0
+    worst = dihedral_angles(points, tets).min(axis=1)
+    candidates = set(np.flatnonzero((worst < min_dihedral_deg) & wall_only[tets].all(axis=1)).tolist())
+    for _ in range(rounds):
+        if not candidates:
+            break
+        boundary_keys = set(face_keys(faces).tolist())
+        boundary_edges = set(edge_keys(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])).tolist())
+        drop, touched = [], set()
+        for t in sorted(candidates):
+            if touched & set(tets[t].tolist()):
+                continue  # one sliver per neighbourhood per round keeps the checks below valid
+            tet_faces = tets[t][TET_FACES]
+            on_boundary = np.array([k in boundary_keys for k in face_keys(tet_faces).tolist()])
+            if on_boundary.sum() != 2:
+                continue
+            inner = tet_faces[~on_boundary]
+            shared = np.intersect1d(inner[0], inner[1])  # the edge the exposed faces share
+            if len(shared) != 2 or int(edge_keys(shared[None])[0]) in boundary_edges:
+                continue
+            drop.append(t)
+            touched |= set(tets[t].tolist())
+        if not drop:
+            break
+        keep = np.ones(len(tets), bool)
+        keep[drop] = False
+        index = np.cumsum(keep) - 1  # tet ids after the removal
+        candidates = {int(index[t]) for t in candidates if keep[t]}
+        tets = tets[keep]
+        new_faces, _ = boundary_faces(tets)
+        old = dict(zip(face_keys(faces).tolist(), face_ids.tolist()))
+        face_ids = np.array([old.get(k, 1) for k in face_keys(new_faces).tolist()], dtype=np.int32)
+        faces = new_faces
+        removed_total += len(drop)
+    return tets, faces, face_ids, removed_total
+
+
 def _pytetwild_tets(model: TriMesh, params: TetmeshParams, threads: int) -> tuple[np.ndarray, np.ndarray]:
     import pytetwild
 
@@ -209,6 +263,15 @@ def _drop_unused(points: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np.n
     remap = np.full(len(points), -1, np.int64)
     remap[used] = np.arange(len(used))
     return points[used], remap[tets]
+
+
+def _drop_unused_all(points, tets, faces):
+    used = np.unique(tets)
+    if len(used) == len(points):
+        return points, tets, faces
+    remap = np.full(len(points), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    return points[used], remap[tets], remap[faces]
 
 
 def _tags_exact(model: TriMesh, faces: np.ndarray) -> np.ndarray:
@@ -251,6 +314,14 @@ def point_to_surface_distance(points: np.ndarray, mesh: TriMesh) -> np.ndarray:
     return np.sqrt(out)
 
 
+def boundary_deviation(points: np.ndarray, faces: np.ndarray, model: TriMesh) -> dict:
+    """Distance (mm) of the tet boundary (nodes and face centroids) from the input surface."""
+    samples = np.concatenate([points[np.unique(faces)], points[faces].mean(axis=1)])
+    d = point_to_surface_distance(samples, model)
+    return {"max": float(d.max()), "mean": float(d.mean()),
+            "note": "tet boundary nodes and face centroids to the remeshed surface"}
+
+
 def tetrahedralize(model: TriMesh, params: TetmeshParams | None = None, threads: int = 1, log=None) -> TetModel:
     """Closed tagged surface -> tet mesh with tagged, outward boundary faces."""
     params = params or TetmeshParams()
@@ -279,15 +350,20 @@ def tetrahedralize(model: TriMesh, params: TetmeshParams | None = None, threads:
         planes = cap_planes(model)
         _project_caps(points, faces, face_ids, planes)
         nodes = np.unique(faces)
-        dev = point_to_surface_distance(points[nodes], model)
-        info["boundary_deviation_mm"] = {"max": float(dev.max()), "mean": float(dev.mean()),
-                                         "note": "tet boundary nodes to the remeshed surface"}
-        if dev.max() > params.max_boundary_deviation_mm:
-            raise StageError(f"the tet boundary deviates {dev.max():.2f} mm from the surface "
+        info["boundary_deviation_mm"] = dev = boundary_deviation(points, faces, model)
+        if dev["max"] > params.max_boundary_deviation_mm:
+            raise StageError(f"the tet boundary deviates {dev['max']:.2f} mm from the surface "
                              f"(> tetmesh.max_boundary_deviation_mm = {params.max_boundary_deviation_mm})")
         fixed = np.zeros(len(points), bool)
         fixed[nodes] = True
         points = improve_slivers(points, tets, fixed, params.sliver_target_deg, log=log)
+    tets, faces, face_ids, peeled = peel_boundary_slivers(points, tets, faces, face_ids, params.min_dihedral_deg,
+                                                          rounds=params.sliver_peel_rounds)
+    if peeled:
+        info["peeled_slivers"] = peeled
+        log(f"removed {peeled} flat wall tets from surface grooves")
+        points, tets, faces = _drop_unused_all(points, tets, faces)
+        info["boundary_deviation_mm"] = boundary_deviation(points, faces, model)
     vol = signed_tet_volumes(points, tets)
     if (vol <= 0).any():
         raise StageError(f"{int((vol <= 0).sum())} tetrahedra have non-positive volume")

@@ -64,6 +64,13 @@ def vertex_labels(points: np.ndarray, label_map: sitk.Image) -> np.ndarray:
     return sub[where].astype(int)
 
 
+def fov_border_vertices(points: np.ndarray, label_map: sitk.Image, tolerance_voxels: float = 0.2) -> np.ndarray:
+    """Vertices on the image's border: where the mask was cut by the field of view, not anatomy."""
+    idx = physical_to_index(label_map, points)
+    size = np.asarray(label_map.GetSize(), float)
+    return ((idx < -tolerance_voxels) | (idx > size - 1 + tolerance_voxels)).any(axis=1)
+
+
 def _clip(mesh: TriMesh, s: np.ndarray, removed: np.ndarray) -> TriMesh:
     """Remove the part of `mesh` where `removed` (vertices with s > 0), cutting triangles at s = 0.
 
@@ -179,6 +186,9 @@ def cut_vessel(mesh: TriMesh, cut: Plane, vessel: int, params: TrimParams,
         return None, f"the cut would separate {dropped_lv} LV vertices from the model"
     # a plane through a curving vessel (e.g. the aortic arch) leaves more than a stub: the
     # vessel wall then reaches far further from the valve (along the wall) than the cut distance
+    fov = clipped.point_data["fov"] & (clipped.point_data["label"] == vessel)
+    if fov.any():
+        return None, "the field of view cuts the vessel before the plane"
     loops = _loops_on_plane(clipped, cut)
     if not loops:
         return None, "no opening on the cut plane"
@@ -259,6 +269,7 @@ def trim_and_cap(surface: TriMesh, label_map: sitk.Image, params: TrimParams | N
     planes = planes or {"mitral": mitral_plane(label_map), "aortic": aortic_plane(label_map)}
     mesh = surface.copy()
     mesh.point_data["label"] = vertex_labels(mesh.points, label_map)
+    mesh.point_data["fov"] = fov_border_vertices(mesh.points, label_map)
     mesh.face_ids = np.full(len(mesh.triangles), WALL, dtype=np.int32)
     record: dict = {"planes": {}, "cuts": {}}
     cut_planes = {}
@@ -291,6 +302,10 @@ def trim_and_cap(surface: TriMesh, label_map: sitk.Image, params: TrimParams | N
         record["cuts"][face] = {"vessel": name, "configured_distance_mm": configured,
                                 "distance_mm": float(distance), "reduced": bool(distance < configured - 1e-9),
                                 "cut_plane": cut.to_dict()}
+    if mesh.point_data["fov"].any():
+        names = {LV: "LV", LA: "LA", AO: "Ao"}
+        which = sorted({names.get(int(v), str(v)) for v in mesh.point_data["label"][mesh.point_data["fov"]]})
+        warn(f"the model touches the image border ({', '.join(which)} cut by the field of view)")
     mesh = smooth_near_rims(mesh, params.rim_smoothing_mm, params.rim_smoothing_iterations)
     model = cap_loops(mesh, cut_planes)
     for face in cut_planes:

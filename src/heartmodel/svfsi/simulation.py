@@ -173,7 +173,7 @@ def build_simulation(out_dir: str | os.PathLike, mesh_complete_dir: str | os.Pat
             if f["name"] == open_cap:
                 entry.update(fluid_bc="pressure", note=f"open in {seg.phase}: Neumann pressure")
             elif f["name"] == "wall":
-                entry.update(fluid_bc="motion", note="wall: prescribed motion")
+                entry.update(fluid_bc="motion", note="prescribed motion")
             else:
                 entry.update(fluid_bc="motion", note=f"closed in {seg.phase}: moves like the wall")
             seg_faces.append(entry)
@@ -191,7 +191,6 @@ def build_simulation(out_dir: str | os.PathLike, mesh_complete_dir: str | os.Pat
         check_solver_xml(text, out)
         write_text(out / seg.xml_name, text)
     write_text(out / "run_svmultiphysics.sh", _run_script(segments, params))
-    os.chmod(out / "run_svmultiphysics.sh", 0o755)
     description = {
         "case": case, "units": {"length": "mm", "time": "s", "mass": "g", "pressure": "Pa",
                                 "density": "g/mm^3", "viscosity": "g/(mm s) = Pa s"},
@@ -205,6 +204,9 @@ def build_simulation(out_dir: str | os.PathLike, mesh_complete_dir: str | os.Pat
                       "start_time_s": s.start_time, "end_time_s": s.end_time} for s in segments],
     }
     write_json(out / "simulation.json", description)
+    for path in out.iterdir():            # temp-file writes are private (0600); share like the mesh
+        if path.is_file():
+            path.chmod(0o755 if path.suffix == ".sh" else 0o644)
     return description
 
 
