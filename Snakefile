@@ -15,6 +15,10 @@ validate(config, "config/config.schema.yaml")
 
 include: "workflow/rules/common.smk"
 include: "workflow/rules/preprocess.smk"
+include: "workflow/rules/segmentation.smk"
+include: "workflow/rules/geometry.smk"
+include: "workflow/rules/motion.smk"
+include: "workflow/rules/qc.smk"
 include: "workflow/rules/targets.smk"
 
 
@@ -22,3 +26,11 @@ rule all:
     input:
         final_outputs,
     default_target: True
+
+
+onsuccess:
+    write_qc_summary()
+
+
+onerror:
+    write_qc_summary()

@@ -118,6 +118,7 @@ properties:
       closing_diameter_mm: {type: number, minimum: 0}
       opening_diameter_mm: {type: number, minimum: 0}
       separation_mm: {type: number, minimum: 0}
+      crevice_fill_diameter_mm: {type: number, minimum: 0}
     additionalProperties: false
   surface:
     type: object

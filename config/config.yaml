@@ -95,6 +95,7 @@ cleanup:
   closing_diameter_mm: 5.0        # ball diameter of the hole-filling closing (physical mm)
   opening_diameter_mm: 5.0        # ball diameter of the extrusion-removing opening
   separation_mm: 2.4              # LA and Ao are eroded where they touch until this far apart
+  crevice_fill_diameter_mm: 4.0   # LV+LA / LV+Ao closings fill junction slits narrower than this (no slivers); 0 = off
 surface:
   smoothing_iterations: 30        # windowed-sinc iterations
   pass_band: 0.05                 # windowed-sinc pass band (smaller = smoother)

@@ -21,12 +21,12 @@ import numpy as np
 import pytest
 import SimpleITK as sitk
 
-from workflow_runner import ROOT, planned_jobs, snakemake
+from workflow_runner import ROOT, planned_jobs
 
 sys.path.insert(0, str(ROOT / "tests" / "cluster"))
 from check_submissions import check  # noqa: E402
 from compare_results import compare_trees  # noqa: E402
-from make_cohort import make_cohort  # noqa: E402
+from make_cohort import LAYOUT, make_cohort  # noqa: E402
 
 SCRIPT = ROOT / "tests" / "cluster" / "run_slurm_test.sh"
 SLURM_TOOLS = ("sbatch", "squeue", "scontrol", "sinfo", "slurmctld", "slurmd", "munged", "mungekey")
@@ -38,20 +38,32 @@ SLURM_TEST_TIMEOUT_S = 900
 
 # --- profiles ------------------------------------------------------------------------------
 
+def stage_targets(results: str) -> list[str]:
+    """Every frame of the generated cohort in physical space, and one network input: both
+    preprocessing rules, both cases, 4 jobs (the full pipeline would not stay quick)."""
+    return [f"{results}/{case}/images/frame{i:02d}.nii.gz" for case, names in LAYOUT.items()
+            for i in range(len(names))] + [f"{results}/single/network/frame00.nii.gz"]
+
+
+def dry_run(tmp_path, cohort, *options):
+    targets = stage_targets(str(tmp_path / "results"))
+    # Targets first: --config takes every word after it.
+    proc = subprocess.run(
+        [sys.executable, "-m", "snakemake", *targets, "-n", *options, "--config", f"results={tmp_path / 'results'}",
+         f"logs={tmp_path / 'logs'}", f"cohort={cohort}"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    return proc.stdout + proc.stderr
+
+
 def test_default_profile_is_used_and_slurm_profile_plans_the_same_jobs(tmp_path):
     cohort = tmp_path / "cohort"
-    frames = make_cohort(cohort)
-    local = snakemake("-n", tmp=tmp_path, config={"cohort": str(cohort)})
-    assert "Using workflow specific profile profiles/default" in local.stdout + local.stderr
+    make_cohort(cohort)
+    local = dry_run(tmp_path, cohort)
+    assert "Using workflow specific profile profiles/default" in local
     # Every key of profiles/slurm must be a real option: a misspelt one fails the parse.
-    proc = subprocess.run(
-        [sys.executable, "-m", "snakemake", "-n", "--workflow-profile", "profiles/slurm", "--config",
-         f"results={tmp_path / 'results'}", f"logs={tmp_path / 'logs'}", f"cohort={cohort}"],
-        cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "Using workflow specific profile profiles/slurm" in proc.stdout + proc.stderr
-    assert planned_jobs(proc.stdout) == planned_jobs(local.stdout)
-    assert planned_jobs(proc.stdout)["preprocess_frame"] == sum(frames.values())
+    cluster = dry_run(tmp_path, cohort, "--workflow-profile", "profiles/slurm")
+    assert "Using workflow specific profile profiles/slurm" in cluster
+    assert planned_jobs(cluster) == planned_jobs(local) == {"preprocess_frame": 3, "network_input": 1, "total": 4}
 
 
 # --- the checks the cluster test relies on ---------------------------------------------------
@@ -108,7 +120,8 @@ def test_submission_check_counts_a_group_job_as_one_submission():
     ("a failed job", dict(scontrol=scontrol_line(11, "a_00") + scontrol_line(12, "b_00", "FAILED", "1:0"))),
     ("a job without its srun step", dict(slurmd=SLURMD.splitlines(True)[0])),
     ("a planned job never sent to the cluster",
-     dict(run=RUN.replace("rule preprocess_frame:\nJob 2 has been submitted with SLURM jobid 12 (log: x/12.log).\n", ""),
+     dict(run=RUN.replace("rule preprocess_frame:\nJob 2 has been submitted with SLURM jobid 12 (log: x/12.log).\n",
+                          ""),
           ctld=CTLD.splitlines(True)[0], scontrol=scontrol_line(11, "a_00"))),
     ("a job resubmitted (retry)", dict(ctld=CTLD + CTLD.splitlines(True)[1].replace("12", "13"),
                                        scontrol=SCONTROL + scontrol_line(13, "b_00"))),
@@ -222,7 +235,8 @@ def running_daemon(pid: int) -> str | None:
 def test_workflow_on_slurm_submits_every_job_and_matches_local_run(tmp_path):
     conf_before = SYSTEM_CONF.read_bytes() if SYSTEM_CONF.exists() else None
     summary_path = tmp_path / "summary.json"
-    rc, out = run_script(["--summary", str(summary_path), "--timeout", "300"], SLURM_TEST_TIMEOUT_S)
+    targets = [arg for target in stage_targets("{results}") for arg in ("--target", target)]
+    rc, out = run_script(["--summary", str(summary_path), "--timeout", "300", *targets], SLURM_TEST_TIMEOUT_S)
     if rc == 77:
         pytest.skip([line for line in out.splitlines() if line.startswith("SKIP:")][-1])
     assert rc == 0, out[-8000:]
@@ -231,18 +245,16 @@ def test_workflow_on_slurm_submits_every_job_and_matches_local_run(tmp_path):
     run = summary["runs"]["slurm"]
     submissions, comparison = run["submissions"], run["comparison"]
     expected = submissions["expected_cluster_jobs"]
-    # 3 frames in the generated cohort (1 + 2): at least their preprocessing went to the cluster.
-    assert expected.get("preprocess_frame") == 3
-    assert "all" in submissions["local_rules"] and "all" not in expected
-    assert submissions["sbatch_submissions"] == len(submissions["slurm_job_ids"]) == sum(submissions["slurm_jobs"].values())
+    assert expected == {"preprocess_frame": 3, "network_input": 1} and not submissions["local_rules"]
+    assert (submissions["sbatch_submissions"] == len(submissions["slurm_job_ids"])
+            == sum(submissions["slurm_jobs"].values()))
     if not submissions["group_jobs"]:  # one sbatch per rule job unless rules are grouped
         assert submissions["slurm_jobs"] == {f"rule {rule}": n for rule, n in expected.items()}
     assert submissions["ok"] and not submissions["problems"]
 
     compared = comparison["byte_identical"] + comparison["equal_values"]
     assert comparison["ok"] and not comparison["different"]
-    assert {"single/images/frame00.nii.gz", "frames/images/frame00.nii.gz",
-            "frames/images/frame01.nii.gz"} <= set(compared)
+    assert {target.replace("{results}/", "") for target in stage_targets("{results}")} <= set(compared)
 
     # Clean-up: the daemons it started are gone, and /etc/slurm/slurm.conf is as it was.
     assert summary["daemon_pids"] and not [p for p in summary["daemon_pids"] if running_daemon(p)]

@@ -3,8 +3,10 @@
 Every file below either folder must exist in both. Images and meshes count as equal when
 their geometry and values agree (byte equality is reported but not required: compressed
 files may differ in headers); text/JSON files must agree after each run's own results
-path is replaced by a placeholder. Benchmark tables (timings) are skipped.
-Usage: python compare_results.py LOCAL_RESULTS OTHER_RESULTS [--json OUT] [--atol 0]
+path (and any --alias pair, e.g. the two logs folders) is replaced by a placeholder.
+Records of the run (benchmark tables, the cohort summary and report with their timings)
+are skipped.
+Usage: python compare_results.py LOCAL_RESULTS OTHER_RESULTS [--alias A B]... [--json OUT] [--atol 0]
 Exit status 0 when all compared files agree, 1 otherwise.
 """
 
@@ -20,14 +22,16 @@ import numpy as np
 
 IMAGE_SUFFIXES = (".nii.gz", ".nii", ".mha", ".mhd", ".nrrd")
 MESH_SUFFIXES = (".vtp", ".vtu", ".vtk")
+# Records of the run rather than results: timings, peak memory, the time they were written.
 SKIPPED_DIRS = {"benchmarks"}
+SKIPPED_FILES = {"cohort_summary.csv", "report.html"}
 GEOMETRY_ATOL = 1e-6  # mm for origin/spacing, unitless for the direction cosines
 
 
 def relative_files(root: Path) -> set[str]:
     return {str(p.relative_to(root)) for p in root.rglob("*")
             if p.is_file() and not SKIPPED_DIRS.intersection(p.relative_to(root).parts)
-            and not p.name.startswith(".")}
+            and p.name not in SKIPPED_FILES and not p.name.startswith(".")}
 
 
 def compare_images(a: Path, b: Path, atol: float) -> str | None:
@@ -70,9 +74,10 @@ def compare_meshes(a: Path, b: Path, atol: float) -> str | None:
     return None
 
 
-def compare_text(a: Path, b: Path, root_a: Path, root_b: Path) -> str | None:
-    ta = a.read_text(errors="replace").replace(str(root_a), "<results>")
-    tb = b.read_text(errors="replace").replace(str(root_b), "<results>")
+def compare_text(a: Path, b: Path, aliases: list[tuple[str, str]]) -> str | None:
+    ta, tb = a.read_text(errors="replace"), b.read_text(errors="replace")
+    for i, (path_a, path_b) in enumerate(aliases):
+        ta, tb = ta.replace(path_a, f"<path{i}>"), tb.replace(path_b, f"<path{i}>")
     if a.suffix == ".json":
         try:
             return None if json.loads(ta) == json.loads(tb) else "JSON content differs"
@@ -81,7 +86,10 @@ def compare_text(a: Path, b: Path, root_a: Path, root_b: Path) -> str | None:
     return None if ta == tb else "text differs"
 
 
-def compare_trees(root_a: Path, root_b: Path, atol: float = 0.0) -> dict:
+def compare_trees(root_a: Path, root_b: Path, atol: float = 0.0,
+                  aliases: list[tuple[str, str]] = ()) -> dict:
+    # Longest paths first, so a folder inside an aliased folder is replaced as a whole.
+    aliases = sorted([(str(root_a), str(root_b)), *aliases], key=lambda pair: -len(pair[0]))
     files_a, files_b = relative_files(root_a), relative_files(root_b)
     report = {"only_in_first": sorted(files_a - files_b), "only_in_second": sorted(files_b - files_a),
               "byte_identical": [], "equal_values": [], "different": {}}
@@ -95,7 +103,7 @@ def compare_trees(root_a: Path, root_b: Path, atol: float = 0.0) -> dict:
         elif rel.endswith(MESH_SUFFIXES):
             problem = compare_meshes(a, b, atol)
         else:
-            problem = compare_text(a, b, root_a, root_b)
+            problem = compare_text(a, b, aliases)
         if problem:
             report["different"][rel] = problem
         else:
@@ -110,8 +118,10 @@ def main(argv=None) -> int:
     parser.add_argument("second", type=Path)
     parser.add_argument("--json", type=Path, help="write the full report here")
     parser.add_argument("--atol", type=float, default=0.0, help="tolerance for voxel values/coordinates")
+    parser.add_argument("--alias", nargs=2, action="append", default=[], metavar=("A", "B"),
+                        help="path A in the first tree's text files means path B in the second's")
     args = parser.parse_args(argv)
-    report = compare_trees(args.first, args.second, args.atol)
+    report = compare_trees(args.first, args.second, args.atol, [tuple(pair) for pair in args.alias])
     if args.json:
         args.json.write_text(json.dumps(report, indent=1))
     print(f"compared {len(report['byte_identical']) + len(report['equal_values']) + len(report['different'])} "

@@ -27,15 +27,18 @@ def oblique_volume(rng: np.random.Generator, size=(24, 20, 12), spacing=(0.9, 1.
     return image
 
 
+# Case name -> image files (frames in natural order).
+LAYOUT = {"single": ["volume.nii.gz"], "frames": ["phase1.nii.gz", "phase2.nii.gz"]}
+
+
 def make_cohort(out: Path, seed: int = 7) -> dict[str, int]:
     """Return case name -> number of frames written."""
     rng = np.random.default_rng(seed)
-    layout = {"single": ["volume.nii.gz"], "frames": ["phase1.nii.gz", "phase2.nii.gz"]}
-    for case, names in layout.items():
+    for case, names in LAYOUT.items():
         (out / case).mkdir(parents=True, exist_ok=True)
         for name in names:
             sitk.WriteImage(oblique_volume(rng), str(out / case / name))
-    return {case: len(names) for case, names in layout.items()}
+    return {case: len(names) for case, names in LAYOUT.items()}
 
 
 if __name__ == "__main__":

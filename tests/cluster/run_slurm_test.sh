@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Run the workflow on a throw-away one-node Slurm cluster on this machine, through
 # `--workflow-profile profiles/slurm`, and check that
-#   1. every job of a non-local rule went through sbatch (one submission each, seen in the
-#      slurmctld log and in `scontrol show job`), completed, and ran its srun step;
+#   1. every job of a non-local rule went through sbatch (one submission per job, or per group
+#      job, seen in the slurmctld log and in `scontrol show job`), completed, and ran its srun
+#      step;
 #   2. the results equal those of a local run of the same cohort (files compared by value).
 # A tiny cohort (2 cases, 3 small oblique frames) is generated; results, logs, Slurm state
 # and the munge key live in a temporary folder.
@@ -15,19 +16,24 @@
 #   - starts munged (own key and socket), slurmctld and slurmd, and stops them by PID on
 #     exit (trap), after cancelling any job still queued.
 # It refuses (exit 77) when a Slurm daemon is already running here or /etc/slurm/slurm.conf
-# belongs to a real installation (override: HEARTMODEL_SLURM_REPLACE_CONF=1).
+# belongs to a real installation (override: HEARTMODEL_SLURM_REPLACE_CONF=1), and waits for
+# the lock /tmp/heartmodel-slurm-test.lock so that two runs never overlap.
 #
-# Usage: tests/cluster/run_slurm_test.sh [--target T]... [--forcerun RULE]... [--timeout S]
-#                                         [--summary FILE] [--keep] [--no-install]
+# Usage: tests/cluster/run_slurm_test.sh [--target T]... [--forcerun RULE]... [--cohort DIR]
+#                                         [--timeout S] [--summary FILE] [--keep] [--no-install]
+#                                         [-- SNAKEMAKE ARGS...]
 #   --target T     Snakemake target, repeatable; default: the workflow's default target. A rule
 #                  without wildcards, or a file where {results} stands for the run's results
 #                  folder, e.g. --target '{results}/single/network/frame00.nii.gz'
 #   --forcerun R   afterwards rerun rule R (and what depends on it) for the whole cohort on
 #                  Slurm with `--forcerun R`, and check those submissions and results too
+#   --cohort DIR   run this cohort instead of the generated one (the default target of the
+#                  full pipeline needs real-looking cases, e.g. ones with label maps)
 #   --timeout S    limit for each Snakemake run in seconds (default 300)
 #   --summary F    write a JSON summary (checks, comparison, timings, daemon PIDs) to F
 #   --keep         keep the temporary folder (results, logs, Slurm logs) for inspection
 #   --no-install   do not install missing packages (skip instead)
+#   -- ARGS...     passed on to every Snakemake run, e.g. -- --groups a=g b=g --group-components g=2
 # Exit status: 0 passed, 1 a check failed, 2 usage or setup error, 77 cannot run here.
 set -euo pipefail
 
@@ -39,7 +45,9 @@ if [[ -z ${PYTHON:-} ]]; then
 fi
 
 TARGETS=()
+EXTRA_ARGS=()
 FORCERUN=()
+COHORT=""
 RUN_TIMEOUT=300
 SUMMARY=""
 KEEP=0
@@ -48,10 +56,12 @@ while [[ $# -gt 0 ]]; do
     case $1 in
         --target) TARGETS+=("$2"); shift 2 ;;
         --forcerun) FORCERUN+=("$2"); shift 2 ;;
+        --cohort) COHORT=$(realpath "$2"); shift 2 ;;
         --timeout) RUN_TIMEOUT=$2; shift 2 ;;
         --summary) SUMMARY=$(realpath -m "$2"); shift 2 ;;
         --keep) KEEP=1; shift ;;
         --no-install) INSTALL=0; shift ;;
+        --) shift; EXTRA_ARGS=("$@"); break ;;
         -h|--help) sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
         *) echo "unknown option $1 (see --help)" >&2; exit 2 ;;
     esac
@@ -63,7 +73,9 @@ fail() { echo "FAIL: $*" >&2; exit 1; }
 now() { date +%s.%N; }
 since() { awk -v a="$1" -v b="$(now)" 'BEGIN { printf "%.1f", b - a }'; }
 CHILD_PID=""
-bounded() {  # seconds, command...: run it in the background and wait, so TERM/INT reach our trap at once
+# Run "$@" under a time limit in the background and wait for it: a TERM/INT then reaches our
+# trap at once (bash runs traps only after a foreground command ends).
+bounded() {  # seconds, command...
     local limit=$1 rc=0
     shift
     timeout --kill-after=20 "$limit" "$@" &
@@ -95,19 +107,21 @@ cleanup() {
     exec 1>&3 2>&4
     trap - EXIT
     trap "" INT TERM   # finish cleaning up even when signalled again
-    if [[ -n $CHILD_PID ]]; then  # interrupted: stop the running command (timeout passes TERM on, KILLs 20 s later)
+    if [[ -n $CHILD_PID ]]; then  # interrupted: stop the running command (timeout passes TERM
+                                  # on and KILLs 20 s later)
         kill -TERM "$CHILD_PID" 2> /dev/null
         wait "$CHILD_PID" 2> /dev/null
     fi
     if [[ -n $SLURMCTLD_PID ]] && kill -0 "$SLURMCTLD_PID" 2> /dev/null; then
-        local ids
-        ids=$(timeout 10 squeue -h -o %i 2> /dev/null | xargs)
-        if [[ -n $ids ]]; then
-            log "cancelling Slurm jobs still queued or running: $ids"
-            timeout 10 scancel $ids
+        local ids=()
+        read -r -a ids <<< "$(timeout 10 squeue -h -o %i 2> /dev/null | xargs)"
+        if [[ ${#ids[@]} -gt 0 ]]; then
+            log "cancelling Slurm jobs still queued or running: ${ids[*]}"
+            timeout 10 scancel "${ids[@]}"
             for _ in $(seq 30); do [[ -z $(timeout 5 squeue -h -o %i 2> /dev/null) ]] && break; sleep 0.5; done
         fi
     fi
+    stop_pid watcher "${WATCHER_PID:-}"
     stop_pid slurmd "$SLURMD_PID"
     stop_pid slurmctld "$SLURMCTLD_PID"
     stop_pid munged "$MUNGED_PID"
@@ -138,18 +152,29 @@ if command -v flock > /dev/null; then
     flock -w 600 9 || skip "another cluster test has held /tmp/heartmodel-slurm-test.lock for 10 minutes"
 fi
 
+# --- temporary folder -----------------------------------------------------------------------
+TMP=$(mktemp -d /tmp/heartmodel-slurm.XXXXXX)
+chmod 711 "$TMP"   # munged wants execute permission for all on every folder above its socket
+mkdir -p "$TMP"/{munge,state,spool,daemons,run}
+chmod 755 "$TMP/munge"
+
 TIMINGS=()
 T0=$(now)
 TOOLS=(sbatch squeue scontrol sinfo scancel slurmctld slurmd munged mungekey)
 missing_tools() { for t in "${TOOLS[@]}"; do command -v "$t" > /dev/null || echo "$t"; done; }
 if [[ -n $(missing_tools) ]]; then
     [[ $INSTALL == 1 ]] || skip "missing: $(missing_tools | xargs) (and --no-install given)"
-    command -v apt-get > /dev/null || skip "missing: $(missing_tools | xargs), and no apt-get to install slurm-wlm/munge"
+    command -v apt-get > /dev/null \
+        || skip "missing: $(missing_tools | xargs), and no apt-get to install slurm-wlm/munge"
     log "installing slurm-wlm and munge (apt-get) ..."
     export DEBIAN_FRONTEND=noninteractive
-    bounded 300 apt-get update -qq > /tmp/heartmodel-slurm-apt.log 2>&1 \
-        && bounded 600 apt-get install -y -qq --no-install-recommends slurm-wlm munge >> /tmp/heartmodel-slurm-apt.log 2>&1 \
-        || { tail -20 /tmp/heartmodel-slurm-apt.log >&2; echo "apt-get failed (log: /tmp/heartmodel-slurm-apt.log)" >&2; exit 2; }
+    APT_LOG=$TMP/apt.log
+    if ! { bounded 300 apt-get update -qq && bounded 600 apt-get install -y -qq --no-install-recommends \
+               slurm-wlm munge; } > "$APT_LOG" 2>&1; then
+        tail -n 20 "$APT_LOG" >&2
+        echo "apt-get failed" >&2
+        exit 2
+    fi
     [[ -z $(missing_tools) ]] || { echo "still missing after install: $(missing_tools | xargs)" >&2; exit 2; }
 fi
 TIMINGS+=("install_s=$(since "$T0")")
@@ -158,20 +183,18 @@ if pids=$(for d in slurmctld slurmd slurmdbd; do pgrep -x "$d"; done | xargs); [
     skip "a Slurm daemon is already running here (PIDs $pids); refusing to replace its configuration"
 fi
 MARKER="# written by heartmodel tests/cluster/run_slurm_test.sh"
-if [[ -e $SYSTEM_CONF ]] && ! grep -qF "$MARKER" "$SYSTEM_CONF" && [[ ${HEARTMODEL_SLURM_REPLACE_CONF:-0} != 1 ]]; then
-    skip "$SYSTEM_CONF belongs to another Slurm setup; set HEARTMODEL_SLURM_REPLACE_CONF=1 to replace it for the test (it is restored)"
+if [[ -e $SYSTEM_CONF && ${HEARTMODEL_SLURM_REPLACE_CONF:-0} != 1 ]] && ! grep -qF "$MARKER" "$SYSTEM_CONF"; then
+    skip "$SYSTEM_CONF belongs to another Slurm setup; HEARTMODEL_SLURM_REPLACE_CONF=1 replaces it" \
+        "for the test (backed up and restored)"
 fi
 
 
-# --- temporary folder -----------------------------------------------------------------------
-TMP=$(mktemp -d /tmp/heartmodel-slurm.XXXXXX)
-chmod 711 "$TMP"   # munged wants execute permission for all on every folder above its socket
-mkdir -p "$TMP"/{munge,state,spool,daemons,run}
-chmod 755 "$TMP/munge"
-
 # --- configuration -----------------------------------------------------------------------
-NODE=$(hostname -s)
-free_port() { "$PYTHON" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+NODE=$(uname -n)
+NODE=${NODE%%.*}   # the short host name, as slurmd sees itself
+free_port() {
+    "$PYTHON" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'
+}
 CTLD_PORT=$(free_port)
 SLURMD_PORT=$(free_port)
 [[ $CTLD_PORT != "$SLURMD_PORT" ]] || SLURMD_PORT=$((CTLD_PORT + 1))
@@ -202,13 +225,10 @@ SlurmdLogFile=$TMP/daemons/slurmd.log
 SlurmctldDebug=info
 SlurmdDebug=info
 MailProg=/bin/true
-# No cgroups: processes tracked through /proc, no task binding.
+# No cgroups: processes tracked through /proc, no task binding. Accounting, job completion
+# logging and job accounting gathering are left at their defaults: none (no slurmdbd).
 ProctrackType=proctrack/linuxproc
 TaskPlugin=task/none
-JobAcctGatherType=jobacct_gather/none
-AccountingStorageType=accounting_storage/none
-JobCompType=jobcomp/none
-SwitchType=switch/none
 MpiDefault=none
 SchedulerType=sched/backfill
 SelectType=select/cons_tres
@@ -251,13 +271,13 @@ setsid slurmctld -D -f "$SYSTEM_CONF" > "$TMP/daemons/slurmctld.out" 2>&1 &
 SLURMCTLD_PID=$!
 setsid slurmd -D -f "$SYSTEM_CONF" -N "$NODE" > "$TMP/daemons/slurmd.out" 2>&1 &
 SLURMD_PID=$!
-log "started munged ($MUNGED_PID), slurmctld ($SLURMCTLD_PID), slurmd ($SLURMD_PID) for node $NODE: ${HARDWARE%% UpTime*}"
+log "started munged ($MUNGED_PID), slurmctld ($SLURMCTLD_PID), slurmd ($SLURMD_PID); node $NODE: $HARDWARE"
 
 STATE=""
 for _ in $(seq 120); do
     STATE=$(timeout 5 sinfo -h -n "$NODE" -o %T 2> /dev/null || true)
     [[ $STATE == idle ]] && break
-    kill -0 "$SLURMCTLD_PID" 2> /dev/null && kill -0 "$SLURMD_PID" 2> /dev/null || break
+    if ! kill -0 "$SLURMCTLD_PID" 2> /dev/null || ! kill -0 "$SLURMD_PID" 2> /dev/null; then break; fi
     sleep 0.5
 done
 if [[ $STATE != idle ]]; then
@@ -270,16 +290,43 @@ TIMINGS+=("cluster_start_s=$(since "$T1")")
 # --- the workflow, locally and on Slurm ----------------------------------------------------
 cd "$ROOT"
 export OMP_NUM_THREADS=1
-"$PYTHON" "$HERE/make_cohort.py" "$TMP/cohort" > /dev/null
-settings() { echo "results=$TMP/$1/results" "logs=$TMP/$1/logs" "cohort=$TMP/cohort"; }
+if [[ -z $COHORT ]]; then
+    COHORT=$TMP/cohort
+    "$PYTHON" "$HERE/make_cohort.py" "$COHORT" > /dev/null
+fi
+settings() { echo "results=$TMP/$1/results" "logs=$TMP/$1/logs" "cohort=$COHORT"; }
+# A job asking for more CPUs or memory than the one test node has would wait for ever
+# (Reason=PartitionConfig): cancel it at once and say why, instead of timing out.
+WATCHER_PID=""
+watch_impossible_jobs() {
+    while sleep 3; do
+        timeout 5 squeue -h -t PENDING -o '%i %r' 2> /dev/null | while read -r id reason; do
+            [[ $reason == PartitionConfig ]] || continue
+            echo "Slurm job $id can never start on the test node ($NODE: $HARDWARE):" \
+                "$(timeout 5 scontrol show job "$id" | grep -oE 'NumCPUs=\S+|MinMemoryNode=\S+|Comment=\S+' | xargs)" \
+                >> "$TMP/impossible_jobs.txt"
+            timeout 5 scancel "$id"
+        done
+    done
+}
 snakemake_run() {  # label, then snakemake arguments; output to $TMP/<label>.out
     local label=$1 rc=0 results=$TMP/slurm/results target targets=()
     shift
     [[ $label == local ]] && results=$TMP/local/results
     for target in ${TARGETS[@]+"${TARGETS[@]}"}; do targets+=("${target//\{results\}/$results}"); done
+    if [[ $label != local && $label != *-plan ]]; then
+        watch_impossible_jobs &
+        WATCHER_PID=$!
+    fi
     # Targets first: --config and --forcerun take every word after them.
     bounded "$RUN_TIMEOUT" "$PYTHON" -m snakemake ${targets[@]+"${targets[@]}"} "$@" \
-        > "$TMP/$label.out" 2>&1 || rc=$?
+        ${EXTRA_ARGS[@]+"${EXTRA_ARGS[@]}"} > "$TMP/$label.out" 2>&1 || rc=$?
+    stop_pid watcher "$WATCHER_PID"
+    WATCHER_PID=""
+    if [[ -s $TMP/impossible_jobs.txt ]]; then
+        cat "$TMP/impossible_jobs.txt" >&2
+        fail "jobs ask for more than the test node has: choose smaller targets or --set-threads/--set-resources"
+    fi
     if [[ $rc != 0 ]]; then
         tail -n 40 "$TMP/$label.out" >&2
         fail "snakemake ($label) exited with $rc$([[ $rc == 124 ]] && echo ", timed out after ${RUN_TIMEOUT}s")"
@@ -308,6 +355,7 @@ slurm_run_and_check() {  # label, then extra snakemake arguments (e.g. --forceru
         --slurmctld-log "$TMP/$label-slurmctld.log" --slurmd-log "$TMP/daemons/slurmd.log" \
         --scontrol "$TMP/$label-scontrol.txt" --json "$TMP/$label-submissions.json" || RC=1
     "$PYTHON" "$HERE/compare_results.py" "$TMP/local/results" "$TMP/slurm/results" \
+        --alias "$TMP/local" "$TMP/slurm" \
         --json "$TMP/$label-comparison.json" || RC=1
 }
 

@@ -31,6 +31,7 @@ class CleanupParams:
     closing_diameter_mm: float = 5.0     # ball diameter of the hole-filling closing
     opening_diameter_mm: float = 5.0     # ball diameter of the extrusion-removing opening
     separation_mm: float = 2.4           # minimum LA-Ao gap left where they touched
+    crevice_fill_diameter_mm: float = 4.0  # LV+LA and LV+Ao closings fill junction slits narrower than this
 
     @classmethod
     def from_config(cls, cfg: dict | None) -> "CleanupParams":
@@ -172,6 +173,40 @@ def separate_touching(a: np.ndarray, b: np.ndarray, spacing_mm: float, gap_mm: f
     return a, b
 
 
+def fill_crevices(final: dict[str, np.ndarray], spacing_mm: float, diameter_mm: float,
+                  separation_mm: float) -> dict[str, np.ndarray]:
+    """Close the LV with each vessel (never LA with Ao) to fill narrow crevices at their junction.
+
+    A slit narrower than about an edge length (e.g. under an overhanging aortic sinus) cannot be
+    meshed without slivers; filling it changes the anatomy only inside the slit. Filled voxels
+    join the nearer of the two structures and stay `separation_mm` away from the third.
+    """
+    if diameter_mm <= 0:
+        return final
+    sampling = (spacing_mm,) * 3
+    union = final["LV"] | final["LA"] | final["Ao"]
+    out = {k: v.copy() for k, v in final.items()}
+    for other, third in (("LA", "Ao"), ("Ao", "LA")):
+        pair = final["LV"] | final[other]
+        box = bounding_box(pair, int(np.ceil(diameter_mm / spacing_mm)) + 2)
+        sub = pair[box]
+        pad = int(np.ceil(diameter_mm / 2 / spacing_mm)) + 2
+        closed = erode(dilate(np.pad(sub, pad), sampling, diameter_mm / 2), sampling, diameter_mm / 2)
+        closed = closed[(slice(pad, -pad),) * 3]
+        added = closed & ~union[box]
+        if not added.any():
+            continue
+        far = ndi.distance_transform_edt(~final[third][box], sampling=sampling) >= separation_mm \
+            if final[third][box].any() else np.ones_like(added)
+        added &= far
+        to_lv = ndi.distance_transform_edt(~final["LV"][box], sampling=sampling) <= \
+            ndi.distance_transform_edt(~final[other][box], sampling=sampling)
+        out["LV"][box] |= added & to_lv
+        out[other][box] |= added & ~to_lv
+        union[box] |= added
+    return out
+
+
 def touches(a: np.ndarray, b: np.ndarray) -> bool:
     """True when a voxel of a is a face neighbour of a voxel of b."""
     for axis in range(a.ndim):
@@ -215,6 +250,7 @@ def cleanup_label_map(label_map: sitk.Image, params: CleanupParams | None = None
     inside = np.isfinite(depth.min(axis=0))
     final = {n: inside & (owner == i) for i, n in enumerate(names)}
     final["LA"], final["Ao"] = separate_touching(final["LA"], final["Ao"], params.spacing_mm, params.separation_mm)
+    final = fill_crevices(final, params.spacing_mm, params.crevice_fill_diameter_mm, params.separation_mm)
     for name in names:
         final[name] = largest_component(final[name], None if name == "LV" else final["LV"])
         if not final[name].any():

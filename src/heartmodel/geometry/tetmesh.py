@@ -101,10 +101,20 @@ def _gmsh_tets(model: TriMesh, params: TetmeshParams, threads: int, log) -> tupl
         gmsh.model.geo.synchronize()
         for name, value in (("Mesh.MeshSizeExtendFromBoundary", 0), ("Mesh.MeshSizeFromPoints", 0),
                             ("Mesh.MeshSizeFromCurvature", 0), ("Mesh.MeshSizeMax", params.edge_mm),
-                            ("Mesh.MeshSizeMin", params.edge_mm), ("Mesh.Algorithm3D", 10),
-                            ("Mesh.Optimize", 1)):
+                            ("Mesh.MeshSizeMin", params.edge_mm), ("Mesh.Optimize", 1)):
             gmsh.option.setNumber(name, value)
-        gmsh.model.mesh.generate(3)
+        errors = []
+        for algorithm in (10, 1):  # HXT, then the classic Delaunay
+            gmsh.option.setNumber("Mesh.Algorithm3D", algorithm)
+            try:
+                gmsh.model.mesh.generate(3)
+                break
+            except Exception as exc:  # gmsh raises plain Exceptions
+                errors.append(f"algorithm {algorithm}: {exc}")
+                log(f"gmsh {errors[-1]}")
+                gmsh.model.mesh.clear(gmsh.model.getEntities(3))
+        else:
+            raise StageError(f"gmsh could not mesh the volume ({'; '.join(errors)})")
         points, tets = _gmsh_arrays(gmsh)
         fixed = np.zeros(len(points), bool)
         fixed[np.searchsorted(np.sort(gmsh.model.mesh.getNodes()[0]), np.arange(1, n + 1))] = True
@@ -238,13 +248,23 @@ def peel_boundary_slivers(points: np.ndarray, tets: np.ndarray, faces: np.ndarra
 
 
 def _pytetwild_tets(model: TriMesh, params: TetmeshParams, threads: int) -> tuple[np.ndarray, np.ndarray]:
+    import os
+    import tempfile
+
     import pytetwild
 
-    points, tets = pytetwild.tetrahedralize(
-        np.asarray(model.points, float), np.asarray(model.triangles, np.int32),
-        edge_length_abs=params.edge_mm, epsilon=params.pytetwild_epsilon,
-        stop_energy=params.pytetwild_stop_energy, simplify=False, vtk_ordering=True,
-        num_threads=max(1, threads), quiet=True)
+    # fTetWild writes a scratch file (__tracked_surface.stl) into the working directory
+    cwd = os.getcwd()
+    with tempfile.TemporaryDirectory(prefix="tetwild-") as scratch:
+        os.chdir(scratch)
+        try:
+            points, tets = pytetwild.tetrahedralize(
+                np.asarray(model.points, float), np.asarray(model.triangles, np.int32),
+                edge_length_abs=params.edge_mm, epsilon=params.pytetwild_epsilon,
+                stop_energy=params.pytetwild_stop_energy, simplify=False, vtk_ordering=True,
+                num_threads=max(1, threads), quiet=True)
+        finally:
+            os.chdir(cwd)
     return np.asarray(points, float), np.asarray(tets, np.int64)
 
 
@@ -334,14 +354,22 @@ def tetrahedralize(model: TriMesh, params: TetmeshParams | None = None, threads:
     if backend not in ("gmsh", "pytetwild"):
         raise StageError(f"unknown tetmesh.backend '{params.backend}' (auto, gmsh or pytetwild)")
     start = time.perf_counter()
+    notes = []
     if backend == "gmsh":
-        points, tets = _gmsh_tets(model, params, threads, log)
-    else:
+        try:
+            points, tets = _gmsh_tets(model, params, threads, log)
+        except StageError as exc:
+            if params.backend != "auto":
+                raise
+            notes.append(f"{exc.reason}: fell back to pytetwild")
+            log(notes[-1])
+            backend = "pytetwild"
+    if backend == "pytetwild":
         points, tets = _pytetwild_tets(model, params, threads)
     points, tets = _drop_unused(points, tets)
     tets = _orient(points, tets)
     faces, _ = boundary_faces(tets)
-    info = {"backend": backend, "mesh_time_s": round(time.perf_counter() - start, 3)}
+    info = {"backend": backend, "mesh_time_s": round(time.perf_counter() - start, 3), "notes": notes}
     if backend == "gmsh":
         face_ids = _tags_exact(model, faces)
         info["boundary_deviation_mm"] = {"max": 0.0, "mean": 0.0, "note": "input surface kept exactly"}

@@ -179,6 +179,11 @@ def cut_vessel(mesh: TriMesh, cut: Plane, vessel: int, params: TrimParams,
     mesh.points[snap] -= s[snap, None] * cut.normal
     s = np.where(snap, 0.0, s)
     removed = trimmer & (s > 0)
+    # wall triangles lying in the cut plane (snapped) would sit inside the cap: they go too
+    flat = (np.abs(s[mesh.triangles]) <= 1e-12).all(axis=1) & (touching | trimmer)[mesh.triangles].any(axis=1)
+    if flat.any():
+        mesh.triangles = mesh.triangles[~flat]
+        mesh.face_ids = mesh.face_ids[~flat]
     clipped = _clip(mesh, s, removed)
     clipped, dropped_lv = _keep_model_component(clipped)
     lv_total = int((labels == LV).sum())
@@ -189,7 +194,10 @@ def cut_vessel(mesh: TriMesh, cut: Plane, vessel: int, params: TrimParams,
     fov = clipped.point_data["fov"] & (clipped.point_data["label"] == vessel)
     if fov.any():
         return None, "the field of view cuts the vessel before the plane"
-    loops = _loops_on_plane(clipped, cut)
+    try:
+        loops = _loops_on_plane(clipped, cut)
+    except ValueError as exc:  # a rim touching itself
+        return None, f"the cut leaves a non-manifold rim ({exc})"
     if not loops:
         return None, "no opening on the cut plane"
     valve_diameter = max(cut.diameter_mm, 1.0)

@@ -38,6 +38,7 @@ class RegistrationParams:
     demons_iterations: list = field(default_factory=lambda: [60, 40, 20])
     field_sigma_mm: float = 2.4         # demons regulariser: Gaussian sigma of the field
     affine_iterations: int = 60
+    affine_shrink_factors: list = field(default_factory=lambda: [4, 2])   # pyramid of the affine stage
     bspline_mesh_size: int = 8          # B-spline control grid cells per axis
     bspline_iterations: int = 30        # LBFGSB iterations per level
     bspline_sampling: float = 0.1       # fraction of voxels sampled by the metric
@@ -164,9 +165,9 @@ def affine_stage(fixed: sitk.Image, moving: sitk.Image, params: RegistrationPara
                                                  numberOfIterations=params.affine_iterations,
                                                  gradientMagnitudeTolerance=1e-6)
     reg.SetOptimizerScalesFromPhysicalShift()
-    coarse = [f for f in params.shrink_factors if f > 1] or [1]
-    reg.SetShrinkFactorsPerLevel(coarse)
-    reg.SetSmoothingSigmasPerLevel([0.0] * len(coarse))
+    levels = list(params.affine_shrink_factors) or [1]
+    reg.SetShrinkFactorsPerLevel(levels)
+    reg.SetSmoothingSigmasPerLevel([0.0] * len(levels))
     reg.SetInitialTransform(transform, inPlace=True)
     reg.Execute(fixed, moving)
     return transform
@@ -191,8 +192,9 @@ def demons_stage(fixed: sitk.Image, moving: sitk.Image, initial: sitk.Transform,
         demons.SetNumberOfIterations(int(iterations))
         demons.SetUseImageSpacing(True)
         demons.SetSmoothDisplacementField(True)
-        # the Gaussian works in voxels: keep its physical width the same at every level
-        demons.SetStandardDeviations(max(params.field_sigma_mm / f_img.GetSpacing()[0], 0.5))
+        # the same width in voxels at every level (field_sigma_mm at the finest): coarse levels
+        # find a smooth, large-scale motion, finer ones add local detail
+        demons.SetStandardDeviations(max(params.field_sigma_mm / fixed.GetSpacing()[0], 0.5))
         current = demons.Execute(f_img, m_img, current)
     if not same_grid(current, fixed):
         current = sitk.Resample(current, fixed, sitk.Transform(), sitk.sitkLinear, 0.0, sitk.sitkVectorFloat64)

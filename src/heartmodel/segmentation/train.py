@@ -186,11 +186,17 @@ def evaluate(model: UNet2D, val: list[tuple[torch.Tensor, np.ndarray]], batch: i
 # --- one training stage -------------------------------------------------------------------------
 
 def train_stage(stage: str, views: list[str], model: UNet2D, train_sources, val_sources,
-                params: TrainParams, epochs: int, out: Path, log_path: Path, metadata: dict) -> UNet2D:
-    """Train `model` on `views` for `epochs` epochs (resuming if a checkpoint exists); return the best."""
+                params: TrainParams, epochs: int, out: Path, log_path: Path, metadata: dict,
+                learning_rate: float | None = None, baseline: bool = False) -> tuple[UNet2D, float]:
+    """Train `model` on `views` for `epochs` epochs (resuming if a checkpoint exists).
+
+    Returns the best-validation model and the final learning rate. With `baseline` (a model that
+    starts from trained weights) the starting weights are scored first and count as a candidate,
+    so fine-tuning can only improve the selected model.
+    """
     checkpoint = out / "checkpoints" / f"{stage}.last.pt"
     best_path = out / "checkpoints" / f"{stage}.best.pt"
-    optimizer = torch.optim.Adam(model.parameters(), lr=params.learning_rate)
+    optimizer = torch.optim.Adam(model.parameters(), lr=learning_rate or params.learning_rate)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
         optimizer, mode="max", factor=params.lr_factor, patience=params.lr_patience, min_lr=params.lr_min)
     start_epoch, best = 0, -1.0
@@ -202,6 +208,12 @@ def train_stage(stage: str, views: list[str], model: UNet2D, train_sources, val_
         start_epoch, best = state["epoch"] + 1, state["best"]
         log.info("%s: resuming after epoch %d (best validation Dice %.4f)", stage, state["epoch"], best)
     val = [validation_set(val_sources, v, params, params.seed) for v in views]
+    if baseline and start_epoch == 0:
+        dice = evaluate(model, val)
+        best = float(np.nanmean(dice[1:]))
+        torch.save({"model": model.state_dict(), "epoch": -1, "score": best}, best_path)
+        _append_log(log_path, _log_row(stage, -1, optimizer, {}, params, best, dice, True, 0.0))
+        log.info("%s: starting weights score %.4f", stage, best)
     model.train()
     for epoch in range(start_epoch, epochs):
         t0 = time.perf_counter()
@@ -222,19 +234,24 @@ def train_stage(stage: str, views: list[str], model: UNet2D, train_sources, val_
         if improved:
             best = score
             torch.save({"model": model.state_dict(), "epoch": epoch, "score": score}, best_path)
-        row = {"stage": stage, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"],
-               **{k: v / params.steps_per_epoch for k, v in sums.items()},
-               "val_dice_mean": score, **{f"val_dice_{n}": dice[i] for i, n in enumerate(_class_names())},
-               "best": int(improved), "seconds": time.perf_counter() - t0}
+        row = _log_row(stage, epoch, optimizer, sums, params, score, dice, improved, time.perf_counter() - t0)
         _append_log(log_path, row)
         log.info("%s epoch %d: loss %.4f, val Dice %.4f (LV %.3f LA %.3f Ao %.3f) %s%.0f s", stage, epoch,
                  row["loss"], score, dice[3], dice[2], dice[6], "* " if improved else "", row["seconds"])
         torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(),
                     "scheduler": scheduler.state_dict(), "epoch": epoch, "best": best,
                     "params": asdict(params), "metadata": metadata}, checkpoint)
+    final_lr = optimizer.param_groups[0]["lr"]
     if best_path.exists():
         model.load_state_dict(torch.load(best_path, map_location="cpu", weights_only=True)["model"])
-    return model
+    return model, final_lr
+
+
+def _log_row(stage, epoch, optimizer, sums, params, score, dice, improved, seconds) -> dict:
+    return {"stage": stage, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"],
+            **{k: sums.get(k, float("nan")) / params.steps_per_epoch for k in ("loss", "ce", "dice_loss")},
+            "val_dice_mean": score, **{f"val_dice_{n}": dice[i] for i, n in enumerate(_class_names())},
+            "best": int(improved), "seconds": seconds}
 
 
 def _class_names() -> list[str]:
@@ -261,18 +278,19 @@ def train_all(train_sources: list[Source], val_sources: list[Source], params: Tr
     metadata = {**(metadata or {}), "train_params": asdict(params), "torch": torch.__version__,
                 "python": platform.python_version()}
     log_path = out / "training_log.tsv"
-    shared = None
+    shared, shared_lr = None, None
     if params.shared_epochs > 0:
-        shared = train_stage("shared", list(VIEWS), UNet2D(config), train_sources, val_sources, params,
-                             params.shared_epochs, out, log_path, metadata)
+        shared, shared_lr = train_stage("shared", list(VIEWS), UNet2D(config), train_sources, val_sources, params,
+                                        params.shared_epochs, out, log_path, metadata)
     written = {}
     for view in views:
         torch.manual_seed(params.seed + VIEWS.index(view) + 1)
         model = UNet2D(config)
         if shared is not None:
             model.load_state_dict(shared.state_dict())
-        model = train_stage(view, [view], model, train_sources, val_sources, params, params.view_epochs,
-                            out, log_path, metadata)
+        # fine-tuning continues at the learning rate the shared stage ended with
+        model, _ = train_stage(view, [view], model, train_sources, val_sources, params, params.view_epochs,
+                               out, log_path, metadata, learning_rate=shared_lr, baseline=shared is not None)
         path = out / WEIGHTS_NAME.format(view=view)
         save_weights(model, path, view, params.sample.size, metadata)
         written[view] = path
