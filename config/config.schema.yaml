@@ -192,6 +192,9 @@ properties:
         minItems: 1
       field_sigma_mm: {type: number, exclusiveMinimum: 0}
       affine_iterations: {type: integer, minimum: 1}
+      affine_shrink_factors:
+        type: array
+        items: {type: integer, minimum: 1}
       bspline_mesh_size: {type: integer, minimum: 1}
       bspline_iterations: {type: integer, minimum: 1}
       bspline_sampling: {type: number, exclusiveMinimum: 0, maximum: 1}

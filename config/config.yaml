@@ -136,14 +136,15 @@ registration:
   on: segmentation                # segmentation (cleaned label maps, as the paper) | image
   method: demons                  # demons (fast symmetric forces) | diffeomorphic_demons | bspline
   affine: true                    # affine pre-alignment (mean squares) before the deformable stage
-  crop_margin_mm: 15.0            # registration domain: heart bounding box + this margin
+  crop_margin_mm: 15.0            # registration domain: mesh bounding box (within the heart) + this
   label_weights: {LV: 1.0, LA: 0.3, Ao: 0.3}   # weights of the per-label distance maps
   clamp_mm: 3.0                   # distance maps saturate at +-this (a soft mask edge)
   feature_smooth_mm: 1.0          # Gaussian sigma applied to the feature images
   shrink_factors: [4, 2, 1]       # resolution pyramid (coarse to fine)
-  demons_iterations: [60, 40, 20] # demons iterations per pyramid level
+  demons_iterations: [60, 40, 10] # demons iterations per pyramid level
   field_sigma_mm: 2.4             # demons regulariser: Gaussian sigma of the displacement field
   affine_iterations: 60
+  affine_shrink_factors: [4, 2]   # resolution pyramid of the affine stage
   bspline_mesh_size: 8            # method bspline: control grid cells per axis
   bspline_iterations: 30          # method bspline: LBFGSB iterations per level
   bspline_sampling: 0.1           # method bspline: fraction of voxels sampled by the metric

@@ -1,10 +1,11 @@
 """Cluster execution: the profiles, the checks of the cluster test, and a real Slurm run.
 
 The Slurm test (`@pytest.mark.slurm`) runs tests/cluster/run_slurm_test.sh, which installs
-slurm-wlm/munge if needed, starts a one-node cluster, runs the workflow through
-profiles/slurm and compares with a local run. It runs by default wherever it can (Linux,
-root, Slurm+munge installed or apt-get to install them) and skips with the reason
-otherwise; `-m "not slurm"` or HEARTMODEL_SKIP_SLURM=1 leave it out. See docs/cluster.md.
+slurm-wlm/munge if needed, starts a one-node cluster, runs the preprocessing stage of a
+generated cohort through profiles/slurm and compares with a local run. It runs by default
+wherever it can (Linux, root, Slurm+munge installed or apt-get to install them) and skips
+with the reason otherwise; `-m "not slurm"` or HEARTMODEL_SKIP_SLURM=1 leave it out.
+See docs/cluster.md.
 """
 
 from __future__ import annotations
@@ -204,8 +205,9 @@ def slurm_unavailable_reason() -> str | None:
 
 
 def run_script(args: list[str], timeout: float) -> tuple[int, str]:
-    """Run the cluster script in its own process group; on timeout TERM the whole group
-    (so its EXIT trap stops the daemons and restores /etc/slurm), then KILL."""
+    """Run the cluster script in its own process group. On timeout TERM that group: the script's
+    EXIT trap stops its Snakemake run, cancels jobs, stops the daemons (each in a session of its
+    own) and restores /etc/slurm; KILL only if that takes longer than 90 s."""
     proc = subprocess.Popen(["bash", str(SCRIPT), *args], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True,
                             env={**os.environ, "PYTHON": sys.executable})
@@ -238,7 +240,7 @@ def test_workflow_on_slurm_submits_every_job_and_matches_local_run(tmp_path):
     targets = [arg for target in stage_targets("{results}") for arg in ("--target", target)]
     rc, out = run_script(["--summary", str(summary_path), "--timeout", "300", *targets], SLURM_TEST_TIMEOUT_S)
     if rc == 77:
-        pytest.skip([line for line in out.splitlines() if line.startswith("SKIP:")][-1])
+        pytest.skip(next((line for line in out.splitlines() if line.startswith("SKIP:")), out[-500:]))
     assert rc == 0, out[-8000:]
 
     summary = json.loads(summary_path.read_text())

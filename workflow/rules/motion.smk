@@ -31,6 +31,7 @@ rule register_frame:
         reference=f"{RESULTS}/{{case}}/reference.json",
         reference_mask=f"{RESULTS}/{{case}}/model/reference_mask.nii.gz",
         frame_mask=f"{RESULTS}/{{case}}/cleanup/frame{{frame}}.nii.gz",
+        mesh=_mesh_complete()["mesh"],      # the field is only needed around the mesh
         images=_registration_images,
     output:
         field=f"{RESULTS}/{{case}}/registration/frame{{frame}}.nii.gz",

@@ -4,10 +4,13 @@ import _srcpath  # noqa: F401  (makes src/ importable)
 
 import json
 
+from vtk.util.numpy_support import vtk_to_numpy
+
 from heartmodel.atomic import write_json
 from heartmodel.imageio import read_image, write_image
 from heartmodel.motion.registration import RegistrationParams, identity_field, register_frame
 from heartmodel.stage import run_stage
+from heartmodel.vtkio import read_mesh
 
 
 def main(ctx):
@@ -19,12 +22,13 @@ def main(ctx):
         ctx.logger.info("frame %s is the reference frame: identity", ctx.frame)
     else:
         frame_labels = read_image(snakemake.input.frame_mask)
+        nodes = vtk_to_numpy(read_mesh(snakemake.input.mesh).GetPoints().GetData())
         if params.on == "segmentation":
-            result = register_frame(reference_labels, frame_labels, params)
+            result = register_frame(reference_labels, frame_labels, params, crop_points=nodes)
         else:
             images = dict(zip(snakemake.params.frames, snakemake.input.images))
             result = register_frame(read_image(images[reference]), read_image(images[ctx.frame]), params,
-                                    crop_masks=[reference_labels, frame_labels])
+                                    crop_masks=[reference_labels, frame_labels], crop_points=nodes)
         field, info = result.field, result.info
         ctx.logger.info("registered frame %s to reference %s: %s", ctx.frame, reference, info)
         if info["min_jacobian"] <= 0:

@@ -186,9 +186,12 @@ def fill_crevices(final: dict[str, np.ndarray], spacing_mm: float, diameter_mm: 
     sampling = (spacing_mm,) * 3
     union = final["LV"] | final["LA"] | final["Ao"]
     out = {k: v.copy() for k, v in final.items()}
+    # junction crevices lie next to the LV: work in the LV's box only (vessels can be long)
+    lv_box = bounding_box(final["LV"], int(np.ceil((diameter_mm + separation_mm) / spacing_mm)) + 3)
     for other, third in (("LA", "Ao"), ("Ao", "LA")):
         pair = final["LV"] | final[other]
         box = bounding_box(pair, int(np.ceil(diameter_mm / spacing_mm)) + 2)
+        box = tuple(slice(max(a.start, b.start), min(a.stop, b.stop)) for a, b in zip(box, lv_box))
         sub = pair[box]
         pad = int(np.ceil(diameter_mm / 2 / spacing_mm)) + 2
         closed = erode(dilate(np.pad(sub, pad), sampling, diameter_mm / 2), sampling, diameter_mm / 2)

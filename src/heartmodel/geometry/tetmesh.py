@@ -37,6 +37,9 @@ class TetmeshParams:
     pytetwild_epsilon: float = 1e-3      # fTetWild envelope, fraction of the bounding-box diagonal
     pytetwild_stop_energy: float = 10.0  # fTetWild AMIPS energy to stop optimising at
     max_boundary_deviation_mm: float = 0.5  # pytetwild: refuse a boundary further than this from the surface
+    # limits the quality record (qc/mesh.json) judges the finished model by
+    max_cap_planarity_mm: float = 0.01
+    max_surface_to_label_mean_mm: float = 0.7
 
     @classmethod
     def from_config(cls, cfg: dict | None) -> "TetmeshParams":

@@ -35,7 +35,7 @@ class RegistrationParams:
     clamp_mm: float = 3.0               # signed distance maps saturate here (a soft mask edge)
     feature_smooth_mm: float = 1.0      # Gaussian sigma of the feature images
     shrink_factors: list = field(default_factory=lambda: [4, 2, 1])
-    demons_iterations: list = field(default_factory=lambda: [60, 40, 20])
+    demons_iterations: list = field(default_factory=lambda: [60, 40, 10])
     field_sigma_mm: float = 2.4         # demons regulariser: Gaussian sigma of the field
     affine_iterations: int = 60
     affine_shrink_factors: list = field(default_factory=lambda: [4, 2])   # pyramid of the affine stage
@@ -84,19 +84,31 @@ def on_reference_grid(image: sitk.Image, reference: sitk.Image, is_label: bool) 
     return sitk.Resample(image, reference, sitk.Transform(), interp, 0.0, image.GetPixelID())
 
 
-def crop_to_heart(images: list[sitk.Image], masks: list[sitk.Image], margin_mm: float) -> list[sitk.Image]:
-    """Crop images (same grid) to the bounding box of the masks' foreground + margin."""
-    union = None
-    for m in masks:
-        a = sitk.GetArrayViewFromImage(m) > 0
-        union = a if union is None else (union | a)
-    if union is None or not union.any():
-        raise StageError("label map is empty: nothing to register")
-    nz = np.nonzero(union)
-    lo = np.array([nz[2].min(), nz[1].min(), nz[0].min()])
-    hi = np.array([nz[2].max(), nz[1].max(), nz[0].max()])
-    pad = np.ceil(margin_mm / np.asarray(images[0].GetSpacing())).astype(int)
+def crop_to_heart(images: list[sitk.Image], masks: list[sitk.Image], margin_mm: float,
+                  points: np.ndarray | None = None) -> list[sitk.Image]:
+    """Crop images (same grid) to the bounding box of the masks' foreground (and of `points`,
+    physical, when given: the intersection) grown by the margin."""
     size = np.asarray(images[0].GetSize())
+    lo, hi = np.zeros(3, int), size - 1
+    if masks:
+        union = None
+        for m in masks:
+            a = sitk.GetArrayViewFromImage(m) > 0
+            union = a if union is None else (union | a)
+        if not union.any():
+            raise StageError("label map is empty: nothing to register")
+        nz = np.nonzero(union)
+        lo = np.array([nz[2].min(), nz[1].min(), nz[0].min()])
+        hi = np.array([nz[2].max(), nz[1].max(), nz[0].max()])
+    if points is not None and len(points):
+        grid = images[0]
+        direction = np.asarray(grid.GetDirection()).reshape(3, 3)
+        index = ((np.asarray(points) - np.asarray(grid.GetOrigin())) @ direction) / np.asarray(grid.GetSpacing())
+        lo = np.maximum(lo, np.floor(index.min(axis=0)).astype(int))
+        hi = np.minimum(hi, np.ceil(index.max(axis=0)).astype(int))
+        if np.any(hi < lo):
+            raise StageError("the mesh lies outside the label map: nothing to register")
+    pad = np.ceil(margin_mm / np.asarray(images[0].GetSpacing())).astype(int)
     lo = np.maximum(lo - pad, 0)
     hi = np.minimum(hi + pad, size - 1)
     extent = (hi - lo + 1).tolist()
@@ -115,11 +127,14 @@ def identity_field(reference_labels: sitk.Image, margin_mm: float) -> sitk.Image
 # --- registration ----------------------------------------------------------------------------
 
 def register_frame(reference: sitk.Image, frame: sitk.Image, params: RegistrationParams,
-                   crop_masks: list[sitk.Image] | None = None) -> RegistrationResult:
+                   crop_masks: list[sitk.Image] | None = None,
+                   crop_points: np.ndarray | None = None) -> RegistrationResult:
     """Displacement field from the reference frame to `frame`.
 
     Segmentation mode: `reference` and `frame` are label maps (they also define the crop).
     Image mode: they are intensity images; `crop_masks` (label maps, any grid) define the crop.
+    `crop_points` (e.g. the mesh nodes) narrow the crop further to their bounding box + margin:
+    the field is only needed where the mesh is.
     """
     start = time.perf_counter()
     is_label = params.on == "segmentation"
@@ -127,10 +142,7 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
     if crop_masks is None:
         crop_masks = [reference, frame] if is_label else []
     crop_masks = [on_reference_grid(m, reference, True) for m in crop_masks]
-    if crop_masks:
-        fixed_raw, moving_raw = crop_to_heart([reference, frame], crop_masks, params.crop_margin_mm)
-    else:
-        fixed_raw, moving_raw = reference, frame
+    fixed_raw, moving_raw = crop_to_heart([reference, frame], crop_masks, params.crop_margin_mm, crop_points)
     if is_label:
         fixed = label_feature(fixed_raw, params.features())
         moving = label_feature(moving_raw, params.features())
@@ -242,11 +254,14 @@ def jacobian_determinant(displacement: sitk.Image) -> np.ndarray:
 def field_diagnostics(displacement: sitk.Image, fixed: sitk.Image, moving: sitk.Image) -> dict:
     det = jacobian_determinant(displacement)
     mag = np.linalg.norm(sitk.GetArrayViewFromImage(displacement), axis=-1)
-    f = sitk.GetArrayViewFromImage(fixed)
-    warped = sitk.Resample(moving, fixed, sitk.DisplacementFieldTransform(
-        sitk.Cast(displacement, sitk.sitkVectorFloat64)), sitk.sitkLinear, float(f.min()))
-    band = f > f.min() + 1e-3                            # ignore the saturated far field
-    before = float(np.sqrt(np.mean((f - sitk.GetArrayViewFromImage(moving))[band] ** 2)))
+    # feature mismatch before/after, on a half-resolution grid (cheap, enough for a record)
+    coarse = _shrink(fixed, 2)
+    f = sitk.GetArrayViewFromImage(coarse)
+    transform = sitk.DisplacementFieldTransform(sitk.Cast(displacement, sitk.sitkVectorFloat64))
+    warped = sitk.Resample(moving, coarse, transform, sitk.sitkLinear, 0.0)
+    unwarped = sitk.Resample(moving, coarse, sitk.Transform(), sitk.sitkLinear, 0.0)
+    band = f > 1e-3                                      # ignore the far field (0)
+    before = float(np.sqrt(np.mean((f - sitk.GetArrayViewFromImage(unwarped))[band] ** 2)))
     after = float(np.sqrt(np.mean((f - sitk.GetArrayViewFromImage(warped))[band] ** 2)))
     return {"min_jacobian": float(det.min()), "max_displacement_mm": float(mag.max()),
             "mean_displacement_mm": float(mag.mean()),

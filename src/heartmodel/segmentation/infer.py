@@ -40,6 +40,7 @@ class InferParams:
     input_size: int = 0                 # 0: the size the weights were trained at
     skip_empty_slices: bool = True      # slices wholly outside the scan (-1 padding) are background
     channels_last: bool = False         # memory layout of the convolutions (measure: CPU dependent)
+    largest_component: tuple[str, ...] = ("LV", "LA", "Ao")  # keep only their largest 3D component
 
     @classmethod
     def from_config(cls, section: dict) -> "InferParams":
@@ -162,6 +163,24 @@ def _argmax_upsampled(probs: torch.Tensor, size: int) -> torch.Tensor:
     return labels
 
 
+@torch.inference_mode()
+def keep_largest_components(probs: torch.Tensor, classes: list[int]) -> None:
+    """In place: where a class wins outside its largest 3D component (26-connected), its
+    probability is zeroed, so those voxels go to the runner-up class (usually a neighbour or
+    background). Stray islands of LV, LA or aorta elsewhere in the image disappear."""
+    from scipy import ndimage
+
+    winners = probs.argmax(0).numpy()
+    structure = np.ones((3, 3, 3), bool)
+    for c in classes:
+        components, n = ndimage.label(winners == c, structure)
+        if n <= 1:
+            continue
+        sizes = np.bincount(components.ravel())[1:]
+        stray = (components > 0) & (components != 1 + int(np.argmax(sizes)))
+        probs[c][torch.from_numpy(stray)] = 0.0
+
+
 def segment_network_volume(network: sitk.Image, models: list[ViewModel], params: InferParams) -> sitk.Image:
     """MM-WHS labels (UInt16) on the LPS-reoriented network grid."""
     size = network.GetSize()
@@ -176,6 +195,8 @@ def segment_network_volume(network: sitk.Image, models: list[ViewModel], params:
         kwargs = {} if mode == "area" else {"align_corners": False}
         volume = F.interpolate(volume[None, None], size=(input_size,) * 3, mode=mode, **kwargs)[0, 0]
     probs = predict_probabilities(volume, models, params)
+    if params.largest_component:
+        keep_largest_components(probs, [L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[s]) for s in params.largest_component])
     classes = _argmax_upsampled(probs, n).numpy()
     values = np.asarray(L.CLASS_TO_LABEL, np.uint16)[classes]
     labels = sitk.GetImageFromArray(values)
