@@ -73,17 +73,18 @@ def frame_job(args):
     frame, ref_frame, work, params_cfg = args
     sitk.ProcessObject.SetGlobalDefaultNumberOfThreads(1)
     params = RegistrationParams.from_config(params_cfg)
+    mc = work / "mesh-complete"
+    model = load_mesh_model(mc / "mesh-complete.mesh.vtu", {f: mc / "mesh-surfaces" / f"{f}.vtp" for f in FACES})
     ref = read_image(work / "cleanup" / f"frame{ref_frame}.nii.gz")
     start = time.perf_counter()
     if frame == ref_frame:
         field, info = identity_field(ref, params.crop_margin_mm), {}
     else:
-        result = register_frame(ref, read_image(work / "cleanup" / f"frame{frame}.nii.gz"), params)
+        result = register_frame(ref, read_image(work / "cleanup" / f"frame{frame}.nii.gz"), params,
+                                crop_points=model.points)
         field, info = result.field, result.info
     t_reg = time.perf_counter() - start
     write_image(field, work / "registration" / f"frame{frame}.nii.gz")
-    mc = work / "mesh-complete"
-    model = load_mesh_model(mc / "mesh-complete.mesh.vtu", {f: mc / "mesh-surfaces" / f"{f}.vtp" for f in FACES})
     start = time.perf_counter()
     moved = propagate_mesh(model, field, PropagationParams(), what=f"frame {frame}")
     t_prop = time.perf_counter() - start
@@ -92,7 +93,7 @@ def frame_job(args):
     return frame, t_reg, t_prop, info, moved.info, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def build_inputs(n_frames: int, seed: int, work: Path):
+def build_inputs(n_frames: int, seed: int, work: Path, reuse: bool = False):
     from heartmodel.geometry.cleanup import cleanup_label_map
     from heartmodel.geometry.meshcomplete import write_mesh_complete
     from heartmodel.geometry.pipeline import build_model
@@ -103,11 +104,18 @@ def build_inputs(n_frames: int, seed: int, work: Path):
     print(f"phantom: {n_frames} frames in {time.perf_counter() - t:.1f} s; truth EF {case.truth['ef']:.3f} "
           f"(continuous {case.truth['ef_continuous']:.3f}), ED frame {case.truth['ed_frame']:02d}")
     t = time.perf_counter()
-    cleaned = [cleanup_label_map(lbl) for lbl in case.labels]
-    for k, img in enumerate(cleaned):
-        write_image(img, work / "cleanup" / f"frame{k:02d}.nii.gz")
+    cached = [work / "cleanup" / f"frame{k:02d}.nii.gz" for k in range(n_frames)]
+    if reuse and all(p.exists() for p in cached):
+        cleaned = [read_image(p) for p in cached]
+    else:
+        cleaned = [cleanup_label_map(lbl) for lbl in case.labels]
+        for img, path in zip(cleaned, cached):
+            write_image(img, path)
     print(f"cleanup: {time.perf_counter() - t:.1f} s, grid {cleaned[0].GetSize()} at {cleaned[0].GetSpacing()[0]} mm")
     ref = case.truth["ed_frame"]
+    if reuse and (work / "mesh-complete" / "mesh-complete.mesh.vtu").exists():
+        print("geometry: reusing", work / "mesh-complete")
+        return case, f"{ref:02d}"
     t = time.perf_counter()
     model = build_model(cleaned[ref])
     write_mesh_complete(model.tets, work / "mesh-complete")
@@ -122,12 +130,13 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--jobs", type=int, default=2, help="frames registered in parallel (one thread each)")
     ap.add_argument("--out", type=Path, default=None, help="work folder (default: a temporary one)")
+    ap.add_argument("--reuse", action="store_true", help="reuse cleaned frames and mesh found in --out")
     args = ap.parse_args()
     work = args.out or Path(tempfile.mkdtemp(prefix="bench_motion_"))
     for sub in ("cleanup", "registration", "motion"):
         (work / sub).mkdir(parents=True, exist_ok=True)
     print(f"work folder: {work}")
-    case, ref_frame = build_inputs(args.frames, args.seed, work)
+    case, ref_frame = build_inputs(args.frames, args.seed, work, args.reuse)
     frames = [f"{k:02d}" for k in range(args.frames)]
     mc = work / "mesh-complete"
     model = load_mesh_model(mc / "mesh-complete.mesh.vtu", {f: mc / "mesh-surfaces" / f"{f}.vtp" for f in FACES})
@@ -169,20 +178,18 @@ def main():
     print(f"peak memory (process + workers): {memory.peak:.0f} MB (target <= 6144 MB)")
 
     print("\n== accuracy against the phantom's true motion ==")
-    ref = int(ref_frame)
-    true_lv, est_lv = [], []
+    true_lv = []
     for k, f in enumerate(frames):
         truth = case.position(model.points, k)
         truth_caps, _ = project_caps(model, truth)
         v_true, v_est = model.volumes(truth).sum(), model.volumes(frame_points[k]).sum()
         err = np.linalg.norm(frame_points[k] - truth_caps, axis=1)
         true_lv.append(model.volumes(truth)[lv].sum() / 1000)
-        est_lv.append(model.volumes(frame_points[k])[lv].sum() / 1000)
         print(f"frame {f}: model volume {v_est / 1000:7.2f} mL vs true {v_true / 1000:7.2f} "
               f"({100 * (v_est - v_true) / v_true:+5.2f} %)  node error mean {err.mean():.2f} max {err.max():.2f} mm")
     edges = np.linalg.norm(model.points[model.tets[:, 0]] - model.points[model.tets[:, 1]], axis=1)
     print(f"mesh edge: median {np.median(edges):.2f} mm")
-    print(f"LV EF: mesh frames {100 * ejection_fraction(est_lv):.1f} %, interpolated {100 * motion.ef:.1f} %, "
+    print(f"LV EF: mesh frames {100 * motion.ef:.1f} %, interpolated curve {100 * motion.interpolated_ef:.1f} %, "
           f"true mesh motion {100 * ejection_fraction(true_lv):.1f} %, truth labels {100 * case.truth['ef']:.1f} %, "
           f"label maps {100 * ejection_fraction(list(mask_lv.values())):.1f} %")
     print(f"min tet volume ratio over all {len(motion.taus)} states: {motion.min_volume_ratio.min():.3f}; "
@@ -192,7 +199,6 @@ def main():
     print(f"solver input: {description['n_time_steps']} steps of {description['time_step_s']:.2e} s, "
           f"segments {[s['phase'] for s in description['segments']]}, files "
           + ", ".join(f"{k} {v:.1f} MB" for k, v in sizes.items()))
-    _ = ref
 
 
 if __name__ == "__main__":

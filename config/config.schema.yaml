@@ -67,6 +67,10 @@ properties:
       input_size: {type: integer, minimum: 0}
       skip_empty_slices: {type: boolean}
       channels_last: {type: boolean}
+      component_filter:
+        type: object
+        propertyNames: {enum: [LV_myocardium, LA, LV, RA, RV, Ao, PA]}
+        additionalProperties: {type: number, minimum: 0, maximum: 1}
       import:
         type: object
         properties:
@@ -138,6 +142,7 @@ properties:
       min_label_fraction: {type: number, minimum: 0, maximum: 1}
       max_stub_length_factor: {type: number, exclusiveMinimum: 0}
       max_rim_diameter_factor: {type: number, exclusiveMinimum: 0}
+      fov_margin_mm: {type: number, minimum: 0}
       snap_mm: {type: number, minimum: 0}
       rim_smoothing_mm: {type: number, minimum: 0}
       rim_smoothing_iterations: {type: integer, minimum: 0}
@@ -169,7 +174,7 @@ properties:
   registration:
     type: object
     properties:
-      on: {type: string, enum: [segmentation, image]}
+      source: {type: string, enum: [segmentation, image]}
       method: {type: string, enum: [demons, diffeomorphic_demons, bspline]}
       affine: {type: boolean}
       crop_margin_mm: {type: number, minimum: 0}

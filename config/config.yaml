@@ -35,6 +35,7 @@ segmentation:
   input_size: 0                   # network input side in voxels; 0 = the size the weights were trained at
   skip_empty_slices: true         # slices wholly outside the scan (all -1) are background, not run
   channels_last: false            # convolution memory layout (measured slower at 128 px on 2 CPU cores)
+  component_filter: {LV: 1.0, LA: 1.0, Ao: 0.2}  # keep 3D components >= this fraction of the largest (1.0: largest only)
   import:                         # label maps given with a case (import_labels rule)
     table: auto                   # auto | mmwhs | mmwhs_1to7 | totalseg_heartchambers_highres | {value: LV/500, ...}
     unknown_values: error         # error | ignore (unknown values become background)
@@ -109,6 +110,7 @@ trim:
   min_label_fraction: 0.5         # share of the trimmed piece that must be the vessel
   max_stub_length_factor: 2.0     # kept vessel wall may reach factor x distance + valve diameter (else: a bend was cut)
   max_rim_diameter_factor: 2.5    # an opening may be this many valve diameters across (else: cut along the vessel)
+  fov_margin_mm: 4.0              # vessel wall this close to the image border is FOV-shaped: the cut must lie before it
   snap_mm: 0.15                   # vertices this close to a cut plane move onto it (no slivers)
   rim_smoothing_mm: 3.0           # smooth the wall this close to a rim after cutting
   rim_smoothing_iterations: 5
@@ -133,7 +135,7 @@ tetmesh:
 
 # --- motion and solver input (stages 8-10) -------------------------------------
 registration:
-  on: segmentation                # segmentation (cleaned label maps, as the paper) | image
+  source: segmentation            # segmentation (cleaned label maps, as the paper) | image
   method: demons                  # demons (fast symmetric forces) | diffeomorphic_demons | bspline
   affine: true                    # affine pre-alignment (mean squares) before the deformable stage
   crop_margin_mm: 15.0            # registration domain: mesh bounding box (within the heart) + this

@@ -194,3 +194,24 @@ def test_boundary_only_upsampling_equals_full_trilinear_argmax(coarse, fine):
     expected = torch.nn.functional.interpolate(probs[None], size=(fine,) * 3, mode="trilinear",
                                                align_corners=False)[0].argmax(0)
     assert torch.equal(_argmax_upsampled(probs, fine).long(), expected)
+
+
+def test_component_filter_gives_stray_islands_to_the_runner_up():
+    from heartmodel.segmentation.infer import keep_large_components
+
+    lv, ao = L.CLASS_TO_LABEL.index(L.LV), L.CLASS_TO_LABEL.index(L.AO)
+    probs = torch.full((L.N_CLASSES, 20, 20, 20), 0.01)
+    probs[0] = 0.5
+    probs[lv, 2:10, 2:10, 2:10] = 0.9     # the LV
+    probs[lv, 14:17, 14:17, 14:17] = 0.9  # a stray island, runner-up: aorta
+    probs[ao, 14:17, 14:17, 14:17] = 0.6
+    probs[ao, 12:19, 2:6, 2:6] = 0.9      # an aorta in two large parts ...
+    probs[ao, 12:19, 14:18, 2:6] = 0.9
+    probs[ao, 1, 18, 18] = 0.9            # ... and a one-voxel island
+    keep_large_components(probs, lv, 1.0)
+    keep_large_components(probs, ao, 0.2)
+    winners = probs.argmax(0)
+    assert (winners == lv).sum() == 8 ** 3
+    assert winners[16, 16, 16] == ao
+    assert (winners[12:19, 2:6, 2:6] == ao).all() and (winners[12:19, 14:18, 2:6] == ao).all()
+    assert winners[1, 18, 18] == 0

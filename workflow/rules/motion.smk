@@ -1,29 +1,7 @@
 # Stages 8-10 (time series only): registration, mesh motion, time interpolation, solver input.
-# Single-frame cases stop at the static model: targets request these outputs only when
-# is_time_series(case) (see motion_targets below).
-
-
-def motion_targets(case):
-    """What a time-series case builds beyond the static model (nothing for a single frame)."""
-    if not is_time_series(case):
-        return []
-    return [f"{RESULTS}/{case}/motion/volume_curve.csv", f"{RESULTS}/{case}/motion/volume_curve.png",
-            f"{RESULTS}/{case}/motion/motion.pvd", f"{RESULTS}/{case}/simulation"]
-
-
-def _mesh_complete(case=None):
-    base = f"{RESULTS}/{{case}}/mesh-complete" if case is None else f"{RESULTS}/{case}/mesh-complete"
-    return {"mesh": f"{base}/mesh-complete.mesh.vtu",
-            "wall": f"{base}/mesh-surfaces/wall.vtp",
-            "mitral": f"{base}/mesh-surfaces/mitral.vtp",
-            "aortic": f"{base}/mesh-surfaces/aortic.vtp"}
-
-
-def _registration_images(wildcards):
-    # image mode registers images/frameNN; the reference frame is only known at run time
-    if config["registration"].get("on", "segmentation") != "image":
-        return []
-    return [f"{RESULTS}/{wildcards.case}/images/frame{f}.nii.gz" for f in case_frames(wildcards)]
+# Single-frame cases stop at the static model: targets request `results/{case}/simulation`
+# only when is_time_series(case). The registration images are inputs only in image mode
+# (registration.source: image); the reference frame is known at run time, so all frames are listed.
 
 
 rule register_frame:
@@ -31,8 +9,9 @@ rule register_frame:
         reference=f"{RESULTS}/{{case}}/reference.json",
         reference_mask=f"{RESULTS}/{{case}}/model/reference_mask.nii.gz",
         frame_mask=f"{RESULTS}/{{case}}/cleanup/frame{{frame}}.nii.gz",
-        mesh=_mesh_complete()["mesh"],      # the field is only needed around the mesh
-        images=_registration_images,
+        mesh=f"{RESULTS}/{{case}}/mesh-complete/mesh-complete.mesh.vtu",  # field needed around it only
+        images=lambda wc: [f"{RESULTS}/{wc.case}/images/frame{f}.nii.gz" for f in case_frames(wc)]
+        if config["registration"].get("source", "segmentation") == "image" else [],
     output:
         field=f"{RESULTS}/{{case}}/registration/frame{{frame}}.nii.gz",
         info=f"{RESULTS}/{{case}}/registration/frame{{frame}}.json",
@@ -56,7 +35,10 @@ rule register_frame:
 rule propagate_frame:
     input:
         field=rules.register_frame.output.field,
-        **_mesh_complete(),
+        mesh=f"{RESULTS}/{{case}}/mesh-complete/mesh-complete.mesh.vtu",
+        wall=f"{RESULTS}/{{case}}/mesh-complete/mesh-surfaces/wall.vtp",
+        mitral=f"{RESULTS}/{{case}}/mesh-complete/mesh-surfaces/mitral.vtp",
+        aortic=f"{RESULTS}/{{case}}/mesh-complete/mesh-surfaces/aortic.vtp",
     output:
         mesh=f"{RESULTS}/{{case}}/motion/frame{{frame}}.vtu",
         info=f"{RESULTS}/{{case}}/motion/frame{{frame}}.json",
@@ -82,7 +64,10 @@ rule interpolate_motion:
         masks=lambda wc: [f"{RESULTS}/{wc.case}/cleanup/frame{f}.nii.gz" for f in case_frames(wc)],
         reference=f"{RESULTS}/{{case}}/reference.json",
         reference_mask=f"{RESULTS}/{{case}}/model/reference_mask.nii.gz",
-        **_mesh_complete(),
+        mesh=f"{RESULTS}/{{case}}/mesh-complete/mesh-complete.mesh.vtu",
+        wall=f"{RESULTS}/{{case}}/mesh-complete/mesh-surfaces/wall.vtp",
+        mitral=f"{RESULTS}/{{case}}/mesh-complete/mesh-surfaces/mitral.vtp",
+        aortic=f"{RESULTS}/{{case}}/mesh-complete/mesh-surfaces/aortic.vtp",
     output:
         csv=f"{RESULTS}/{{case}}/motion/volume_curve.csv",
         png=f"{RESULTS}/{{case}}/motion/volume_curve.png",
@@ -115,7 +100,10 @@ rule simulation_input:
         template="resources/templates/svMultiPhysics_lv_ale.xml",
         exterior=f"{RESULTS}/{{case}}/mesh-complete/mesh-complete.exterior.vtp",
         walls=f"{RESULTS}/{{case}}/mesh-complete/walls_combined.vtp",
-        **_mesh_complete(),
+        mesh=f"{RESULTS}/{{case}}/mesh-complete/mesh-complete.mesh.vtu",
+        wall=f"{RESULTS}/{{case}}/mesh-complete/mesh-surfaces/wall.vtp",
+        mitral=f"{RESULTS}/{{case}}/mesh-complete/mesh-surfaces/mitral.vtp",
+        aortic=f"{RESULTS}/{{case}}/mesh-complete/mesh-surfaces/aortic.vtp",
     output:
         folder=directory(f"{RESULTS}/{{case}}/simulation"),
     params:

@@ -23,7 +23,7 @@ def main(ctx):
     else:
         frame_labels = read_image(snakemake.input.frame_mask)
         nodes = vtk_to_numpy(read_mesh(snakemake.input.mesh).GetPoints().GetData())
-        if params.on == "segmentation":
+        if params.source == "segmentation":
             result = register_frame(reference_labels, frame_labels, params, crop_points=nodes)
         else:
             images = dict(zip(snakemake.params.frames, snakemake.input.images))

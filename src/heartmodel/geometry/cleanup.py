@@ -157,7 +157,12 @@ def _morphology_on_grid(mask: np.ndarray, spacing_mm: float, params: CleanupPara
 
 
 def separate_touching(a: np.ndarray, b: np.ndarray, spacing_mm: float, gap_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """Erode a and b where they come closer than gap_mm, leaving at least gap_mm between them."""
+    """Erode a and b where they come closer than gap_mm, by half the gap each.
+
+    Each loses the voxels within gap/2 of the other, so a flat shared boundary opens into a
+    gap_mm slit centred on it (at least gap/2 anywhere); both keep as much of their shape as
+    possible.
+    """
     if gap_mm <= 0:
         return a, b
     union_box = bounding_box(a | b, int(np.ceil(gap_mm / spacing_mm)) + 1)
@@ -168,8 +173,8 @@ def separate_touching(a: np.ndarray, b: np.ndarray, spacing_mm: float, gap_mm: f
     dist_to_a = ndi.distance_transform_edt(~sa, sampling=sampling) if sa.any() else np.full(sa.shape, np.inf)
     dist_to_b = ndi.distance_transform_edt(~sb, sampling=sampling) if sb.any() else np.full(sb.shape, np.inf)
     a, b = a.copy(), b.copy()
-    a[union_box] = sa & (dist_to_b >= gap_mm)
-    b[union_box] = sb & (dist_to_a >= gap_mm)
+    a[union_box] = sa & (dist_to_b > gap_mm / 2)
+    b[union_box] = sb & (dist_to_a > gap_mm / 2)
     return a, b
 
 

@@ -150,17 +150,24 @@ def improve_slivers(points: np.ndarray, tets: np.ndarray, fixed: np.ndarray, tar
     """Move free nodes of tets with a dihedral angle below target_deg where that helps.
 
     Each candidate position (towards the centroid of the node's neighbours, or along the normal
-    of the opposite face) is kept only if the worst dihedral angle of the node's tets improves
-    and all of them keep a positive volume. Boundary (fixed) nodes never move.
+    of the opposite face) is kept only if the node's tets improve: fewer inverted ones, else a
+    larger worst dihedral angle. Also repairs tets inverted by moving boundary nodes (pytetwild
+    caps). Boundary (fixed) nodes never move.
     """
     points = points.copy()
     order = np.argsort(tets.ravel(), kind="stable")
     starts = np.searchsorted(tets.ravel()[order], np.arange(len(points) + 1))
     def incident(node):
         return order[starts[node]:starts[node + 1]] // 4
+    def score(local):  # an inverted tet outweighs any angle
+        vol = signed_tet_volumes(points, local)
+        if (vol <= 0).any():
+            return -1e6 * (vol <= 0).sum() + vol.min()
+        return dihedral_angles(points, local).min()
+
     for _ in range(rounds):
         worst = dihedral_angles(points, tets).min(axis=1)
-        bad = np.flatnonzero(worst < target_deg)
+        bad = np.flatnonzero((worst < target_deg) | (signed_tet_volumes(points, tets) <= 0))
         if len(bad) == 0:
             break
         moved = 0
@@ -169,7 +176,7 @@ def improve_slivers(points: np.ndarray, tets: np.ndarray, fixed: np.ndarray, tar
                 continue
             inc = incident(node)
             local = tets[inc]
-            before = dihedral_angles(points, local).min()
+            before = score(local)
             old = points[node].copy()
             neighbours = np.unique(local)
             centre = points[neighbours[neighbours != node]].mean(axis=0)
@@ -184,10 +191,9 @@ def improve_slivers(points: np.ndarray, tets: np.ndarray, fixed: np.ndarray, tar
             best, best_q = None, before
             for cand in candidates:
                 points[node] = cand
-                if (signed_tet_volumes(points, local) > 0).all():
-                    q = dihedral_angles(points, local).min()
-                    if q > best_q + 1e-6:
-                        best, best_q = cand, q
+                q = score(local)
+                if q > best_q + 1e-6:
+                    best, best_q = cand, q
             points[node] = best if best is not None else old
             moved += best is not None
         if moved == 0:
@@ -213,9 +219,16 @@ def peel_boundary_slivers(points: np.ndarray, tets: np.ndarray, faces: np.ndarra
     for fid in np.unique(face_ids):
         if fid != 1:
             wall_only[np.unique(faces[face_ids == fid])] = False
+    on_cap = {int(fid): np.isin(np.arange(len(points)), np.unique(faces[face_ids == fid]))
+              for fid in np.unique(face_ids) if fid != 1}
+    on_boundary = np.zeros(len(points), bool)
+    on_boundary[np.unique(faces)] = True
     removed_total = 0
     worst = dihedral_angles(points, tets).min(axis=1)
-    candidates = set(np.flatnonzero((worst < min_dihedral_deg) & wall_only[tets].all(axis=1)).tolist())
+    # flat tets whose four nodes were all projected onto one cap plane (pytetwild route) go as well
+    flat = np.abs(signed_tet_volumes(points, tets)) <= 1e-9 * max(1.0, float(np.ptp(points, axis=0).max())) ** 3
+    candidates = set(np.flatnonzero(((worst < min_dihedral_deg) & wall_only[tets].all(axis=1))
+                                    | (flat & on_boundary[tets].all(axis=1))).tolist())
     for _ in range(rounds):
         if not candidates:
             break
@@ -244,10 +257,19 @@ def peel_boundary_slivers(points: np.ndarray, tets: np.ndarray, faces: np.ndarra
         tets = tets[keep]
         new_faces, _ = boundary_faces(tets)
         old = dict(zip(face_keys(faces).tolist(), face_ids.tolist()))
-        face_ids = np.array([old.get(k, 1) for k in face_keys(new_faces).tolist()], dtype=np.int32)
+        face_ids = np.array([old.get(k, _exposed_face_id(f, on_cap)) for k, f in
+                             zip(face_keys(new_faces).tolist(), new_faces)], dtype=np.int32)
         faces = new_faces
         removed_total += len(drop)
     return tets, faces, face_ids, removed_total
+
+
+def _exposed_face_id(face: np.ndarray, on_cap: dict[int, np.ndarray]) -> int:
+    """A face exposed by peeling is cap when its three nodes are that cap's nodes, else wall."""
+    for fid, nodes in on_cap.items():
+        if nodes[face].all():
+            return fid
+    return 1
 
 
 def _pytetwild_tets(model: TriMesh, params: TetmeshParams, threads: int) -> tuple[np.ndarray, np.ndarray]:

@@ -35,6 +35,7 @@ class TrimParams:
     min_label_fraction: float = 0.5       # share of trimmer vertices that must belong to the vessel
     max_stub_length_factor: float = 2.0   # kept vessel wall may reach factor x distance + valve diameter
     max_rim_diameter_factor: float = 2.5  # an opening may be this many valve diameters across
+    fov_margin_mm: float = 4.0            # wall this close to the image border is not anatomy (FOV cut)
     snap_mm: float = 0.15                 # vertices this close to a cut plane are moved onto it (no slivers)
     rim_smoothing_mm: float = 3.0         # vertices this close to a rim are smoothed after cutting
     rim_smoothing_iterations: int = 5
@@ -64,11 +65,17 @@ def vertex_labels(points: np.ndarray, label_map: sitk.Image) -> np.ndarray:
     return sub[where].astype(int)
 
 
-def fov_border_vertices(points: np.ndarray, label_map: sitk.Image, tolerance_voxels: float = 0.2) -> np.ndarray:
-    """Vertices on the image's border: where the mask was cut by the field of view, not anatomy."""
+def fov_border_vertices(points: np.ndarray, label_map: sitk.Image, margin_mm: float = 0.0) -> np.ndarray:
+    """Vertices on or within margin_mm of the image's border: shaped by the field of view, not anatomy.
+
+    The mask's surface closes on the border half a voxel outside the last voxel centres, and
+    cleanup's morphology rounds it within about its ball radius of the border.
+    """
     idx = physical_to_index(label_map, points)
     size = np.asarray(label_map.GetSize(), float)
-    return ((idx < -tolerance_voxels) | (idx > size - 1 + tolerance_voxels)).any(axis=1)
+    spacing = np.asarray(label_map.GetSpacing(), float)
+    to_border = np.minimum(idx + 0.5, size - 0.5 - idx) * spacing  # mm to the FOV's box, per axis
+    return (to_border < margin_mm + 0.3 * spacing).any(axis=1)
 
 
 def _clip(mesh: TriMesh, s: np.ndarray, removed: np.ndarray) -> TriMesh:
@@ -191,9 +198,6 @@ def cut_vessel(mesh: TriMesh, cut: Plane, vessel: int, params: TrimParams,
         return None, f"the cut would separate {dropped_lv} LV vertices from the model"
     # a plane through a curving vessel (e.g. the aortic arch) leaves more than a stub: the
     # vessel wall then reaches far further from the valve (along the wall) than the cut distance
-    fov = clipped.point_data["fov"] & (clipped.point_data["label"] == vessel)
-    if fov.any():
-        return None, "the field of view cuts the vessel before the plane"
     try:
         loops = _loops_on_plane(clipped, cut)
     except ValueError as exc:  # a rim touching itself
@@ -277,7 +281,7 @@ def trim_and_cap(surface: TriMesh, label_map: sitk.Image, params: TrimParams | N
     planes = planes or {"mitral": mitral_plane(label_map), "aortic": aortic_plane(label_map)}
     mesh = surface.copy()
     mesh.point_data["label"] = vertex_labels(mesh.points, label_map)
-    mesh.point_data["fov"] = fov_border_vertices(mesh.points, label_map)
+    mesh.point_data["fov"] = fov_border_vertices(mesh.points, label_map, params.fov_margin_mm)
     mesh.face_ids = np.full(len(mesh.triangles), WALL, dtype=np.int32)
     record: dict = {"planes": {}, "cuts": {}}
     cut_planes = {}
@@ -288,7 +292,7 @@ def trim_and_cap(surface: TriMesh, label_map: sitk.Image, params: TrimParams | N
         if configured < params.min_distance_mm:
             raise StageError(f"the {name} cut distance {configured:g} mm is below trim.min_distance_mm "
                              f"({params.min_distance_mm:g} mm)")
-        distance, reasons = configured, []
+        distance, reasons, near_fov = configured, [], None
         while distance >= params.min_distance_mm - 1e-9:
             cut = valve.shifted(distance)
             try:
@@ -296,12 +300,23 @@ def trim_and_cap(surface: TriMesh, label_map: sitk.Image, params: TrimParams | N
             except StageError as exc:  # e.g. a rim that cannot be capped
                 result, why = None, exc.reason
             if result is not None:
-                break
+                rim = np.concatenate(_loops_on_plane(result, cut))
+                share = float(fov_border_vertices(result.points[rim], label_map, params.fov_margin_mm).mean())
+                if share == 0:
+                    break
+                # the opening would lie where the image border shapes the vessel: closer may be clear
+                if near_fov is None or share < near_fov[0]:
+                    near_fov = (share, distance, cut, result)
+                result, why = None, "the opening lies where the field of view cuts the vessel"
             reasons.append(f"{distance:g} mm: {why}")
             distance -= params.retry_step_mm
         else:
-            raise StageError(f"the {name} is too short to cut between {params.min_distance_mm:g} and "
-                             f"{configured:g} mm from the {face} plane ({'; '.join(reasons[-2:])})")
+            if near_fov is None:
+                raise StageError(f"the {name} is too short to cut between {params.min_distance_mm:g} and "
+                                 f"{configured:g} mm from the {face} plane ({'; '.join(reasons[-2:])})")
+            _, distance, cut, result = near_fov
+            warn(f"the {name} opening at {distance:g} mm touches the field-of-view border: no cut between "
+                 f"{params.min_distance_mm:g} and {configured:g} mm avoids it")
         if distance < configured - 1e-9:
             warn(f"{name} cut moved towards the valve: {distance:g} mm instead of {configured:g} mm "
                  f"({reasons[0]})")

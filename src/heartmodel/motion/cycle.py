@@ -14,9 +14,9 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
+import vtk
 
 from ..atomic import atomic_path, write_json, write_text
-from ..vtkio import write_mesh
 from .interpolate import InterpolationParams, Trajectory, cap_planarity, iter_states, simulation_times
 from .model import MeshModel, moved_grid
 from .propagate import PropagationParams
@@ -44,19 +44,25 @@ class CycleMotion:
 
     @property
     def ef(self) -> float:
+        """LV ejection fraction of the measured frames (the interpolated curve dips a little
+        below the frames around end systole: cubic undershoot)."""
+        return ejection_fraction(self.frame_lv_volume_ml)
+
+    @property
+    def interpolated_ef(self) -> float:
         return ejection_fraction(self.lv_volume_ml)
 
     def summary(self, mask_lv_ml: np.ndarray | None = None) -> dict:
-        lv = self.lv_volume_ml
+        lv = self.frame_lv_volume_ml
         out = {
             "reference_frame": self.reference_frame,
             "cycle_duration_s": self.period,
             "n_times": int(len(self.taus)),
             "lv_edv_ml": float(lv.max()), "lv_esv_ml": float(lv.min()),
-            "ef": self.ef,                                  # LV ejection fraction (fraction)
+            "ef": self.ef,                                  # LV ejection fraction of the frames (fraction)
             "lv_ef_percent": 100.0 * self.ef,
-            "model_ef_percent": 100.0 * ejection_fraction(self.model_volume_ml),
-            "frame_lv_ef_percent": 100.0 * ejection_fraction(self.frame_lv_volume_ml),
+            "interpolated_lv_ef_percent": 100.0 * self.interpolated_ef,
+            "model_ef_percent": 100.0 * ejection_fraction(self.frame_model_volume_ml),
             "ed_time_s": self.phases.ed_tau, "es_time_s": self.phases.es_tau,
             "systole_s": [self.phases.ed_tau, self.phases.es_tau],
             "min_volume_ratio": float(self.min_volume_ratio.min()),
@@ -146,8 +152,8 @@ def write_volume_plot(path: str | os.PathLike, motion: CycleMotion, case: str,
     mask = None
     if mask_lv_ml:
         mask = np.array([mask_lv_ml.get(f, np.nan) for f in frame_order_ids(motion)])
-    title = (f"{case}: LV EF {100 * motion.ef:.1f} % (EDV {motion.lv_volume_ml.max():.1f} mL, "
-             f"ESV {motion.lv_volume_ml.min():.1f} mL)")
+    title = (f"{case}: LV EF {100 * motion.ef:.1f} % (EDV {motion.frame_lv_volume_ml.max():.1f} mL, "
+             f"ESV {motion.frame_lv_volume_ml.min():.1f} mL; frames)")
     plot_volume_curve(path, motion.taus, motion.lv_volume_ml, motion.model_volume_ml, motion.frame_taus,
                       motion.frame_lv_volume_ml, motion.frame_model_volume_ml, mask, motion.phases, title)
 
@@ -176,7 +182,7 @@ def write_pvd(pvd_path: str | os.PathLike, states_dir: str | os.PathLike, motion
     if motion.pvd_states:
         for j in sorted(motion.pvd_states):
             path = states_dir / f"state{j:04d}.vtu"
-            write_mesh(moved_grid(model, motion.pvd_states[j]), path)
+            _write_vtu_fast(moved_grid(model, motion.pvd_states[j]), path)
             entries.append((motion.taus[j], path))
             written.append(path)
     elif frame_files:
@@ -190,6 +196,21 @@ def write_pvd(pvd_path: str | os.PathLike, states_dir: str | os.PathLike, motion
     lines += ["  </Collection>", "</VTKFile>", ""]
     write_text(pvd_path, "\n".join(lines))
     return written
+
+
+def _write_vtu_fast(grid, path: Path) -> None:
+    """Binary .vtu with light zlib compression: ~5x faster than the default level, ~3 % larger
+    (the series holds many full meshes)."""
+    writer = vtk.vtkXMLUnstructuredGridWriter()
+    writer.SetInputData(grid)
+    writer.SetDataModeToAppended()
+    compressor = vtk.vtkZLibDataCompressor()
+    compressor.SetCompressionLevel(1)
+    writer.SetCompressor(compressor)
+    with atomic_path(path) as tmp:
+        writer.SetFileName(str(tmp))
+        if not writer.Write():
+            raise OSError(f"could not write {path}")
 
 
 def write_summary(path: str | os.PathLike, motion: CycleMotion, extra: dict | None = None,

@@ -39,7 +39,7 @@ class InterpolationParams:
     def from_config(cls, cfg: dict | None) -> "InterpolationParams":
         cfg = dict(cfg or {})
         known = {f.name for f in fields(cls)}
-        unknown = sorted(set(cfg) - known)
+        unknown = sorted(map(str, set(cfg) - known))
         if unknown:
             raise StageError(f"unknown interpolation config keys: {', '.join(unknown)}")
         params = cls(**cfg)

@@ -15,7 +15,7 @@ from vtk.util.numpy_support import numpy_to_vtk, vtk_to_numpy
 
 from ..errors import StageError
 from ..vtkio import read_mesh
-from .meshops import signed_tet_volumes
+from .meshops import node_adjacency, signed_tet_volumes
 
 FACE_NAMES = ("wall", "mitral", "aortic")
 CAP_NAMES = ("mitral", "aortic")
@@ -30,6 +30,7 @@ class MeshModel:
     face_triangles: dict[str, np.ndarray] = field(default_factory=dict)  # face -> (k, 3) node indices
     orientation: float = 1.0                # sign making reference tet volumes positive
     grid: vtk.vtkUnstructuredGrid | None = None   # the reference mesh itself (arrays kept)
+    _adjacency: object = field(default=None, repr=False)
 
     @property
     def n_points(self) -> int:
@@ -42,6 +43,12 @@ class MeshModel:
         for nodes in self.faces.values():
             mask[nodes] = True
         return mask
+
+    def adjacency(self):
+        """Node adjacency from tet edges (sparse, built once)."""
+        if self._adjacency is None:
+            self._adjacency = node_adjacency(self.tets, self.n_points)
+        return self._adjacency
 
     def volumes(self, points: np.ndarray | None = None) -> np.ndarray:
         """Tet volumes (mm^3), signed so that the reference mesh is positive."""

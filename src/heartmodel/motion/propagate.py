@@ -19,7 +19,7 @@ import SimpleITK as sitk
 from scipy.ndimage import map_coordinates
 
 from ..errors import StageError
-from .meshops import fit_plane, node_adjacency, planarity_mm, project_to_plane
+from .meshops import fit_plane, planarity_mm, project_to_plane
 from .model import CAP_NAMES, MeshModel
 
 
@@ -36,7 +36,7 @@ class PropagationParams:
     def from_config(cls, cfg: dict | None) -> "PropagationParams":
         cfg = dict(cfg or {})
         known = {f.name for f in fields(cls)}
-        unknown = sorted(set(cfg) - known)
+        unknown = sorted(map(str, set(cfg) - known))
         if unknown:
             raise StageError(f"unknown registration.propagation keys: {', '.join(unknown)}")
         return cls(**cfg)
@@ -106,7 +106,7 @@ def repair(model: MeshModel, points: np.ndarray, params: PropagationParams,
     if len(bad) == 0:
         info["min_volume_ratio"] = float((model.volumes(points) / ref_vol).min())
         return points, info
-    adjacency = node_adjacency(model.tets, model.n_points)
+    adjacency = model.adjacency()
     boundary = model.boundary
     points, bad, n_relaxed = _relax(model, points, bad, ~boundary, adjacency, params, ref_vol)
     info["relaxed_interior_nodes"] = n_relaxed

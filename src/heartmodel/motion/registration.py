@@ -27,7 +27,7 @@ METHODS = ("demons", "diffeomorphic_demons", "bspline")
 
 @dataclass
 class RegistrationParams:
-    on: str = "segmentation"            # segmentation | image
+    source: str = "segmentation"        # segmentation (cleaned label maps) | image
     method: str = "demons"              # demons | diffeomorphic_demons | bspline
     affine: bool = True                 # affine pre-alignment before the deformable stage
     crop_margin_mm: float = 15.0        # registration domain: heart bounding box + this margin
@@ -48,7 +48,7 @@ class RegistrationParams:
     def from_config(cls, cfg: dict | None) -> "RegistrationParams":
         cfg = dict(cfg or {})
         known = {f.name for f in fields(cls)}
-        unknown = sorted(set(cfg) - known - {"propagation"})
+        unknown = sorted(map(str, set(cfg) - known - {"propagation"}))
         if unknown:
             raise StageError(f"unknown registration config keys: {', '.join(unknown)}")
         params = cls(**{k: v for k, v in cfg.items() if k in known})
@@ -56,8 +56,8 @@ class RegistrationParams:
         return params
 
     def validate(self) -> None:
-        if self.on not in ("segmentation", "image"):
-            raise StageError(f"registration.on must be 'segmentation' or 'image', not '{self.on}'")
+        if self.source not in ("segmentation", "image"):
+            raise StageError(f"registration.source must be 'segmentation' or 'image', not '{self.source}'")
         if self.method not in METHODS:
             raise StageError(f"registration.method must be one of {', '.join(METHODS)}, not '{self.method}'")
         if self.method != "bspline" and len(self.demons_iterations) != len(self.shrink_factors):
@@ -137,7 +137,7 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
     the field is only needed where the mesh is.
     """
     start = time.perf_counter()
-    is_label = params.on == "segmentation"
+    is_label = params.source == "segmentation"
     frame = on_reference_grid(frame, reference, is_label)
     if crop_masks is None:
         crop_masks = [reference, frame] if is_label else []
@@ -157,7 +157,7 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
     else:
         displacement = demons_stage(fixed, moving, affine, params)
     info = {
-        "method": params.method, "on": params.on,
+        "method": params.method, "source": params.source,
         "grid_size": list(fixed.GetSize()), "spacing_mm": list(fixed.GetSpacing()),
         "seconds": round(time.perf_counter() - start, 2),
         "seconds_features": round(t_features, 2), "seconds_affine": round(t_affine, 2),

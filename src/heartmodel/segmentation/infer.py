@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +40,9 @@ class InferParams:
     input_size: int = 0                 # 0: the size the weights were trained at
     skip_empty_slices: bool = True      # slices wholly outside the scan (-1 padding) are background
     channels_last: bool = False         # memory layout of the convolutions (measure: CPU dependent)
-    largest_component: tuple[str, ...] = ("LV", "LA", "Ao")  # keep only their largest 3D component
+    # structure -> keep only its 3D components at least this fraction of its largest one
+    # (1.0: largest only; the aorta may be two parts when the arch leaves the field of view)
+    component_filter: dict = field(default_factory=lambda: {"LV": 1.0, "LA": 1.0, "Ao": 0.2})
 
     @classmethod
     def from_config(cls, section: dict) -> "InferParams":
@@ -164,21 +166,21 @@ def _argmax_upsampled(probs: torch.Tensor, size: int) -> torch.Tensor:
 
 
 @torch.inference_mode()
-def keep_largest_components(probs: torch.Tensor, classes: list[int]) -> None:
-    """In place: where a class wins outside its largest 3D component (26-connected), its
-    probability is zeroed, so those voxels go to the runner-up class (usually a neighbour or
-    background). Stray islands of LV, LA or aorta elsewhere in the image disappear."""
+def keep_large_components(probs: torch.Tensor, c: int, min_fraction: float = 1.0) -> None:
+    """In place: where a class wins in a 3D component (26-connected) smaller than `min_fraction`
+    of its largest one, its probability is zeroed, so those voxels go to the runner-up class
+    (usually a neighbour or background). Stray islands disappear; an aorta whose arch leaves the
+    field of view (ascending and descending parts apart) keeps both parts. 1.0: largest only."""
     from scipy import ndimage
 
-    winners = probs.argmax(0).numpy()
-    structure = np.ones((3, 3, 3), bool)
-    for c in classes:
-        components, n = ndimage.label(winners == c, structure)
-        if n <= 1:
-            continue
-        sizes = np.bincount(components.ravel())[1:]
-        stray = (components > 0) & (components != 1 + int(np.argmax(sizes)))
-        probs[c][torch.from_numpy(stray)] = 0.0
+    components, n = ndimage.label(probs.argmax(0).numpy() == c, np.ones((3, 3, 3), bool))
+    if n <= 1:
+        return
+    sizes = np.bincount(components.ravel())
+    sizes[0] = 0
+    small = np.flatnonzero(sizes < min_fraction * sizes.max())
+    stray = np.isin(components, small[small > 0])
+    probs[c][torch.from_numpy(stray)] = 0.0
 
 
 def segment_network_volume(network: sitk.Image, models: list[ViewModel], params: InferParams) -> sitk.Image:
@@ -195,8 +197,8 @@ def segment_network_volume(network: sitk.Image, models: list[ViewModel], params:
         kwargs = {} if mode == "area" else {"align_corners": False}
         volume = F.interpolate(volume[None, None], size=(input_size,) * 3, mode=mode, **kwargs)[0, 0]
     probs = predict_probabilities(volume, models, params)
-    if params.largest_component:
-        keep_largest_components(probs, [L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[s]) for s in params.largest_component])
+    for name, fraction in (params.component_filter or {}).items():
+        keep_large_components(probs, L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[name]), float(fraction))
     classes = _argmax_upsampled(probs, n).numpy()
     values = np.asarray(L.CLASS_TO_LABEL, np.uint16)[classes]
     labels = sitk.GetImageFromArray(values)

@@ -66,7 +66,7 @@ class SimulationParams:
     def from_config(cls, cfg: dict | None) -> "SimulationParams":
         cfg = dict(cfg or {})
         known = {f.name for f in fields(cls)}
-        unknown = sorted(set(cfg) - known)
+        unknown = sorted(map(str, set(cfg) - known))
         if unknown:
             raise StageError(f"unknown simulation config keys: {', '.join(unknown)}")
         params = cls(**cfg)
