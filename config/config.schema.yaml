@@ -156,6 +156,7 @@ properties:
       check_surface_distance: {type: boolean}
       max_surface_distance_mm: {type: number, exclusiveMinimum: 0}
       cap_min_angle_deg: {type: number, minimum: 0, maximum: 34}
+      wall_min_angle_deg: {type: number, minimum: 0, maximum: 60}
     additionalProperties: false
   tetmesh:
     type: object
@@ -165,6 +166,7 @@ properties:
       min_dihedral_deg: {type: number, minimum: 0, maximum: 70}
       optimize_passes: {type: integer, minimum: 0}
       sliver_target_deg: {type: number, minimum: 0, maximum: 70}
+      sliver_peel_rounds: {type: integer, minimum: 0}
       pytetwild_epsilon: {type: number, exclusiveMinimum: 0}
       pytetwild_stop_energy: {type: number, exclusiveMinimum: 0}
       max_boundary_deviation_mm: {type: number, exclusiveMinimum: 0}
@@ -200,6 +202,7 @@ properties:
       affine_shrink_factors:
         type: array
         items: {type: integer, minimum: 1}
+      affine_sampling: {type: number, exclusiveMinimum: 0, maximum: 1}
       bspline_mesh_size: {type: integer, minimum: 1}
       bspline_iterations: {type: integer, minimum: 1}
       bspline_sampling: {type: number, exclusiveMinimum: 0, maximum: 1}

@@ -121,12 +121,14 @@ remesh:
   check_surface_distance: false   # refuse edits moving the wall further than the next key (slower)
   max_surface_distance_mm: 0.1    # ... (vertices are re-projected onto the trimmed wall anyway)
   cap_min_angle_deg: 28.0         # minimum triangle angle in the re-triangulated caps
+  wall_min_angle_deg: 20.0        # wall triangles with a smaller angle get their vertices relaxed
 tetmesh:
   edge_mm: 1.5                    # target tet edge length
   backend: auto                   # auto (gmsh if installed, else pytetwild) | gmsh | pytetwild
   min_dihedral_deg: 5.0           # refuse a mesh with a smaller dihedral angle
   optimize_passes: 2              # gmsh optimisation passes when the angle is still too small
   sliver_target_deg: 8.0          # free nodes of tets with a smaller dihedral angle are moved (sliver repair)
+  sliver_peel_rounds: 5           # rounds of removing flat boundary tets no node move can fix; 0 = never
   pytetwild_epsilon: 0.001        # fTetWild envelope (fraction of the bounding-box diagonal)
   pytetwild_stop_energy: 10.0     # fTetWild optimisation stops at this AMIPS energy
   max_boundary_deviation_mm: 0.5  # pytetwild: refuse a boundary further than this from the surface
@@ -147,10 +149,11 @@ registration:
   field_sigma_mm: 2.4             # demons regulariser: Gaussian sigma of the displacement field
   affine_iterations: 60
   affine_shrink_factors: [4, 2]   # resolution pyramid of the affine stage
+  affine_sampling: 0.25           # fraction of voxels the affine metric samples (1: all)
   bspline_mesh_size: 8            # method bspline: control grid cells per axis
   bspline_iterations: 30          # method bspline: LBFGSB iterations per level
   bspline_sampling: 0.1           # method bspline: fraction of voxels sampled by the metric
-  seed: 1                         # random sampling seed (bspline)
+  seed: 1                         # random sampling seed (affine, bspline)
   propagation:
     min_volume_ratio: 0.02        # every tet keeps >= this fraction of its reference volume
     relax_sweeps: 20              # repair: Jacobi sweeps between checks

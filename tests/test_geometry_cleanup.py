@@ -54,7 +54,7 @@ def test_la_and_ao_are_separated(cleaned):
     assert touches(arr == LV, la) and touches(arr == LV, ao)
     from scipy import ndimage as ndi
     gap = ndi.distance_transform_edt(~la, sampling=1.2)[ao].min()
-    assert gap >= 2.4 / 2  # each side gives up half the configured gap (2.4 mm)
+    assert gap >= 2.4 - 1e-6
 
 
 def test_missing_structure_is_named(labels):

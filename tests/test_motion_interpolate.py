@@ -89,6 +89,9 @@ def test_outputs(case, tmp_path):
     first = table[table.kind == "frame"].iloc[0]
     assert first.frame == frames[REF] and first.time_s == 0.0 and first.mask_lv_volume_ml == 50.0 + REF
     assert set(table.phase) == {"systole", "diastole"}
+    cycle.write_ef_csv(tmp_path / "ef.csv", motion, mask)
+    ef = pd.read_csv(tmp_path / "ef.csv").iloc[0]
+    assert ef.ef_percent == pytest.approx(100 * motion.ef, abs=1e-3) and ef.edv_ml > ef.esv_ml
     cycle.write_volume_plot(tmp_path / "volume_curve.png", motion, "test", mask)
     assert (tmp_path / "volume_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     cycle.write_trajectory(tmp_path / "trajectory.npz", motion, model)

@@ -47,11 +47,20 @@ def test_translation_recovered_with_the_right_sign(heart):
     assert result.info["rms_difference_after"] < 0.3 * result.info["rms_difference_before"]
 
 
-def test_cardiac_motion_volume_and_surface(heart):
+METHODS = {
+    "demons": FAST,
+    "diffeomorphic_demons": dict(FAST, method="diffeomorphic_demons"),
+    "bspline": dict(method="bspline", shrink_factors=[2, 1], bspline_iterations=15, bspline_mesh_size=5),
+}
+
+
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_cardiac_motion_volume_and_surface(heart, method):
     h, grid, ref, model = heart
     t_es = h.es_fraction
     es = h.label_map(grid, t_es)
-    result = register_frame(ref, es, RegistrationParams(**FAST))
+    result = register_frame(ref, es, RegistrationParams(**METHODS[method]), crop_points=model.points)
+    assert result.info["method"] == method
     disp, _ = sample_field(result.field, model.points)
     moved = model.points + disp
     truth = model.points + h.displacement(model.points, t_es)
@@ -62,6 +71,30 @@ def test_cardiac_motion_volume_and_surface(heart):
     assert np.linalg.norm(moved - truth, axis=1).mean() < 2.0
     assert np.linalg.norm(truth - model.points, axis=1).max() > 6.0
     assert result.info["min_jacobian"] > 0
+
+
+def test_image_mode_tracks_the_contraction(heart):
+    """Intensity images (blood bright, noisy): less exact than label maps, same direction."""
+    h, grid, ref, model = heart
+    rng = np.random.default_rng(0)
+
+    def image(labels):
+        values = np.zeros(1000, np.float32)
+        values[[lab.LV, lab.LA, lab.AO]] = [400.0, 300.0, 350.0]
+        array = values[sitk.GetArrayFromImage(labels)] + rng.normal(0, 20, labels.GetSize()[::-1])
+        out = sitk.GetImageFromArray(array.astype(np.float32))
+        out.CopyInformation(labels)
+        return out
+
+    es = h.label_map(grid, h.es_fraction)
+    result = register_frame(image(ref), image(es), RegistrationParams(source="image", **FAST),
+                            crop_masks=[ref, es], crop_points=model.points)
+    disp, _ = sample_field(result.field, model.points)
+    v_ref = model.volumes().sum()
+    v_true = model.volumes(model.points + h.displacement(model.points, h.es_fraction)).sum()
+    v_est = model.volumes(model.points + disp).sum()
+    assert abs(v_est - v_true) / v_true < 0.10 and v_est < v_ref - 0.5 * (v_ref - v_true)
+    assert result.info["rms_difference_after"] < 0.5 * result.info["rms_difference_before"]
 
 
 def test_frame_on_another_grid_is_resampled(heart):

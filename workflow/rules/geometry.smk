@@ -1,19 +1,6 @@
 # Stages 3-7: cleaned masks, reference frame, surface, trimmed/capped model, remesh, tets, export.
 
 
-def _geometry_limits():
-    tet = config.get("tetmesh") or {}
-    return {
-        "min_dihedral_deg": tet.get("min_dihedral_deg", 5.0),
-        "cap_planarity_mm": tet.get("max_cap_planarity_mm", 0.01),
-        "surface_to_label_mean_mm": tet.get("max_surface_to_label_mean_mm", 0.7),
-    }
-
-
-def _cleaned_frames(wildcards):
-    return [f"{RESULTS}/{wildcards.case}/cleanup/frame{frame}.nii.gz" for frame in case_frames(wildcards)]
-
-
 rule cleanup:
     input:
         labels=f"{RESULTS}/{{case}}/segmentation/frame{{frame}}.nii.gz",
@@ -37,7 +24,7 @@ rule cleanup:
 
 rule reference_frame:
     input:
-        cleaned=_cleaned_frames,
+        cleaned=lambda wc: [f"{RESULTS}/{wc.case}/cleanup/frame{f}.nii.gz" for f in case_frames(wc)],
     output:
         record=f"{RESULTS}/{{case}}/reference.json",
         mask=f"{RESULTS}/{{case}}/model/reference_mask.nii.gz",
@@ -182,7 +169,11 @@ rule mesh_quality:
     output:
         record=f"{RESULTS}/{{case}}/qc/mesh.json",
     params:
-        limits=_geometry_limits(),
+        limits={
+            "min_dihedral_deg": (config["tetmesh"] or {}).get("min_dihedral_deg", 5.0),
+            "cap_planarity_mm": (config["tetmesh"] or {}).get("max_cap_planarity_mm", 0.01),
+            "surface_to_label_mean_mm": (config["tetmesh"] or {}).get("max_surface_to_label_mean_mm", 0.7),
+        },
     log:
         case_log("mesh_quality"),
     threads: 1

@@ -70,6 +70,7 @@ rule interpolate_motion:
         aortic=f"{RESULTS}/{{case}}/mesh-complete/mesh-surfaces/aortic.vtp",
     output:
         csv=f"{RESULTS}/{{case}}/motion/volume_curve.csv",
+        ef=f"{RESULTS}/{{case}}/motion/ejection_fraction.csv",
         png=f"{RESULTS}/{{case}}/motion/volume_curve.png",
         summary=f"{RESULTS}/{{case}}/motion/summary.json",
         trajectory=f"{RESULTS}/{{case}}/motion/trajectory.npz",

@@ -34,6 +34,7 @@ def main(ctx):
     if motion.repaired_states:
         ctx.warn(f"{len(motion.repaired_states)} interpolated states had collapsed tets and were repaired")
     cycle.write_volume_csv(out.csv, motion, mask_lv)
+    cycle.write_ef_csv(out.ef, motion, mask_lv)
     cycle.write_volume_plot(out.png, motion, ctx.case, mask_lv)
     cycle.write_trajectory(out.trajectory, motion, model)
     cycle.write_pvd(out.pvd, out.states, motion, model, dict(zip(frames, inp.frames)))

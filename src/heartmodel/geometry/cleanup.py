@@ -157,11 +157,10 @@ def _morphology_on_grid(mask: np.ndarray, spacing_mm: float, params: CleanupPara
 
 
 def separate_touching(a: np.ndarray, b: np.ndarray, spacing_mm: float, gap_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """Erode a and b where they come closer than gap_mm, by half the gap each.
+    """Erode a and b where they come closer than gap_mm, leaving at least gap_mm between them.
 
-    Each loses the voxels within gap/2 of the other, so a flat shared boundary opens into a
-    gap_mm slit centred on it (at least gap/2 anywhere); both keep as much of their shape as
-    possible.
+    Each loses the voxels within gap_mm of the other (a flat shared boundary opens into a slit
+    about twice as wide): a narrower slit would leave sliver tets across it after meshing.
     """
     if gap_mm <= 0:
         return a, b
@@ -173,8 +172,8 @@ def separate_touching(a: np.ndarray, b: np.ndarray, spacing_mm: float, gap_mm: f
     dist_to_a = ndi.distance_transform_edt(~sa, sampling=sampling) if sa.any() else np.full(sa.shape, np.inf)
     dist_to_b = ndi.distance_transform_edt(~sb, sampling=sampling) if sb.any() else np.full(sb.shape, np.inf)
     a, b = a.copy(), b.copy()
-    a[union_box] = sa & (dist_to_b > gap_mm / 2)
-    b[union_box] = sb & (dist_to_a > gap_mm / 2)
+    a[union_box] = sa & (dist_to_b >= gap_mm)
+    b[union_box] = sb & (dist_to_a >= gap_mm)
     return a, b
 
 
@@ -184,7 +183,8 @@ def fill_crevices(final: dict[str, np.ndarray], spacing_mm: float, diameter_mm: 
 
     A slit narrower than about an edge length (e.g. under an overhanging aortic sinus) cannot be
     meshed without slivers; filling it changes the anatomy only inside the slit. Filled voxels
-    join the nearer of the two structures and stay `separation_mm` away from the third.
+    join the nearer of the two structures and stay 2 x `separation_mm` away from the third (no new
+    narrow slit towards it).
     """
     if diameter_mm <= 0:
         return final
@@ -204,7 +204,8 @@ def fill_crevices(final: dict[str, np.ndarray], spacing_mm: float, diameter_mm: 
         added = closed & ~union[box]
         if not added.any():
             continue
-        far = ndi.distance_transform_edt(~final[third][box], sampling=sampling) >= separation_mm \
+        # as far from the third structure as separate_touching leaves a flat contact (2 x gap)
+        far = ndi.distance_transform_edt(~final[third][box], sampling=sampling) >= 2 * separation_mm \
             if final[third][box].any() else np.ones_like(added)
         added &= far
         to_lv = ndi.distance_transform_edt(~final["LV"][box], sampling=sampling) <= \

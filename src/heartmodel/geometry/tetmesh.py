@@ -239,12 +239,13 @@ def peel_boundary_slivers(points: np.ndarray, tets: np.ndarray, faces: np.ndarra
             if touched & set(tets[t].tolist()):
                 continue  # one sliver per neighbourhood per round keeps the checks below valid
             tet_faces = tets[t][TET_FACES]
-            on_boundary = np.array([k in boundary_keys for k in face_keys(tet_faces).tolist()])
-            if on_boundary.sum() != 2:
-                continue
-            inner = tet_faces[~on_boundary]
-            shared = np.intersect1d(inner[0], inner[1])  # the edge the exposed faces share
-            if len(shared) != 2 or int(edge_keys(shared[None])[0]) in boundary_edges:
+            outer = np.array([k in boundary_keys for k in face_keys(tet_faces).tolist()])
+            if outer.sum() == 2:
+                inner = tet_faces[~outer]
+                shared = np.intersect1d(inner[0], inner[1])  # the edge the exposed faces share
+                if len(shared) != 2 or int(edge_keys(shared[None])[0]) in boundary_edges:
+                    continue
+            elif outer.sum() != 3:  # three outer faces: the fourth simply takes their place
                 continue
             drop.append(t)
             touched |= set(tets[t].tolist())

@@ -147,6 +147,16 @@ def write_volume_csv(path: str | os.PathLike, motion: CycleMotion,
     write_text(path, buf.getvalue())
 
 
+def write_ef_csv(path: str | os.PathLike, motion: CycleMotion,
+                 mask_lv_ml: dict[str, float] | None = None) -> None:
+    """One row: EDV, ESV and EF of the LV part of the mesh (frames; interpolated curve beside)."""
+    lv = motion.frame_lv_volume_ml
+    mask = ejection_fraction([mask_lv_ml[f] for f in motion.frames]) if mask_lv_ml else float("nan")
+    write_text(path, "edv_ml,esv_ml,ef_percent,interpolated_ef_percent,mask_ef_percent,ed_time_s,es_time_s\n"
+               f"{lv.max():.4f},{lv.min():.4f},{100 * motion.ef:.3f},{100 * motion.interpolated_ef:.3f},"
+               f"{100 * mask:.3f},{motion.phases.ed_tau:.6f},{motion.phases.es_tau:.6f}\n")
+
+
 def write_volume_plot(path: str | os.PathLike, motion: CycleMotion, case: str,
                       mask_lv_ml: dict[str, float] | None = None) -> None:
     mask = None

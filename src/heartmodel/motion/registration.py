@@ -39,10 +39,11 @@ class RegistrationParams:
     field_sigma_mm: float = 2.4         # demons regulariser: Gaussian sigma of the field
     affine_iterations: int = 60
     affine_shrink_factors: list = field(default_factory=lambda: [4, 2])   # pyramid of the affine stage
+    affine_sampling: float = 0.25       # fraction of voxels the affine metric samples (1: all)
     bspline_mesh_size: int = 8          # B-spline control grid cells per axis
     bspline_iterations: int = 30        # LBFGSB iterations per level
     bspline_sampling: float = 0.1       # fraction of voxels sampled by the metric
-    seed: int = 1
+    seed: int = 1                       # random sampling seed (affine, bspline)
 
     @classmethod
     def from_config(cls, cfg: dict | None) -> "RegistrationParams":
@@ -172,6 +173,9 @@ def affine_stage(fixed: sitk.Image, moving: sitk.Image, params: RegistrationPara
     transform.SetCenter(_grid_centre(fixed))
     reg = sitk.ImageRegistrationMethod()
     reg.SetMetricAsMeanSquares()
+    if params.affine_sampling < 1.0:          # 12 parameters: a random subset of voxels suffices
+        reg.SetMetricSamplingStrategy(reg.RANDOM)
+        reg.SetMetricSamplingPercentage(params.affine_sampling, params.seed)
     reg.SetInterpolator(sitk.sitkLinear)
     reg.SetOptimizerAsRegularStepGradientDescent(learningRate=2.0, minStep=1e-3,
                                                  numberOfIterations=params.affine_iterations,

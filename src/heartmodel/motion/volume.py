@@ -89,7 +89,7 @@ def plot_volume_curve(path: str | os.PathLike, taus: np.ndarray, lv: np.ndarray,
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
-    systole = phases.phase_at(taus) == SYSTOLE
+    systole = (phases.phase_at(taus) == SYSTOLE) & (np.asarray(taus) < phases.period - 1e-12)
     ax.fill_between(taus, 0, 1, where=systole, transform=ax.get_xaxis_transform(), color="0.9",
                     label="systole (aortic open)")
     ax.plot(taus, model, color="tab:gray", label="model (LV + stubs), interpolated")
