@@ -143,6 +143,7 @@ properties:
       max_stub_length_factor: {type: number, exclusiveMinimum: 0}
       max_rim_diameter_factor: {type: number, exclusiveMinimum: 0}
       fov_margin_mm: {type: number, minimum: 0}
+      min_rim_angle_deg: {type: number, minimum: 0, maximum: 90}
       snap_mm: {type: number, minimum: 0}
       rim_smoothing_mm: {type: number, minimum: 0}
       rim_smoothing_iterations: {type: integer, minimum: 0}

@@ -111,6 +111,7 @@ trim:
   max_stub_length_factor: 2.0     # kept vessel wall may reach factor x distance + valve diameter (else: a bend was cut)
   max_rim_diameter_factor: 2.5    # an opening may be this many valve diameters across (else: cut along the vessel)
   fov_margin_mm: 4.0              # vessel wall this close to the image border is FOV-shaped: the cut must lie before it
+  min_rim_angle_deg: 20.0         # the wall must meet a cap at least at this angle (a grazing cut leaves sliver tets)
   snap_mm: 0.15                   # vertices this close to a cut plane move onto it (no slivers)
   rim_smoothing_mm: 3.0           # smooth the wall this close to a rim after cutting
   rim_smoothing_iterations: 5

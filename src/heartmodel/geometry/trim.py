@@ -36,6 +36,7 @@ class TrimParams:
     max_stub_length_factor: float = 2.0   # kept vessel wall may reach factor x distance + valve diameter
     max_rim_diameter_factor: float = 2.5  # an opening may be this many valve diameters across
     fov_margin_mm: float = 4.0            # wall this close to the image border is not anatomy (FOV cut)
+    min_rim_angle_deg: float = 20.0       # the wall must meet a cap at least at this angle (no sliver wedge)
     snap_mm: float = 0.15                 # vertices this close to a cut plane are moved onto it (no slivers)
     rim_smoothing_mm: float = 3.0         # vertices this close to a rim are smoothed after cutting
     rim_smoothing_iterations: int = 5
@@ -217,9 +218,46 @@ def cut_vessel(mesh: TriMesh, cut: Plane, vessel: int, params: TrimParams,
     if reach > allowed:
         return None, (f"the cut leaves {reach:.0f} mm of vessel wall beyond the valve (more than "
                       f"{allowed:.0f} mm): the plane crosses a bend of the vessel")
+    for loop in loops:
+        wedge = rim_wedge_angles(clipped, loop, cut)
+        if wedge.min() < params.min_rim_angle_deg:
+            return None, (f"the wall meets the cut plane at {wedge.min():.0f} deg (< {params.min_rim_angle_deg:g}): "
+                          "the plane grazes the vessel wall")
     for loop in loops:  # the openings must be capable of a cap
         triangulate_cap(clipped.points[loop], cut.origin, cut.normal)
     return clipped, ""
+
+
+def rim_wedge_angles(mesh: TriMesh, loop: np.ndarray, plane: Plane, near_mm: tuple = (1.0, 4.0)) -> np.ndarray:
+    """Interior angle (deg) between the cap and the wall along a rim, per rim vertex.
+
+    The wall direction at a rim vertex is towards the mean of the wall vertices 1-4 mm from it;
+    the cap direction is in the plane, towards the opening's centre. 90 deg for a tube cut square.
+    """
+    from scipy.spatial import cKDTree
+
+    rim = mesh.points[loop]
+    centre = rim.mean(axis=0)
+    off_rim = np.ones(len(mesh.points), bool)
+    off_rim[loop] = False
+    candidates = np.flatnonzero(off_rim)
+    tree = cKDTree(mesh.points[candidates])
+    angles = np.full(len(loop), 90.0)
+    for i, p in enumerate(rim):
+        idx = candidates[tree.query_ball_point(p, near_mm[1])]
+        if len(idx) == 0:
+            continue
+        q = mesh.points[idx]
+        q = q[np.linalg.norm(q - p, axis=1) >= near_mm[0]]
+        if len(q) == 0:
+            continue
+        t = q.mean(axis=0) - p
+        u = centre - p
+        u -= (u @ plane.normal) * plane.normal
+        nt, nu = np.linalg.norm(t), np.linalg.norm(u)
+        if nt > 1e-9 and nu > 1e-9:
+            angles[i] = np.degrees(np.arccos(np.clip(t @ u / (nt * nu), -1.0, 1.0)))
+    return angles
 
 
 def stub_reach(mesh: TriMesh, vessel: int) -> float:
