@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -76,8 +77,8 @@ def main(argv=None) -> int:
                                 network=str(net), frame=str(frame), out=str(tmp / "labels.nii.gz"),
                                 channels_last=args.channels_last)
             t0 = time.perf_counter()
-            done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                                  env={"OMP_NUM_THREADS": str(args.threads), "PATH": "/usr/bin:/bin"})
+            env = dict(os.environ, OMP_NUM_THREADS=str(args.threads))
+            done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
             if done.returncode:
                 print(done.stderr, file=sys.stderr)
                 return 1

@@ -112,6 +112,7 @@ properties:
           threads: {type: integer, minimum: 1}
           workers: {type: integer, minimum: 0}
           sample: {type: object}
+          view_sample: {type: object}
           synth: {type: object}
         additionalProperties: false
     additionalProperties: false

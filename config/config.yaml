@@ -60,12 +60,13 @@ segmentation:
     lr_patience: 5                # ... after this many epochs without a validation-Dice gain
     lr_min: 5.0e-6                # floor
     steps_per_epoch: 50
-    shared_epochs: 60             # all-views network the view networks start from (0: none)
-    view_epochs: 8                # fine-tuning epochs per view
+    shared_epochs: 90             # all-views network the view networks start from (0: none)
+    view_epochs: 12               # fine-tuning epochs per view
     validation_slices: 48         # per view
     seed: 0
     threads: 1                    # torch threads of the training process (2 spin-waited on a busy 2-core machine)
     workers: 1                    # sample-drawing processes beside it (0: inline)
+    view_sample: {class_balance: 0.5}  # `sample` changes for the view fine-tuning (small vessels more often)
     sample:                       # geometric augmentation of the training slices
       size: 128                   # network input side at inference (recorded in the weights)
       crop: 96                    # training slice side (fully convolutional: cheaper steps, same scale)
@@ -73,7 +74,8 @@ segmentation:
       shift_mm: 25.0              # in-plane shift
       rotation_deg: 25.0          # random 3D rotation of the slice plane
       flip_probability: 0.0       # per in-plane axis; 0 keeps the left/right cues (LV vs RV, LA vs RA)
-      foreground_probability: 0.85  # slice through a heart voxel
+      foreground_probability: 0.85  # slice through a heart voxel ...
+      class_balance: 0.0          # ... of a uniformly drawn structure with this probability (else any heart voxel)
       real_image_probability: 0.5   # phantom sources: their own image instead of a synthetic one
     synth:                        # domain randomisation of synthetic images (SynthSeg-like)
       background_tissues: [2, 6]

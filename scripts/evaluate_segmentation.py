@@ -90,7 +90,7 @@ def main(argv=None) -> int:
                       + f"  ({seconds:.1f} s)", file=sys.stderr, flush=True)
     print_table(rows)
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1))
+        Path(args.json).write_text(json.dumps(rows, indent=1), encoding="utf-8")
     failed = [c for c in args.contrasts.split(",") for s, target in TARGETS.items()
               if np.nanmean([r[s] for r in rows if r["contrast"] == c]) < target]
     return 1 if failed else 0

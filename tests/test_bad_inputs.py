@@ -66,7 +66,7 @@ def test_bad_cases_fail_alone_with_clear_reasons(tmp_path):
     for case, words in expected.items():
         markers = list((results / case / "status").glob("*.failed"))
         assert markers, f"{case}: no failure record\n{proc.stderr[-3000:]}"
-        reason = markers[0].read_text()
+        reason = markers[0].read_text(encoding="utf-8")
         assert f"case '{case}'" in reason and "stage 'preprocess'" in reason and words in reason, reason
         assert not list((results / case / "images").glob("*.nii.gz")) or case == "mixed_grid"
     # problems found while discovering the cohort are reported before any job runs

@@ -226,7 +226,7 @@ def run_script(args: list[str], timeout: float) -> tuple[int, str]:
 
 def running_daemon(pid: int) -> str | None:
     try:
-        name = Path(f"/proc/{pid}/comm").read_text().strip()
+        name = Path(f"/proc/{pid}/comm").read_text(encoding="utf-8").strip()
     except OSError:
         return None
     return name if name in ("munged", "slurmctld", "slurmd") else None
@@ -243,7 +243,7 @@ def test_workflow_on_slurm_submits_every_job_and_matches_local_run(tmp_path):
         pytest.skip(next((line for line in out.splitlines() if line.startswith("SKIP:")), out[-500:]))
     assert rc == 0, out[-8000:]
 
-    summary = json.loads(summary_path.read_text())
+    summary = json.loads(summary_path.read_text(encoding="utf-8"))
     run = summary["runs"]["slurm"]
     submissions, comparison = run["submissions"], run["comparison"]
     expected = submissions["expected_cluster_jobs"]

@@ -43,14 +43,14 @@ def test_geometry_rules_from_label_map(tmp_path):
     snakemake("--configfile", str(ROOT / "config" / "config.yaml"), str(overrides), "--allowed-rules", *rules,
               "--rerun-incomplete", target, tmp=tmp_path, config={"cohort": str(cohort)})
     results = tmp_path / "results" / "syn"
-    record = json.loads((results / "qc" / "mesh.json").read_text())
+    record = json.loads((results / "qc" / "mesh.json").read_text(encoding="utf-8"))
     assert record["valid"], record["warnings"]
     assert record["tets"]["non_positive_tets"] == 0
-    reference = json.loads((results / "reference.json").read_text())
+    reference = json.loads((results / "reference.json").read_text(encoding="utf-8"))
     assert reference["frame"] == "00" and reference["lv_volume_ml"]["00"] > 10
     cleaned = sitk.ReadImage(str(results / "cleanup" / "frame00.nii.gz"))
     assert np.allclose(cleaned.GetSpacing(), 1.2)
-    trim = json.loads((results / "model" / "trim.json").read_text())
+    trim = json.loads((results / "model" / "trim.json").read_text(encoding="utf-8"))
     assert trim["cuts"]["mitral"]["distance_mm"] == 22 * SCALE
     for rel in ("mesh-complete.mesh.vtu", "mesh-complete.exterior.vtp", "walls_combined.vtp",
                 "mesh-surfaces/wall.vtp", "mesh-surfaces/mitral.vtp", "mesh-surfaces/aortic.vtp"):

@@ -102,7 +102,7 @@ def test_volumes_from_written_label_files(ct_case, written):
     assert volumes == pytest.approx(ct_case.lv_volume_ml, rel=1e-9)
     # voxelisation stays close to the continuous shape
     assert volumes == pytest.approx(ct_case.truth["lv_volume_continuous_ml"], rel=0.04)
-    truth = json.loads((root / "truth" / "truth.json").read_text())
+    truth = json.loads((root / "truth" / "truth.json").read_text(encoding="utf-8"))
     assert truth["edv_ml"] == pytest.approx(edv) and truth["ef"] == pytest.approx((edv - esv) / edv)
     assert truth["seed"] == 3 and truth["params"]["n_frames"] == 10
 
@@ -241,7 +241,7 @@ def test_demo_cohort_layout(tmp_path):
     assert mr_files[0] == "slice0000.dcm" and all(f.endswith(".dcm") for f in mr_files)
     assert sorted(p.name for p in (cohort / "demo_ct_labels").iterdir()) == ["image.nii.gz", "image_label.nii.gz"]
     for name in summary:
-        truth = json.loads((tmp_path / "truth" / name / "truth.json").read_text())
+        truth = json.loads((tmp_path / "truth" / name / "truth.json").read_text(encoding="utf-8"))
         assert 100.0 < truth["edv_ml"] < 170.0
         assert (truth["ef"] is None) == (truth["n_frames"] == 1)
     # the cohort reads back as the pipeline sees it: modality, frames, label-map import, geometry
@@ -260,6 +260,6 @@ def test_demo_cohort_layout(tmp_path):
     assert np.allclose(mr.GetSpacing(), truth_label.GetSpacing(), atol=1e-4)
     assert not list(tmp_path.glob(".*partial*"))           # staging folders are gone
     assert 0.5 <= summary["demo_ct_cycle"]["ef"] <= 0.65
-    mr = json.loads((tmp_path / "truth" / "demo_mr_single" / "truth.json").read_text())
-    ct = json.loads((tmp_path / "truth" / "demo_ct_cycle" / "truth.json").read_text())
+    mr = json.loads((tmp_path / "truth" / "demo_mr_single" / "truth.json").read_text(encoding="utf-8"))
+    ct = json.loads((tmp_path / "truth" / "demo_ct_cycle" / "truth.json").read_text(encoding="utf-8"))
     assert mr["params"]["contrast"] == "MR" and mr["grid"]["direction"] != ct["grid"]["direction"]

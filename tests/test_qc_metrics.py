@@ -77,7 +77,7 @@ def results(tmp_path_factory):
 def test_case_metrics_of_a_time_series(results):
     out = results / "results" / "ts" / "qc" / "metrics.json"
     write_case_metrics(results / "results", "ts", out, results / "logs")
-    metrics = json.loads(out.read_text())
+    metrics = json.loads(out.read_text(encoding="utf-8"))
     volumes = metrics["lv_volume_ml"]
     assert list(volumes) == ["00", "01", "02", "03"]
     assert metrics["edv_ml"] == pytest.approx(max(volumes.values()))

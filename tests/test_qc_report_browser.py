@@ -73,9 +73,9 @@ def browse(chromium, url, tmp_path, *extra, timeout=120):
 def test_every_figure_renders_and_every_case_has_a_row(chromium, report, tmp_path):
     page, n_cases = report
     probed = tmp_path / "probed.html"
-    html = page.read_text()
+    html = page.read_text(encoding="utf-8")
     assert html.count("</body>") == 1
-    probed.write_text(html.replace("</body>", PROBE))
+    probed.write_text(html.replace("</body>", PROBE), encoding="utf-8")
     proc = browse(chromium, probed.as_uri(), tmp_path, "--dump-dom")
     assert proc.returncode == 0, proc.stderr[-2000:]
     body = re.search(r"<body([^>]*)>", proc.stdout)

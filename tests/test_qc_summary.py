@@ -72,7 +72,7 @@ def test_summary_has_one_row_per_case_with_status_stage_and_reason(cohort):
 
 def test_report_is_one_file_with_embedded_figures_and_every_case(cohort):
     root, _ = cohort
-    page = (root / "results" / "report.html").read_text()
+    page = (root / "results" / "report.html").read_text(encoding="utf-8")
     rows = re.findall(r'<tr class="case-row" data-case="([^"]+)" data-status="([^"]+)"', page)
     assert [r[0] for r in rows] == ["broken dicom", "ok_cycle", "ok_single", "bad_seg", "halfway"]
     images = re.findall(r'<img [^>]*src="([^"]+)"', page)

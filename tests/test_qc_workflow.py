@@ -73,7 +73,7 @@ def test_run_writes_every_qc_output_and_the_report(workflow):
     assert summary.loc["empty", "status"] == "failed" and summary.loc["empty", "failed_stage"] == "discovery"
     evaluation = pd.read_csv(results / "evaluation.csv", dtype={"frame": str})
     assert set(evaluation["frame"]) == {"00", "01"} and evaluation["dice"].gt(0.5).all()
-    page = (results / "report.html").read_text()
+    page = (results / "report.html").read_text(encoding="utf-8")
     assert page.count('<tr class="case-row"') == 2 and page.count("data:image/png;base64,") == 4
 
 
@@ -129,4 +129,4 @@ def test_onerror_handler_writes_the_summary_when_a_case_fails(tmp_path):
     summary = pd.read_csv(tmp_path / "results" / "cohort_summary.csv").set_index("case")
     assert summary.loc["broken", "status"] == "failed" and summary.loc["broken", "failed_stage"] == "tetmesh"
     assert summary.loc["broken", "reason"] == "fTetWild gave no tets"
-    assert "fTetWild gave no tets" in (tmp_path / "results" / "report.html").read_text()
+    assert "fTetWild gave no tets" in (tmp_path / "results" / "report.html").read_text(encoding="utf-8")

@@ -87,17 +87,17 @@ def test_training_writes_weights_log_and_resumes(tmp_path):
     sources = [toy_source(0)]
     written = train_all(sources, [toy_source(1)], params, tmp_path, views=("axial",))
     assert set(written) == {"axial"} and written["axial"].exists()
-    log = (tmp_path / "training_log.tsv").read_text().splitlines()
+    log = (tmp_path / "training_log.tsv").read_text(encoding="utf-8").splitlines()
     assert log[0].startswith("stage\tepoch\tlr\tloss") and len(log) == 4  # header, shared, axial start + 0
     model, info = load_weights(written["axial"])
     assert info["view"] == "axial" and info["input_size"] == 16 and model.config.base_filters == 2
     # a second run finds every stage finished: no new epochs, same weights
     train_all(sources, [toy_source(1)], params, tmp_path, views=("axial",))
-    assert len((tmp_path / "training_log.tsv").read_text().splitlines()) == 4
+    assert len((tmp_path / "training_log.tsv").read_text(encoding="utf-8").splitlines()) == 4
     # more epochs: continues from the checkpoint (epoch 1 only)
     train_all(sources, [toy_source(1)], params.__class__(**{**params.__dict__, "view_epochs": 2}), tmp_path,
               views=("axial",))
-    rows = [r.split("\t") for r in (tmp_path / "training_log.tsv").read_text().splitlines()[1:]]
+    rows = [r.split("\t") for r in (tmp_path / "training_log.tsv").read_text(encoding="utf-8").splitlines()[1:]]
     assert [(r[0], r[1]) for r in rows] == [("shared", "0"), ("axial", "-1"), ("axial", "0"), ("axial", "1")]
 
 

@@ -27,7 +27,7 @@ def test_displacement_file_round_trip(tmp_path):
     disp = rng.normal(size=(5, 3, 3))
     path = tmp_path / "face.dat"
     write_displacement_file(path, times, ids, disp)
-    lines = path.read_text().splitlines()
+    lines = path.read_text(encoding="utf-8").splitlines()
     assert lines[0].split() == ["3", "5", "3"]
     assert len(lines) == 1 + 5 + 3 * (1 + 5)
     assert lines[6] == "7" and len(lines[7].split()) == 3
@@ -108,7 +108,7 @@ def test_solver_xmls(simulation):
     assert [s["phase"] for s in segments] == ["systole", "diastole"]
     dt = PERIOD / ((N_TIMES - 1) * params.steps_per_interval)
     for seg in segments:
-        text = (folder / seg["xml"]).read_text()
+        text = (folder / seg["xml"]).read_text(encoding="utf-8")
         root = ET.fromstring(text.encode())
         assert root.tag == "svMultiPhysicsFile"
         assert all((folder / p).is_file() for p in referenced_paths(text))
@@ -136,9 +136,9 @@ def test_solver_xmls(simulation):
         assert set(mesh_bcs) == {"wall", "mitral", "aortic"}
         assert all(bc.find("Type").text.strip() == "Dir" for bc in mesh_bcs.values())
         assert "mm" in text and "Pa" in text                             # units stated in the comment
-    script = (folder / "run_svmultiphysics.sh").read_text()
+    script = (folder / "run_svmultiphysics.sh").read_text(encoding="utf-8")
     assert script.index(segments[0]["xml"]) < script.index(segments[1]["xml"])
-    assert json.loads((folder / "simulation.json").read_text())["n_time_steps"] == (N_TIMES - 1) * 4
+    assert json.loads((folder / "simulation.json").read_text(encoding="utf-8"))["n_time_steps"] == (N_TIMES - 1) * 4
 
 
 def test_missing_face_motion_is_an_error(simulation, tmp_path):

@@ -109,7 +109,7 @@ def read_samples_sheet(path: str | Path) -> list[dict[str, str]]:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"samples sheet {path} does not exist")
-    with path.open(newline="") as fh:
+    with path.open(newline="", encoding="utf-8") as fh:
         reader = csv.DictReader((line for line in fh if line.strip() and not line.startswith("#")),
                                 delimiter="\t")
         if not reader.fieldnames or "case" not in reader.fieldnames:

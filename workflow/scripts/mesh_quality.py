@@ -14,8 +14,8 @@ from heartmodel.stage import run_stage
 
 def main(ctx):
     tm, _ = read_mesh_complete(Path(snakemake.input.volume).parent)
-    trim = json.loads(Path(snakemake.input.trim).read_text())
-    info = json.loads(Path(snakemake.input.tetmesh).read_text())
+    trim = json.loads(Path(snakemake.input.trim).read_text(encoding="utf-8"))
+    info = json.loads(Path(snakemake.input.tetmesh).read_text(encoding="utf-8"))
     record = mesh_quality_record(tm, read_image(snakemake.input.mask), trim, info,
                                  warnings=trim.get("warnings", []), limits=snakemake.params.limits)
     for problem in record["warnings"]:

@@ -90,7 +90,7 @@ class CasePaths:
 
 def read_json(path: str | Path) -> dict | None:
     try:
-        data = json.loads(Path(path).read_text())
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
     return data if isinstance(data, dict) else None
@@ -167,7 +167,7 @@ def read_failures(paths: CasePaths) -> list[Failure]:
     for marker in sorted(paths.status.glob("*.failed")):
         match = MARKER.match(marker.name)
         try:
-            reason = marker.read_text().strip().splitlines()[0]
+            reason = marker.read_text(encoding="utf-8").strip().splitlines()[0]
         except (OSError, IndexError):
             reason = "(empty failure record)"
         # the marker line repeats "case 'X' stage 'Y' [frame NN]: " before the reason
@@ -181,7 +181,7 @@ def read_benchmarks(paths: CasePaths) -> dict[str, dict[str, float]]:
     out = {}
     for tsv in sorted(paths.benchmarks.glob("*.tsv")):
         try:
-            with tsv.open(newline="") as fh:
+            with tsv.open(newline="", encoding="utf-8") as fh:
                 rows = list(csv.DictReader(fh, delimiter="\t"))
         except OSError:
             continue
@@ -239,7 +239,7 @@ def read_volume_curve(paths: CasePaths) -> VolumeCurve | None:
     """The motion stage's volume curve: frame samples and, when given, the interpolated curve."""
     path = paths.volume_curve
     try:
-        with path.open(newline="") as fh:
+        with path.open(newline="", encoding="utf-8") as fh:
             rows = list(csv.DictReader(fh))
     except OSError:
         return None

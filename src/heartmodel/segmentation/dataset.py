@@ -39,7 +39,8 @@ class SampleParams:
     shift_mm: float = 25.0                            # in-plane shift of the heart from the centre
     rotation_deg: float = 25.0                        # random 3D rotation of the slice plane
     flip_probability: float = 0.0                     # per in-plane axis; 0: keep left/right cues
-    foreground_probability: float = 0.85              # slice plane through a heart voxel
+    foreground_probability: float = 0.85              # slice plane through a heart voxel ...
+    class_balance: float = 0.0                        # ... of a uniformly drawn structure (else any heart voxel)
     real_image_probability: float = 0.5               # use the source's own image when it has one
 
 
@@ -50,20 +51,44 @@ class Source:
     classes: sitk.Image
     image: sitk.Image | None = None
     _foreground: np.ndarray = field(default=None, repr=False)
+    _foreground_classes: np.ndarray = field(default=None, repr=False)
 
     def foreground_points(self, max_points: int = 20000) -> np.ndarray:
         """Physical points of (a subsample of) the heart voxels, for slice placement."""
         if self._foreground is None:
             array = sitk.GetArrayViewFromImage(self.classes)
-            idx = np.argwhere(array > 0)[:, ::-1].astype(float)  # (x, y, z) indices
+            idx = np.argwhere(array > 0)
             if len(idx) == 0:
                 raise ValueError(f"source {self.name}: label map is empty")
-            step = max(1, len(idx) // max_points)
-            idx = idx[::step]
+            # every class keeps at least ~max_points/7 points (small vessels too)
+            keep = []
+            for c in np.unique(array[tuple(idx.T)]):
+                members = np.flatnonzero(array[tuple(idx.T)] == c)
+                keep.append(members[:: max(1, len(members) // (max_points // 7))])
+            idx = idx[np.concatenate(keep)]
+            self._foreground_classes = array[tuple(idx.T)].copy()
             direction = np.asarray(self.classes.GetDirection()).reshape(3, 3)
             self._foreground = (np.asarray(self.classes.GetOrigin())
-                                + (idx * np.asarray(self.classes.GetSpacing())) @ direction.T)
+                                + (idx[:, ::-1] * np.asarray(self.classes.GetSpacing())) @ direction.T)
         return self._foreground
+
+    def foreground_point(self, rng: np.random.Generator, class_balance: float) -> np.ndarray:
+        """A random heart point; with probability `class_balance`, of a uniformly drawn structure."""
+        points = self.foreground_points()
+        if rng.random() < class_balance:
+            present = np.unique(self._foreground_classes)
+            members = np.flatnonzero(self._foreground_classes == present[rng.integers(len(present))])
+            return points[members[rng.integers(len(members))]]
+        # plain draw: weight points by the voxels they stand for, i.e. uniform over heart voxels
+        return points[rng.choice(len(points), p=self._voxel_weights())]
+
+    def _voxel_weights(self) -> np.ndarray:
+        if not hasattr(self, "_weights"):
+            counts = np.bincount(sitk.GetArrayViewFromImage(self.classes).ravel(), minlength=256)
+            per_point = np.bincount(self._foreground_classes, minlength=256)
+            w = counts[self._foreground_classes] / per_point[self._foreground_classes]
+            self._weights = w / w.sum()
+        return self._weights
 
 
 def classes_from_mmwhs(label: sitk.Image) -> sitk.Image:
@@ -103,7 +128,7 @@ def sample_slice(source: Source, view: str, rng: np.random.Generator, params: Sa
     spacing = float(np.exp(rng.uniform(*np.log(params.spacing_mm))))
     points = source.foreground_points()
     if rng.random() < params.foreground_probability:
-        centre = points[rng.integers(len(points))]
+        centre = source.foreground_point(rng, params.class_balance)
     else:  # anywhere within the heart's bounding box, enlarged
         lo, hi = points.min(axis=0) - 20.0, points.max(axis=0) + 20.0
         centre = rng.uniform(lo, hi)

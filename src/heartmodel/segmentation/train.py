@@ -57,6 +57,7 @@ class TrainParams:
     seed: int = 0
     threads: int = 1
     workers: int = 1                # processes drawing samples beside the training process (0: inline)
+    view_sample: dict = field(default_factory=dict)  # SampleParams changes for the view fine-tuning stage
     sample: SampleParams = field(default_factory=SampleParams)
     synth: SynthParams = field(default_factory=SynthParams)
 
@@ -164,7 +165,7 @@ def _batches(sources, views, params: TrainParams, seed: int, n_batches: int):
 def validation_set(sources, view: str, params: TrainParams, seed: int):
     rng = np.random.default_rng([seed, 7919, VIEWS.index(view)])
     # half real phantom images, half synthetic: selection should favour both
-    sample = replace(params.sample, real_image_probability=0.5, flip_probability=0.0, crop=0)
+    sample = replace(params.sample, real_image_probability=0.5, flip_probability=0.0, crop=0, class_balance=0.0)
     images, classes = sample_batch(sources, [view], params.validation_slices, rng, sample, params.synth)
     return torch.from_numpy(images), classes
 
@@ -260,7 +261,7 @@ def _class_names() -> list[str]:
 
 def _append_log(path: Path, row: dict) -> None:
     new = not path.exists()
-    with open(path, "a", newline="") as f:
+    with open(path, "a", newline="", encoding="utf-8") as f:
         writer = csv.DictWriter(f, fieldnames=list(row), delimiter="\t")
         if new:
             writer.writeheader()
@@ -289,7 +290,8 @@ def train_all(train_sources: list[Source], val_sources: list[Source], params: Tr
         if shared is not None:
             model.load_state_dict(shared.state_dict())
         # fine-tuning continues at the learning rate the shared stage ended with
-        model, _ = train_stage(view, [view], model, train_sources, val_sources, params, params.view_epochs,
+        view_params = replace(params, sample=replace(params.sample, **_tuples(params.view_sample, SampleParams)))
+        model, _ = train_stage(view, [view], model, train_sources, val_sources, view_params, params.view_epochs,
                                out, log_path, metadata, learning_rate=shared_lr, baseline=shared is not None)
         path = out / WEIGHTS_NAME.format(view=view)
         save_weights(model, path, view, params.sample.size, metadata)

@@ -53,7 +53,7 @@ def write_displacement_file(path: str | os.PathLike, times: np.ndarray, global_i
         raise StageError(f"{path}: displacement has non-finite values")
     row = f"%.{decimals}f %.{decimals}f %.{decimals}f\n"
     block = "%d\n" + row * len(times)       # one node: id line + its n_times rows
-    with atomic_path(path) as tmp, open(tmp, "w") as fh:
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
         fh.write(f"{NDOF} {len(times)} {len(ids)}\n")
         fh.write("".join(f"{t:.9g}\n" for t in times))
         per_node = np.ascontiguousarray(disp.transpose(1, 0, 2).reshape(len(ids), -1))
@@ -65,7 +65,7 @@ def write_displacement_file(path: str | os.PathLike, times: np.ndarray, global_i
 
 def read_displacement_file(path: str | os.PathLike) -> DisplacementFile:
     """Parse a displacement file strictly (the solver's reading), for checks and tests."""
-    with open(path) as fh:
+    with open(path, encoding="utf-8") as fh:
         header = fh.readline().split()
         if len(header) != 3:
             raise StageError(f"{path}: header must be 'ndof n_times n_nodes'")
