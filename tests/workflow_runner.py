@@ -13,8 +13,9 @@ def snakemake(*args: str, tmp: Path, config: dict | None = None, check: bool = T
               timeout: float = 900) -> subprocess.CompletedProcess:
     settings = {"results": str(tmp / "results"), "logs": str(tmp / "logs")}
     settings.update(config or {})
-    cmd = [sys.executable, "-m", "snakemake", "--cores", "2", "--config",
-           *[f"{k}={v}" for k, v in settings.items()], *args]
+    # --config takes every word after it: targets and options go first
+    cmd = [sys.executable, "-m", "snakemake", "--cores", "2", *args, "--config",
+           *[f"{k}={v}" for k, v in settings.items()]]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
     if check and proc.returncode != 0:
         raise AssertionError(f"snakemake {' '.join(args)} failed ({proc.returncode}):\n"

@@ -31,3 +31,7 @@ default-resources:
 
 # Seconds to wait for an output to appear after its job ended (slow file systems).
 latency-wait: 5
+
+# After an interruption (kill, power cut) rerun the jobs that were cut off instead of
+# stopping with "incomplete files": a plain rerun of the same command resumes the cohort.
+rerun-incomplete: true

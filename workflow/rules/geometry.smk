@@ -17,7 +17,7 @@ rule cleanup:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 4000 * attempt,
-        runtime=10,
+        runtime=lambda wc, attempt: 10 * attempt,
     script:
         "../scripts/cleanup.py"
 
@@ -38,7 +38,7 @@ rule reference_frame:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 2000 * attempt,
-        runtime=5,
+        runtime=lambda wc, attempt: 5 * attempt,
     script:
         "../scripts/reference_frame.py"
 
@@ -59,7 +59,7 @@ rule surface:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 2000 * attempt,
-        runtime=5,
+        runtime=lambda wc, attempt: 5 * attempt,
     script:
         "../scripts/surface.py"
 
@@ -82,7 +82,7 @@ rule trim:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 2000 * attempt,
-        runtime=5,
+        runtime=lambda wc, attempt: 5 * attempt,
     script:
         "../scripts/trim.py"
 
@@ -103,7 +103,7 @@ rule remesh:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 2000 * attempt,
-        runtime=10,
+        runtime=lambda wc, attempt: 10 * attempt,
     script:
         "../scripts/remesh.py"
 
@@ -125,7 +125,7 @@ rule tetmesh:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 4000 * attempt,
-        runtime=30,
+        runtime=lambda wc, attempt: 30 * attempt,
     script:
         "../scripts/tetmesh.py"
 
@@ -149,7 +149,7 @@ rule export_mesh:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 2000 * attempt,
-        runtime=5,
+        runtime=lambda wc, attempt: 5 * attempt,
     script:
         "../scripts/export_mesh.py"
 
@@ -181,6 +181,6 @@ rule mesh_quality:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 2000 * attempt,
-        runtime=5,
+        runtime=lambda wc, attempt: 5 * attempt,
     script:
         "../scripts/mesh_quality.py"

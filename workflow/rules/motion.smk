@@ -27,7 +27,7 @@ rule register_frame:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 3000 * attempt,
-        runtime=15,
+        runtime=lambda wc, attempt: 15 * attempt,
     script:
         "../scripts/register_frame.py"
 
@@ -53,7 +53,7 @@ rule propagate_frame:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 2000 * attempt,
-        runtime=10,
+        runtime=lambda wc, attempt: 10 * attempt,
     script:
         "../scripts/propagate_frame.py"
 
@@ -90,7 +90,7 @@ rule interpolate_motion:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 4000 * attempt,
-        runtime=20,
+        runtime=lambda wc, attempt: 20 * attempt,
     script:
         "../scripts/interpolate_motion.py"
 
@@ -118,6 +118,6 @@ rule simulation_input:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 2000 * attempt,
-        runtime=20,
+        runtime=lambda wc, attempt: 20 * attempt,
     script:
         "../scripts/simulation_input.py"

@@ -19,7 +19,7 @@ rule preprocess_frame:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 2000 * attempt,
-        runtime=10,
+        runtime=lambda wc, attempt: 10 * attempt,
     script:
         "../scripts/preprocess_frame.py"
 
@@ -41,6 +41,6 @@ rule network_input:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 3000 * attempt,
-        runtime=10,
+        runtime=lambda wc, attempt: 10 * attempt,
     script:
         "../scripts/network_input.py"

@@ -31,8 +31,8 @@ rule qc_overlay:
     conda:
         "../envs/heartmodel.yaml"
     resources:
-        mem_mb=2000,
-        runtime=10,
+        mem_mb=lambda wc, attempt: 2000 * attempt,
+        runtime=lambda wc, attempt: 10 * attempt,
     script:
         "../scripts/qc_figure.py"
 
@@ -52,8 +52,8 @@ rule qc_model_figure:
     conda:
         "../envs/heartmodel.yaml"
     resources:
-        mem_mb=2000,
-        runtime=10,
+        mem_mb=lambda wc, attempt: 2000 * attempt,
+        runtime=lambda wc, attempt: 10 * attempt,
     script:
         "../scripts/qc_figure.py"
 
@@ -75,7 +75,7 @@ rule qc_tet_quality:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 4000 * attempt,
-        runtime=20,
+        runtime=lambda wc, attempt: 20 * attempt,
     script:
         "../scripts/qc_figure.py"
 
@@ -97,7 +97,7 @@ rule qc_volume_curve:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 3000 * attempt,
-        runtime=10,
+        runtime=lambda wc, attempt: 10 * attempt,
     script:
         "../scripts/qc_figure.py"
 
@@ -124,7 +124,7 @@ rule qc_metrics:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 4000 * attempt,
-        runtime=20,
+        runtime=lambda wc, attempt: 20 * attempt,
     script:
         "../scripts/qc_metrics.py"
 
@@ -155,7 +155,7 @@ rule qc_evaluate:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 4000 * attempt,
-        runtime=30,
+        runtime=lambda wc, attempt: 30 * attempt,
     script:
         "../scripts/qc_evaluate.py"
 
@@ -179,7 +179,7 @@ rule cohort_summary:
     conda:
         "../envs/heartmodel.yaml"
     resources:
-        mem_mb=2000,
-        runtime=10,
+        mem_mb=lambda wc, attempt: 2000 * attempt,
+        runtime=lambda wc, attempt: 10 * attempt,
     script:
         "../scripts/cohort_summary.py"

@@ -26,7 +26,7 @@ rule segment:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 4000 * attempt,
-        runtime=15,
+        runtime=lambda wc, attempt: 15 * attempt,
     script:
         "../scripts/segment.py"
 
@@ -49,7 +49,7 @@ rule import_labels:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 3000 * attempt,
-        runtime=10,
+        runtime=lambda wc, attempt: 10 * attempt,
     script:
         "../scripts/import_labels.py"
 
@@ -65,7 +65,7 @@ rule select_segmentation:
     threads: 1
     resources:
         mem_mb=200,
-        runtime=2,
+        runtime=lambda wc, attempt: 2 * attempt,
     localrule: True
     conda:
         "../envs/heartmodel.yaml"
@@ -88,7 +88,7 @@ rule train_segmentation:
     conda:
         "../envs/heartmodel.yaml"
     resources:
-        mem_mb=8000,
-        runtime=240,
+        mem_mb=lambda wc, attempt: 8000 * attempt,
+        runtime=lambda wc, attempt: 240 * attempt,
     script:
         "../scripts/train_segmentation.py"
