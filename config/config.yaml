@@ -35,7 +35,7 @@ segmentation:
   input_size: 0                   # network input side in voxels; 0 = the size the weights were trained at
   skip_empty_slices: true         # slices wholly outside the scan (all -1) are background, not run
   channels_last: false            # convolution memory layout (measured slower at 128 px on 2 CPU cores)
-  component_filter: {LV: 1.0, LA: 1.0, Ao: 0.2}  # keep 3D components >= this fraction of the largest (1.0: largest only)
+  component_filter: {LV: 1.0, LA: 1.0, Ao: 0.35}  # keep 3D components >= this fraction of the largest (1.0: largest only)
   import:                         # label maps given with a case (import_labels rule)
     table: auto                   # auto | mmwhs | mmwhs_1to7 | totalseg_heartchambers_highres | {value: LV/500, ...}
     unknown_values: error         # error | ignore (unknown values become background)
@@ -61,12 +61,12 @@ segmentation:
     lr_min: 5.0e-6                # floor
     steps_per_epoch: 50
     shared_epochs: 90             # all-views network the view networks start from (0: none)
-    view_epochs: 12               # fine-tuning epochs per view
+    view_epochs: 8                # fine-tuning epochs per view
     validation_slices: 48         # per view
     seed: 0
     threads: 1                    # torch threads of the training process (2 spin-waited on a busy 2-core machine)
     workers: 1                    # sample-drawing processes beside it (0: inline)
-    view_sample: {class_balance: 0.5}  # `sample` changes for the view fine-tuning (small vessels more often)
+    view_sample: {}               # `sample` changes for the view fine-tuning, e.g. {class_balance: 0.5}
     sample:                       # geometric augmentation of the training slices
       size: 128                   # network input side at inference (recorded in the weights)
       crop: 96                    # training slice side (fully convolutional: cheaper steps, same scale)

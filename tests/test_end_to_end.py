@@ -23,6 +23,14 @@ from workflow_runner import ROOT, snakemake
 pytestmark = pytest.mark.slow
 
 SMALL = dict(size=(96, 96, 64), spacing_mm=(1.8, 1.8, 2.6))
+COARSE = {"remesh": {"edge_mm": 2.0}, "tetmesh": {"edge_mm": 3.0}}   # keeps the three runs short
+
+
+def coarse_config(tmp_path: Path, **sections) -> list[str]:
+    overrides = tmp_path / "coarse.yaml"
+    overrides.write_text(yaml.safe_dump({**COARSE, **sections}), encoding="utf-8")
+    # (an option list: put it after the targets, since --configfile takes every word after it)
+    return ["--configfile", str(ROOT / "config" / "config.yaml"), str(overrides)]
 
 
 def labelled_time_series(root: Path, truth: Path, n_frames=4, seed=11):
@@ -44,7 +52,8 @@ def points_and_tets(path):
 def test_time_series_to_solver_input(tmp_path):
     cohort, truth = tmp_path / "cohort", tmp_path / "truth"
     phantom = labelled_time_series(cohort, truth)
-    snakemake(tmp=tmp_path, config={"cohort": str(cohort)}, timeout=1500)
+    snakemake("all", *coarse_config(tmp_path, interpolation={"n_times": 41}), tmp=tmp_path,
+              config={"cohort": str(cohort)}, timeout=1500)
     results = tmp_path / "results" / "beating"
     sim = results / "simulation"
     ref_points, tets = points_and_tets(results / "mesh-complete" / "mesh-complete.mesh.vtu")
@@ -76,14 +85,7 @@ def single_case_cohort(root: Path):
 
 
 MODEL = "still/mesh-complete/mesh-complete.mesh.vtu"
-COARSE = {"remesh": {"edge_mm": 2.0}, "tetmesh": {"edge_mm": 3.0}}   # keeps the three runs short
 
-
-def coarse_config(tmp_path: Path) -> list[str]:
-    overrides = tmp_path / "coarse.yaml"
-    overrides.write_text(yaml.safe_dump(COARSE), encoding="utf-8")
-    # (an option list: put it after the targets, since --configfile takes every word after it)
-    return ["--configfile", str(ROOT / "config" / "config.yaml"), str(overrides)]
 
 
 def test_kill_and_resume_gives_the_same_model(tmp_path):

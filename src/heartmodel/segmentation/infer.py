@@ -42,7 +42,7 @@ class InferParams:
     channels_last: bool = False         # memory layout of the convolutions (measure: CPU dependent)
     # structure -> keep only its 3D components at least this fraction of its largest one
     # (1.0: largest only; the aorta may be two parts when the arch leaves the field of view)
-    component_filter: dict = field(default_factory=lambda: {"LV": 1.0, "LA": 1.0, "Ao": 0.2})
+    component_filter: dict = field(default_factory=lambda: {"LV": 1.0, "LA": 1.0, "Ao": 0.35})
 
     @classmethod
     def from_config(cls, section: dict) -> "InferParams":
