@@ -50,7 +50,8 @@ def test_plane_fit_recovers_plane_and_projection_makes_it_flat(origin, normal, s
 def test_signed_tet_volume_is_orientation_and_affine_consistent(corners, shift, matrix):
     tets = np.array([[0, 1, 2, 3]])
     vol = quality.signed_tet_volumes(corners, tets)[0]
-    assert np.isclose(vol, meshops.signed_tet_volumes(corners, tets)[0], rtol=1e-9, atol=1e-9)
+    u, v, w = corners[1:] - corners[0]
+    assert np.isclose(vol, np.linalg.det(np.array([u, v, w])) / 6.0, rtol=1e-9, atol=1e-9)
     swapped = quality.signed_tet_volumes(corners, np.array([[1, 0, 2, 3]]))[0]
     assert np.isclose(swapped, -vol, rtol=1e-9, atol=1e-9)
     assert np.isclose(quality.signed_tet_volumes(corners + shift, tets)[0], vol, rtol=1e-6, atol=1e-6)

@@ -14,10 +14,25 @@ _TET_EDGES = list(itertools.combinations(range(4), 2))
 
 
 def signed_tet_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
-    """Signed volume of each tetrahedron in mm^3 (positive = VTK orientation)."""
-    p = np.asarray(points, dtype=np.float64)[np.asarray(tets)]
-    a, b, c, d = p[:, 0], p[:, 1], p[:, 2], p[:, 3]
-    return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a) / 6.0
+    """Signed volume det[b-a, c-a, d-a] / 6 of each tet (a, b, c, d) in mm^3.
+
+    `points` may carry leading state axes: (..., n_points, 3) -> (..., n_tets). Coordinates are
+    gathered per component from a (..., 3, n) copy: contiguous gathers, ~5x faster than
+    gathering xyz rows, which matters when every interpolated state is checked.
+    """
+    points = np.asarray(points, np.float64)
+    tets = np.asarray(tets)
+    lead = points.shape[:-2]
+    xyz = np.ascontiguousarray(np.moveaxis(points.reshape((-1,) + points.shape[-2:]), -1, -2))
+    corner = [np.ascontiguousarray(tets[:, k]) for k in range(4)]
+    a = xyz[:, :, corner[0]]
+    u = xyz[:, :, corner[1]] - a
+    v = xyz[:, :, corner[2]] - a
+    w = xyz[:, :, corner[3]] - a
+    det = (u[:, 0] * (v[:, 1] * w[:, 2] - v[:, 2] * w[:, 1])
+           + u[:, 1] * (v[:, 2] * w[:, 0] - v[:, 0] * w[:, 2])
+           + u[:, 2] * (v[:, 0] * w[:, 1] - v[:, 1] * w[:, 0]))
+    return (det / 6.0).reshape(lead + (len(tets),))
 
 
 def dihedral_angles(points: np.ndarray, tets: np.ndarray) -> np.ndarray:

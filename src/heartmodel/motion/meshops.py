@@ -1,7 +1,6 @@
-"""Small numpy helpers on tetrahedral meshes: signed volumes, planes, node adjacency.
+"""Numpy helpers on tetrahedral meshes vectorised over motion states: planes, node adjacency.
 
-Kept local to the motion package until `heartmodel.geometry.quality` is shared (the lead
-dedups); everything here is vectorised over tets / states.
+Signed tet volumes live in `heartmodel.geometry.quality` (batched over states too).
 """
 
 from __future__ import annotations
@@ -9,26 +8,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-
-def signed_tet_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
-    """Signed volume det[b-a, c-a, d-a] / 6 of each tet (a, b, c, d) in mm^3.
-
-    `points` may carry leading state axes: (..., n_points, 3) -> (..., n_tets). Coordinates are
-    gathered per component from a (..., 3, n) copy: contiguous gathers, ~5x faster than
-    gathering xyz rows, which matters when every interpolated state is checked.
-    """
-    points = np.asarray(points, np.float64)
-    lead = points.shape[:-2]
-    xyz = np.ascontiguousarray(np.moveaxis(points.reshape((-1,) + points.shape[-2:]), -1, -2))
-    corner = [np.ascontiguousarray(tets[:, k]) for k in range(4)]
-    a = xyz[:, :, corner[0]]
-    u = xyz[:, :, corner[1]] - a
-    v = xyz[:, :, corner[2]] - a
-    w = xyz[:, :, corner[3]] - a
-    det = (u[:, 0] * (v[:, 1] * w[:, 2] - v[:, 2] * w[:, 1])
-           + u[:, 1] * (v[:, 2] * w[:, 0] - v[:, 0] * w[:, 2])
-           + u[:, 2] * (v[:, 0] * w[:, 1] - v[:, 1] * w[:, 0]))
-    return (det / 6.0).reshape(lead + (len(tets),))
+from ..geometry.quality import signed_tet_volumes  # noqa: F401  (re-exported for the motion stage)
 
 
 def fit_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

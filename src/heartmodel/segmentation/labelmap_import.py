@@ -154,12 +154,12 @@ def check_coverage(label: sitk.Image, frame: sitk.Image, tolerance_mm: float) ->
     spacing = np.asarray(label.GetSpacing())
     origin = np.asarray(label.GetOrigin())
     index = ((_corners(frame) - origin) @ direction) / spacing  # continuous indices of the frame corners
-    low = -0.5 - tolerance_mm / spacing
-    high = np.asarray(label.GetSize()) - 0.5 + tolerance_mm / spacing
-    outside_mm = np.maximum(np.maximum(low - index, index - high), 0.0) * spacing
-    if (outside_mm > 0).any():
+    high = np.asarray(label.GetSize()) - 0.5
+    outside_mm = np.maximum(np.maximum(-0.5 - index, index - high), 0.0) * spacing
+    if outside_mm.max() > tolerance_mm:
         raise StageError(f"label map grid does not cover the image: the image reaches up to "
-                         f"{outside_mm.max():.1f} mm beyond the label map (label size {label.GetSize()}, "
+                         f"{outside_mm.max():.1f} mm beyond the label map (tolerance {tolerance_mm} mm; "
+                         f"label size {label.GetSize()}, "
                          f"spacing {tuple(round(s, 3) for s in label.GetSpacing())}); was the map made "
                          "for another image?")
 
