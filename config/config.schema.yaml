@@ -67,6 +67,7 @@ properties:
       input_size: {type: integer, minimum: 0}
       skip_empty_slices: {type: boolean}
       channels_last: {type: boolean}
+      reslice_above_deg: {type: number, minimum: 0, maximum: 180}
       component_filter:
         type: object
         propertyNames: {enum: [LV_myocardium, LA, LV, RA, RV, Ao, PA]}

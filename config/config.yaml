@@ -36,6 +36,7 @@ segmentation:
   skip_empty_slices: true         # slices wholly outside the scan (all -1) are background, not run
   channels_last: false            # convolution memory layout (measured slower at 128 px on 2 CPU cores)
   component_filter: {LV: 1.0, LA: 1.0, Ao: 0.35}  # keep 3D components >= this fraction of the largest (1.0: largest only)
+  reslice_above_deg: 5.0          # oblique scans (more than this from the patient axes): reslice to true axial/coronal/sagittal
   import:                         # label maps given with a case (import_labels rule)
     table: auto                   # auto | mmwhs | mmwhs_1to7 | totalseg_heartchambers_highres | {value: LV/500, ...}
     unknown_values: error         # error | ignore (unknown values become background)

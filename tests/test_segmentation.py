@@ -134,12 +134,14 @@ class IntensityOracle(nn.Module):
         return torch.nn.functional.one_hot(classes, L.N_CLASSES).permute(0, 3, 1, 2).float() * 20.0
 
 
-def oblique_frame_labels():
-    return toy_heart_labels(size=(44, 40, 18), spacing=(2.9, 3.1, 6.5), direction=OBLIQUE, seed=3)
+def oblique_frame_labels(direction=OBLIQUE):
+    return toy_heart_labels(size=(44, 40, 18), spacing=(2.9, 3.1, 6.5), direction=direction, seed=3)
 
 
-def test_inference_returns_exactly_the_frame_grid_and_its_labels():
-    truth = oblique_frame_labels()
+# oblique (resliced onto patient axes) and axis-permuted with a flip (exact reorientation only)
+@pytest.mark.parametrize("direction", [OBLIQUE, np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float)])
+def test_inference_returns_exactly_the_frame_grid_and_its_labels(direction):
+    truth = oblique_frame_labels(direction)
     frame = sitk.Image(truth.GetSize(), sitk.sitkFloat32)
     frame.CopyInformation(truth)
     classes = sitk.GetArrayFromImage(classes_from_mmwhs(truth)).astype(np.float32)

@@ -1,11 +1,13 @@
 """Segment one frame with the three-view ensemble and put the labels on the frame's own grid.
 
 The network volume (preprocess stage: [-1, 1], isotropic, the frame's direction) is first
-reoriented to LPS by an exact axis permutation/flip (`DICOMOrient`), so that the axial, coronal
-and sagittal networks see the anatomy the way they were trained, whatever the scanner's axis
-order. It is then resampled to the networks' input size (area averaging), sliced along each
-axis, the softmax of the three views is averaged, upsampled (trilinear) back to the network
-grid, and the argmax is mapped to MM-WHS values and resampled (nearest) onto the frame's grid.
+reoriented to LPS by an exact axis permutation/flip (`DICOMOrient`). If the scan is still
+oblique, it is resliced (linear) onto a grid aligned with the patient axes, so the axial, coronal
+and sagittal networks see the anatomy as they were trained; otherwise it is area-averaged to the
+networks' input size. Each view slices the volume along one axis, the three softmax volumes are
+averaged, stray components of LV / LA / aorta are dropped, the probabilities are upsampled
+(trilinear, near boundaries only) to the network resolution, and the argmax is mapped to MM-WHS
+values and resampled (nearest) onto the frame's grid.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ class InferParams:
     # structure -> keep only its 3D components at least this fraction of its largest one
     # (1.0: largest only; the aorta may be two parts when the arch leaves the field of view)
     component_filter: dict = field(default_factory=lambda: {"LV": 1.0, "LA": 1.0, "Ao": 0.35})
+    reslice_above_deg: float = 5.0      # oblique scans: reslice onto patient axes (180: never)
 
     @classmethod
     def from_config(cls, section: dict) -> "InferParams":
@@ -183,26 +186,64 @@ def keep_large_components(probs: torch.Tensor, c: int, min_fraction: float = 1.0
     probs[c][torch.from_numpy(stray)] = 0.0
 
 
+def _cube_geometry(image: sitk.Image, size: int, direction=None) -> sitk.Image:
+    """An empty size³ grid over the same cube as `image` (same centre and side), optionally with
+    another direction. Voxel centres follow the area-averaging convention (align_corners=False)."""
+    n = image.GetSize()[0]
+    spacing = image.GetSpacing()[0] * n / size
+    old_dir = np.asarray(image.GetDirection()).reshape(3, 3)
+    centre = np.asarray(image.GetOrigin()) + old_dir @ np.full(3, image.GetSpacing()[0] * (n - 1) / 2.0)
+    new_dir = old_dir if direction is None else np.asarray(direction, float).reshape(3, 3)
+    grid = sitk.Image([size] * 3, sitk.sitkFloat32)
+    grid.SetSpacing([spacing] * 3)
+    grid.SetDirection(new_dir.ravel().tolist())
+    grid.SetOrigin((centre - new_dir @ np.full(3, spacing * (size - 1) / 2.0)).tolist())
+    return grid
+
+
+def _rotation_deg(direction) -> float:
+    d = np.asarray(direction, float).reshape(3, 3)
+    return float(np.degrees(np.arccos(np.clip((np.trace(d) - 1.0) / 2.0, -1.0, 1.0))))
+
+
 def segment_network_volume(network: sitk.Image, models: list[ViewModel], params: InferParams) -> sitk.Image:
-    """MM-WHS labels (UInt16) on the LPS-reoriented network grid."""
+    """MM-WHS labels (UInt16) on a 256³-like grid over the network cube, in patient (LPS) axes.
+
+    The axes are first permuted/flipped to the nearest LPS order (exact). If the scan is oblique
+    (more than `reslice_above_deg` left after that), the downsampled volume is resliced (linear)
+    onto a grid aligned with the patient axes, so the views really are axial, coronal and
+    sagittal as in training; the corners of the cube that leave that grid count as background.
+    """
     size = network.GetSize()
     if len(set(size)) != 1:
         raise StageError(f"network input must be a cube, got size {size}")
     oriented = sitk.DICOMOrient(network, ORIENTATION)
-    volume = torch.from_numpy(sitk.GetArrayFromImage(oriented).astype(np.float32, copy=False))
     input_size = params.input_size or models[0].input_size
     n = size[0]
-    if input_size != n:
-        mode = "area" if input_size < n else "trilinear"
-        kwargs = {} if mode == "area" else {"align_corners": False}
-        volume = F.interpolate(volume[None, None], size=(input_size,) * 3, mode=mode, **kwargs)[0, 0]
+    oblique = _rotation_deg(oriented.GetDirection())
+    if oblique > params.reslice_above_deg:
+        # linear point samples of the fine volume on patient axes (as the training slices are drawn)
+        small = _cube_geometry(oriented, input_size, np.eye(3))
+        volume = torch.from_numpy(sitk.GetArrayFromImage(sitk.Resample(
+            oriented, small, sitk.Transform(), sitk.sitkLinear, -1.0, sitk.sitkFloat32)))
+        log.info("oblique scan (%.0f deg from the patient axes): resliced to axial/coronal/sagittal", oblique)
+    else:
+        small = _cube_geometry(oriented, input_size)
+        volume = torch.from_numpy(sitk.GetArrayFromImage(oriented).astype(np.float32, copy=False))
+        if input_size != n:
+            mode = "area" if input_size < n else "trilinear"
+            kwargs = {} if mode == "area" else {"align_corners": False}
+            volume = F.interpolate(volume[None, None], size=(input_size,) * 3, mode=mode, **kwargs)[0, 0]
     probs = predict_probabilities(volume, models, params)
     for name, fraction in (params.component_filter or {}).items():
         keep_large_components(probs, L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[name]), float(fraction))
     classes = _argmax_upsampled(probs, n).numpy()
     values = np.asarray(L.CLASS_TO_LABEL, np.uint16)[classes]
     labels = sitk.GetImageFromArray(values)
-    labels.CopyInformation(oriented)
+    fine = _cube_geometry(small, n)
+    labels.SetSpacing(fine.GetSpacing())
+    labels.SetOrigin(fine.GetOrigin())
+    labels.SetDirection(fine.GetDirection())
     return labels
 
 
