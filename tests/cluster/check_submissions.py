@@ -47,7 +47,7 @@ def dispatched(run_output: str) -> tuple[Counter, int, int]:
     submissions that needs: one per ungrouped rule job plus one per group job."""
     rule_jobs = Counter(re.findall(r"^\s*rule (\S+):$", run_output, flags=re.M))
     single = len(re.findall(r"^rule \S+:$", run_output, flags=re.M))
-    groups = len(re.findall(r"^Group job \S+ \(jobs in lexicogr\. order\):$", run_output, flags=re.M))
+    groups = len(re.findall(r"Group job \S+ \(jobs in lexicogr\. order\):", run_output))
     return rule_jobs, single, groups
 
 

@@ -55,6 +55,8 @@ rule surface:
     benchmark:
         f"{RESULTS}/{{case}}/benchmarks/surface.tsv"
     threads: 1
+    group:
+        "model"
     conda:
         "../envs/heartmodel.yaml"
     resources:
@@ -78,6 +80,8 @@ rule trim:
     benchmark:
         f"{RESULTS}/{{case}}/benchmarks/trim.tsv"
     threads: 1
+    group:
+        "model"
     conda:
         "../envs/heartmodel.yaml"
     resources:
@@ -99,6 +103,8 @@ rule remesh:
     benchmark:
         f"{RESULTS}/{{case}}/benchmarks/remesh.tsv"
     threads: 1
+    group:
+        "model"
     conda:
         "../envs/heartmodel.yaml"
     resources:
@@ -121,6 +127,8 @@ rule tetmesh:
     benchmark:
         f"{RESULTS}/{{case}}/benchmarks/tetmesh.tsv"
     threads: 2
+    group:
+        "model"
     conda:
         "../envs/heartmodel.yaml"
     resources:
@@ -145,6 +153,8 @@ rule export_mesh:
     benchmark:
         f"{RESULTS}/{{case}}/benchmarks/export_mesh.tsv"
     threads: 1
+    group:
+        "model"
     conda:
         "../envs/heartmodel.yaml"
     resources:
@@ -177,6 +187,8 @@ rule mesh_quality:
     log:
         case_log("mesh_quality"),
     threads: 1
+    group:
+        "model"
     conda:
         "../envs/heartmodel.yaml"
     resources:

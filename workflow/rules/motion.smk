@@ -23,6 +23,8 @@ rule register_frame:
     benchmark:
         f"{RESULTS}/{{case}}/benchmarks/register_frame{{frame}}.tsv"
     threads: 1
+    group:
+        "motion_frame"
     conda:
         "../envs/heartmodel.yaml"
     resources:
@@ -49,6 +51,8 @@ rule propagate_frame:
     benchmark:
         f"{RESULTS}/{{case}}/benchmarks/propagate_frame{{frame}}.tsv"
     threads: 1
+    group:
+        "motion_frame"
     conda:
         "../envs/heartmodel.yaml"
     resources:

@@ -15,6 +15,8 @@ rule preprocess_frame:
     benchmark:
         f"{RESULTS}/{{case}}/benchmarks/preprocess_frame{{frame}}.tsv"
     threads: 1
+    group:
+        "frame_prep"
     conda:
         "../envs/heartmodel.yaml"
     resources:
@@ -37,6 +39,8 @@ rule network_input:
     benchmark:
         f"{RESULTS}/{{case}}/benchmarks/network_input_frame{{frame}}.tsv"
     threads: 1
+    group:
+        "frame_prep"
     conda:
         "../envs/heartmodel.yaml"
     resources:

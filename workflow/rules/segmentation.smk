@@ -22,6 +22,8 @@ rule segment:
     benchmark:
         f"{RESULTS}/{{case}}/benchmarks/segment_frame{{frame}}.tsv"
     threads: SEG["threads"]
+    group:
+        "frame_prep"
     conda:
         "../envs/heartmodel.yaml"
     resources:
