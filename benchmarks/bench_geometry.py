@@ -60,18 +60,16 @@ def main() -> None:
     import SimpleITK as sitk
 
     sitk.ProcessObject.SetGlobalDefaultNumberOfThreads(args.threads)
-    from heartmodel.geometry.cleanup import cleanup_label_map
     from heartmodel.geometry.meshcomplete import write_mesh_complete
     from heartmodel.geometry.meshqc import mesh_quality_record
-    from heartmodel.geometry.pipeline import GeometryParams
-    from heartmodel.geometry.remesh import remesh_model
-    from heartmodel.geometry.surface import mask_surface
-    from heartmodel.geometry.tetmesh import TetmeshParams, tetrahedralize
-    from heartmodel.geometry.trim import trim_and_cap
+    from heartmodel.geometry.pipeline import GeometryParams, build_model
+    from heartmodel.geometry.tetmesh import TetmeshParams
 
     labels, what = load_labels(args)
     params = GeometryParams(tetmesh=TetmeshParams(backend=args.backend))
-    seconds, warnings = {}, []
+    # the stages exactly as the pipeline runs them (build_model times each), then export and QC
+    model = build_model(labels, params, threads=args.threads)
+    seconds, tets, remeshed = model.seconds, model.tets, model.remeshed
 
     def timed(name, fn, *a, **k):
         start = time.perf_counter()
@@ -79,14 +77,10 @@ def main() -> None:
         seconds[name] = time.perf_counter() - start
         return out
 
-    cleaned = timed("cleanup", cleanup_label_map, labels, params.cleanup)
-    surface = timed("surface", mask_surface, cleaned, params.surface)
-    trimmed, trim = timed("trim", trim_and_cap, surface, cleaned, params.trim, warn=warnings.append)
-    remeshed = timed("remesh", remesh_model, trimmed, params.remesh)
-    tets = timed("tetmesh", tetrahedralize, remeshed, params.tetmesh, threads=args.threads)
     with tempfile.TemporaryDirectory() as folder:
         timed("export", write_mesh_complete, tets, folder)
-    record = timed("quality (qc/mesh.json)", mesh_quality_record, tets, cleaned, trim, tets.info, warnings)
+    record = timed("quality (qc/mesh.json)", mesh_quality_record, tets, model.cleaned, model.trim_record,
+                   tets.info, model.warnings)
 
     print(f"case: {what}; label grid {labels.GetSize()} @ {tuple(round(s, 3) for s in labels.GetSpacing())} mm; "
           f"threads {args.threads}; tet backend {tets.info['backend']}")
