@@ -217,3 +217,22 @@ def test_component_filter_gives_stray_islands_to_the_runner_up():
     assert winners[16, 16, 16] == ao
     assert (winners[12:19, 2:6, 2:6] == ao).all() and (winners[12:19, 14:18, 2:6] == ao).all()
     assert winners[1, 18, 18] == 0
+
+
+def test_component_filter_repeats_until_no_structure_has_a_stray_island():
+    from heartmodel.segmentation.infer import filter_components
+
+    lv, ao, pa = (L.CLASS_TO_LABEL.index(v) for v in (L.LV, L.AO, L.PA))
+    probs = torch.full((L.N_CLASSES, 24, 24, 24), 0.01)
+    probs[0] = 0.5
+    probs[lv, 2:10, 2:10, 2:10] = 0.9     # the LV
+    probs[ao, 12:22, 2:8, 2:8] = 0.9      # the aorta
+    # a small "aorta" part far from both, whose runner-up is LV and whose third choice is PA
+    probs[ao, 16:19, 16:19, 16:19] = 0.8
+    probs[lv, 16:19, 16:19, 16:19] = 0.7
+    probs[pa, 16:19, 16:19, 16:19] = 0.6
+    filter_components(probs, {"LV": 1.0, "Ao": 0.35})
+    winners = probs.argmax(0)
+    assert (winners == lv).sum() == 8 ** 3           # no new LV island
+    assert (winners[16:19, 16:19, 16:19] == pa).all()
+    assert (winners == ao).sum() == 10 * 6 * 6

@@ -169,7 +169,7 @@ def _argmax_upsampled(probs: torch.Tensor, size: int) -> torch.Tensor:
 
 
 @torch.inference_mode()
-def keep_large_components(probs: torch.Tensor, c: int, min_fraction: float = 1.0) -> None:
+def keep_large_components(probs: torch.Tensor, c: int, min_fraction: float = 1.0) -> bool:
     """In place: where a class wins in a 3D component (26-connected) smaller than `min_fraction`
     of its largest one, its probability is zeroed, so those voxels go to the runner-up class
     (usually a neighbour or background). Stray islands disappear; an aorta whose arch leaves the
@@ -178,12 +178,26 @@ def keep_large_components(probs: torch.Tensor, c: int, min_fraction: float = 1.0
 
     components, n = ndimage.label(probs.argmax(0).numpy() == c, np.ones((3, 3, 3), bool))
     if n <= 1:
-        return
+        return False
     sizes = np.bincount(components.ravel())
     sizes[0] = 0
     small = np.flatnonzero(sizes < min_fraction * sizes.max())
-    stray = np.isin(components, small[small > 0])
-    probs[c][torch.from_numpy(stray)] = 0.0
+    small = small[small > 0]
+    if len(small) == 0:
+        return False
+    probs[c][torch.from_numpy(np.isin(components, small))] = 0.0
+    return True
+
+
+def filter_components(probs: torch.Tensor, min_fractions: dict, max_rounds: int = 4) -> None:
+    """`keep_large_components` for each structure, repeated until nothing changes: voxels taken
+    from one class can make a new stray island of another (e.g. a pulmonary-artery part first
+    called aorta becomes "LV", its runner-up, once the aorta's stray part is dropped)."""
+    classes = {L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[name]): float(f) for name, f in min_fractions.items()}
+    for _ in range(max_rounds):
+        changed = [keep_large_components(probs, c, f) for c, f in classes.items()]
+        if not any(changed):
+            return
 
 
 def _cube_geometry(image: sitk.Image, size: int, direction=None) -> sitk.Image:
@@ -235,8 +249,7 @@ def segment_network_volume(network: sitk.Image, models: list[ViewModel], params:
             kwargs = {} if mode == "area" else {"align_corners": False}
             volume = F.interpolate(volume[None, None], size=(input_size,) * 3, mode=mode, **kwargs)[0, 0]
     probs = predict_probabilities(volume, models, params)
-    for name, fraction in (params.component_filter or {}).items():
-        keep_large_components(probs, L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[name]), float(fraction))
+    filter_components(probs, params.component_filter or {})
     classes = _argmax_upsampled(probs, n).numpy()
     values = np.asarray(L.CLASS_TO_LABEL, np.uint16)[classes]
     labels = sitk.GetImageFromArray(values)
