@@ -160,3 +160,11 @@ def test_gmsh_route_keeps_the_surface_exactly():
     assert np.array_equal(tm.points[:len(model.points)], model.points)
     assert tm.info["boundary_deviation_mm"]["max"] == 0.0
     assert len(tm.faces) == len(model.triangles)
+
+
+@pytest.mark.skipif(not gmsh_available(), reason="gmsh not installed")
+def test_gmsh_mesh_does_not_depend_on_the_thread_count():
+    # A cluster job and a laptop run give a rule different thread counts: same model.
+    model = capped_cylinder(radius=9.0, length=24.0)
+    one, two = (tetrahedralize(model, TetmeshParams(edge_mm=1.2, backend="gmsh"), threads=t) for t in (1, 2))
+    assert np.array_equal(one.points, two.points) and np.array_equal(one.tets, two.tets)

@@ -126,7 +126,7 @@ rule tetmesh:
         case_log("tetmesh"),
     benchmark:
         f"{RESULTS}/{{case}}/benchmarks/tetmesh.tsv"
-    threads: 2
+    threads: 1  # gmsh runs on one thread (reproducible mesh); only the pytetwild fallback uses more
     group:
         "model"
     conda:

@@ -84,7 +84,7 @@ def gmsh_available() -> bool:
     return True
 
 
-def _gmsh_tets(model: TriMesh, params: TetmeshParams, threads: int, log) -> tuple[np.ndarray, np.ndarray]:
+def _gmsh_tets(model: TriMesh, params: TetmeshParams, log) -> tuple[np.ndarray, np.ndarray]:
     import gmsh
 
     try:
@@ -93,7 +93,9 @@ def _gmsh_tets(model: TriMesh, params: TetmeshParams, threads: int, log) -> tupl
         gmsh.initialize()
     try:
         gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.option.setNumber("General.NumThreads", max(1, threads))
+        # One thread whatever the job has: HXT gives another (equally valid) mesh for another
+        # thread count, and the model must not depend on the machine; 2 threads saved ~8 %.
+        gmsh.option.setNumber("General.NumThreads", 1)
         gmsh.model.add("lv")
         surf = gmsh.model.addDiscreteEntity(2)
         n = len(model.points)
@@ -383,7 +385,7 @@ def tetrahedralize(model: TriMesh, params: TetmeshParams | None = None, threads:
     notes = []
     if backend == "gmsh":
         try:
-            points, tets = _gmsh_tets(model, params, threads, log)
+            points, tets = _gmsh_tets(model, params, log)
         except StageError as exc:
             if params.backend != "auto":
                 raise
