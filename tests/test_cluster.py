@@ -1,8 +1,9 @@
 """Cluster execution: the profiles, the checks of the cluster test, and a real Slurm run.
 
-The Slurm test (`@pytest.mark.slurm`) runs tests/cluster/run_slurm_test.sh, which installs
-slurm-wlm/munge if needed, starts a one-node cluster, runs the preprocessing stage of a
-generated cohort through profiles/slurm and compares with a local run. It runs by default
+The Slurm test (`@pytest.mark.slurm`) runs tests/cluster/run_slurm_test.sh --pipeline, which
+installs slurm-wlm/munge if needed, starts a one-node cluster, runs the whole workflow on two
+small phantom cases (every rule, from preprocessing to solver input and QC) through
+profiles/slurm and compares with a local run. It runs by default
 wherever it can (Linux, root, Slurm+munge installed or apt-get to install them) and skips
 with the reason otherwise; `-m "not slurm"` or HEARTMODEL_SKIP_SLURM=1 leave it out.
 See docs/cluster.md.
@@ -32,9 +33,16 @@ from make_cohort import LAYOUT, make_cohort  # noqa: E402
 SCRIPT = ROOT / "tests" / "cluster" / "run_slurm_test.sh"
 SLURM_TOOLS = ("sbatch", "squeue", "scontrol", "sinfo", "slurmctld", "slurmd", "munged", "mungekey")
 SYSTEM_CONF = Path("/etc/slurm/slurm.conf")
-# Install (~20 s on a fresh machine) + start + local run + Slurm run take about a minute;
+# Install (~20 s on a fresh machine) + start + local run (~1.5 min) + Slurm run (~2-4 min);
 # the limit only guards against a hang.
-SLURM_TEST_TIMEOUT_S = 900
+SLURM_TEST_TIMEOUT_S = 1500
+# Every rule that runs code, from images to solver input and QC: each must go through sbatch.
+PIPELINE_RULES = {"preprocess_frame", "network_input", "segment", "import_labels", "cleanup", "reference_frame",
+                  "surface", "trim", "remesh", "tetmesh", "export_mesh", "mesh_quality", "register_frame",
+                  "propagate_frame", "interpolate_motion", "simulation_input", "qc_overlay", "qc_model_figure",
+                  "qc_tet_quality", "qc_volume_curve", "qc_metrics"}
+# Rules Snakemake runs in the main process (localrules: no script, or a few lines of Python).
+LOCAL_RULES = {"all", "select_segmentation", "cohort_summary"}
 
 
 # --- profiles ------------------------------------------------------------------------------
@@ -237,8 +245,7 @@ def running_daemon(pid: int) -> str | None:
 def test_workflow_on_slurm_submits_every_job_and_matches_local_run(tmp_path):
     conf_before = SYSTEM_CONF.read_bytes() if SYSTEM_CONF.exists() else None
     summary_path = tmp_path / "summary.json"
-    targets = [arg for target in stage_targets("{results}") for arg in ("--target", target)]
-    rc, out = run_script(["--summary", str(summary_path), "--timeout", "300", *targets], SLURM_TEST_TIMEOUT_S)
+    rc, out = run_script(["--pipeline", "--summary", str(summary_path), "--timeout", "900"], SLURM_TEST_TIMEOUT_S)
     if rc == 77:
         pytest.skip(next((line for line in out.splitlines() if line.startswith("SKIP:")), out[-500:]))
     assert rc == 0, out[-8000:]
@@ -247,16 +254,19 @@ def test_workflow_on_slurm_submits_every_job_and_matches_local_run(tmp_path):
     run = summary["runs"]["slurm"]
     submissions, comparison = run["submissions"], run["comparison"]
     expected = submissions["expected_cluster_jobs"]
-    assert expected == {"preprocess_frame": 3, "network_input": 1} and not submissions["local_rules"]
+    assert set(expected) == PIPELINE_RULES and set(submissions["local_rules"]) <= LOCAL_RULES
+    assert expected["register_frame"] == expected["propagate_frame"] == 3  # the time series' frames
     assert (submissions["sbatch_submissions"] == len(submissions["slurm_job_ids"])
             == sum(submissions["slurm_jobs"].values()))
-    if not submissions["group_jobs"]:  # one sbatch per rule job unless rules are grouped
-        assert submissions["slurm_jobs"] == {f"rule {rule}": n for rule, n in expected.items()}
     assert submissions["ok"] and not submissions["problems"]
 
-    compared = comparison["byte_identical"] + comparison["equal_values"]
+    compared = set(comparison["byte_identical"] + comparison["equal_values"])
     assert comparison["ok"] and not comparison["different"]
-    assert {target.replace("{results}/", "") for target in stage_targets("{results}")} <= set(compared)
+    for result in ("scan/segmentation/frame00.nii.gz", "scan/mesh-complete/mesh-complete.mesh.vtu",
+                   "beating/motion/frame02.vtu", "beating/simulation/mesh-complete/mesh-complete.mesh.vtu",
+                   "beating/qc/metrics.json"):
+        assert result in compared
+    assert any(name.startswith("beating/simulation/") and name.endswith(".xml") for name in compared)
 
     # Clean-up: the daemons it started are gone, and /etc/slurm/slurm.conf is as it was.
     assert summary["daemon_pids"] and not [p for p in summary["daemon_pids"] if running_daemon(p)]

@@ -4,8 +4,8 @@ Every file below either folder must exist in both. Images and meshes count as eq
 their geometry and values agree (byte equality is reported but not required: compressed
 files may differ in headers); text/JSON files must agree after each run's own results
 path (and any --alias pair, e.g. the two logs folders) is replaced by a placeholder.
-Records of the run (benchmark tables, the cohort summary and report with their timings)
-are skipped.
+Records of the run (benchmark tables, the cohort summary and report with their timings,
+wall-time and peak-memory keys in JSON files) are skipped.
 Usage: python compare_results.py LOCAL_RESULTS OTHER_RESULTS [--alias A B]... [--json OUT] [--atol 0]
 Exit status 0 when all compared files agree, 1 otherwise.
 """
@@ -26,6 +26,18 @@ MESH_SUFFIXES = (".vtp", ".vtu", ".vtk")
 SKIPPED_DIRS = {"benchmarks"}
 SKIPPED_FILES = {"cohort_summary.csv", "report.html"}
 GEOMETRY_ATOL = 1e-6  # mm for origin/spacing, unitless for the direction cosines
+# JSON keys that time the run (wall-clock seconds, peak memory), not describe the result.
+RUN_RECORD_PREFIXES = ("seconds", "wall_time_s", "mesh_time_s", "generation_s", "max_rss", "peak_rss")
+RUN_RECORD_KEYS = {"jobs"}  # qc/metrics.json: each job's benchmark figures
+
+
+def without_run_records(value):
+    if isinstance(value, dict):
+        return {k: without_run_records(v) for k, v in value.items() 
+                if k not in RUN_RECORD_KEYS and not str(k).startswith(RUN_RECORD_PREFIXES)}
+    if isinstance(value, list):
+        return [without_run_records(v) for v in value]
+    return value
 
 
 def relative_files(root: Path) -> set[str]:
@@ -75,12 +87,13 @@ def compare_meshes(a: Path, b: Path, atol: float) -> str | None:
 
 
 def compare_text(a: Path, b: Path, aliases: list[tuple[str, str]]) -> str | None:
-    ta, tb = a.read_text(errors="replace"), b.read_text(errors="replace")
+    ta, tb = a.read_text(encoding="utf-8", errors="replace"), b.read_text(encoding="utf-8", errors="replace")
     for i, (path_a, path_b) in enumerate(aliases):
         ta, tb = ta.replace(path_a, f"<path{i}>"), tb.replace(path_b, f"<path{i}>")
     if a.suffix == ".json":
         try:
-            return None if json.loads(ta) == json.loads(tb) else "JSON content differs"
+            ja, jb = without_run_records(json.loads(ta)), without_run_records(json.loads(tb))
+            return None if ja == jb else "JSON content differs"
         except json.JSONDecodeError as exc:
             return f"unreadable JSON: {exc}"
     return None if ta == tb else "text differs"

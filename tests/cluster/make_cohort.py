@@ -1,8 +1,11 @@
-"""Write a tiny cohort for the cluster test: one single-volume case and one two-frame case.
+"""Write a tiny cohort for the cluster test.
 
-The volumes are small, oblique and anisotropic (non-identity direction), so the Slurm run
-exercises the same physical-space handling as a local run without costing time.
-Usage: python make_cohort.py OUT_DIR [--seed N]
+Default: one single-volume case and one two-frame case of noise volumes, small, oblique and
+anisotropic (non-identity direction): enough for the preprocessing stages, in seconds.
+`--pipeline`: small phantom hearts that go through every stage: a labelled three-frame time
+series (label-map import, motion, solver input) and a single CT frame without labels (the
+segmentation networks).
+Usage: python make_cohort.py OUT_DIR [--seed N] [--pipeline]
 """
 
 from __future__ import annotations
@@ -41,10 +44,37 @@ def make_cohort(out: Path, seed: int = 7) -> dict[str, int]:
     return {case: len(names) for case, names in LAYOUT.items()}
 
 
+# Small phantom grids (oblique, anisotropic) keep a whole-pipeline run to about a minute.
+PHANTOM_GRID = dict(size=(96, 96, 64), spacing_mm=(1.8, 1.8, 2.6))
+PIPELINE_FRAMES = {"beating": 3, "scan": 1}
+# Coarser meshes than the defaults, for the same reason (a config file for --configfile).
+PIPELINE_CONFIG = {"remesh": {"edge_mm": 2.0}, "tetmesh": {"edge_mm": 3.0}, "interpolation": {"n_times": 21}}
+
+
+def make_pipeline_cohort(out: Path, seed: int = 7) -> dict[str, int]:
+    """Phantom cases for the whole pipeline; return case name -> number of frames written."""
+    from heartmodel.phantom import PhantomParams, generate_phantom, write_phantom_case
+
+    beating = generate_phantom(PhantomParams(n_frames=PIPELINE_FRAMES["beating"], **PHANTOM_GRID), seed=seed)
+    write_phantom_case(beating, out / "beating", None, layout="frames")
+    for k, label in enumerate(beating.labels):
+        sitk.WriteImage(label, str(out / "beating" / f"phase{k:02d}_label.nii.gz"))
+    scan = generate_phantom(PhantomParams(n_frames=1, contrast="CT", **PHANTOM_GRID), seed=seed + 1)
+    write_phantom_case(scan, out / "scan", None, layout="single")
+    return dict(PIPELINE_FRAMES)
+
+
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("out", type=Path)
     parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--pipeline", action="store_true", help="phantom cases for every stage")
+    parser.add_argument("--config-out", type=Path, help="with --pipeline: write the coarse-mesh config here")
     args = parser.parse_args()
-    for case, frames in make_cohort(args.out, args.seed).items():
+    if args.config_out:
+        import yaml
+
+        args.config_out.parent.mkdir(parents=True, exist_ok=True)
+        args.config_out.write_text(yaml.safe_dump(PIPELINE_CONFIG), encoding="utf-8")
+    for case, frames in (make_pipeline_cohort if args.pipeline else make_cohort)(args.out, args.seed).items():
         print(f"{case}: {frames} frame(s)")

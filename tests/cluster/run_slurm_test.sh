@@ -5,8 +5,9 @@
 #      job, seen in the slurmctld log and in `scontrol show job`), completed, and ran its srun
 #      step;
 #   2. the results equal those of a local run of the same cohort (files compared by value).
-# A tiny cohort (2 cases, 3 small oblique frames) is generated; results, logs, Slurm state
-# and the munge key live in a temporary folder.
+# A tiny cohort is generated (default: 2 cases, 3 small oblique noise frames, enough for the
+# preprocessing stages; --pipeline: 2 small phantom hearts and coarse meshes, for every stage);
+# results, logs, Slurm state and the munge key live in a temporary folder.
 #
 # What it changes outside the temporary folder, and how it undoes it:
 #   - installs Debian's slurm-wlm and munge when missing (apt-get; left installed);
@@ -19,9 +20,12 @@
 # belongs to a real installation (override: HEARTMODEL_SLURM_REPLACE_CONF=1), and waits for
 # the lock /tmp/heartmodel-slurm-test.lock so that two runs never overlap.
 #
-# Usage: tests/cluster/run_slurm_test.sh [--target T]... [--forcerun RULE]... [--cohort DIR]
-#                                         [--timeout S] [--summary FILE] [--keep] [--no-install]
-#                                         [-- SNAKEMAKE ARGS...]
+# Usage: tests/cluster/run_slurm_test.sh [--pipeline] [--target T]... [--forcerun RULE]...
+#                                         [--cohort DIR] [--timeout S] [--summary FILE] [--keep]
+#                                         [--no-install] [-- SNAKEMAKE ARGS...]
+#   --pipeline     generate phantom cases for the whole pipeline: a labelled 3-frame time series
+#                  (label import, motion, solver input) and a CT frame for the networks, run with
+#                  coarse meshes (tests/cluster/make_cohort.py --pipeline); use with no --target
 #   --target T     Snakemake target, repeatable; default: the workflow's default target. A rule
 #                  without wildcards, or a file where {results} stands for the run's results
 #                  folder, e.g. --target '{results}/single/network/frame00.nii.gz'
@@ -48,6 +52,7 @@ TARGETS=()
 EXTRA_ARGS=()
 FORCERUN=()
 COHORT=""
+PIPELINE=0
 RUN_TIMEOUT=300
 SUMMARY=""
 KEEP=0
@@ -57,6 +62,7 @@ while [[ $# -gt 0 ]]; do
         --target) TARGETS+=("$2"); shift 2 ;;
         --forcerun) FORCERUN+=("$2"); shift 2 ;;
         --cohort) COHORT=$(realpath "$2"); shift 2 ;;
+        --pipeline) PIPELINE=1; shift ;;
         --timeout) RUN_TIMEOUT=$2; shift 2 ;;
         --summary) SUMMARY=$(realpath -m "$2"); shift 2 ;;
         --keep) KEEP=1; shift ;;
@@ -290,7 +296,12 @@ TIMINGS+=("cluster_start_s=$(since "$T1")")
 # --- the workflow, locally and on Slurm ----------------------------------------------------
 cd "$ROOT"
 export OMP_NUM_THREADS=1
-if [[ -z $COHORT ]]; then
+if [[ -z $COHORT && $PIPELINE == 1 ]]; then
+    COHORT=$TMP/cohort
+    "$PYTHON" "$HERE/make_cohort.py" "$COHORT" --pipeline --config-out "$TMP/pipeline.yaml" > /dev/null
+    # after --config (which takes every word up to the next option)
+    EXTRA_ARGS=(--configfile "$ROOT/config/config.yaml" "$TMP/pipeline.yaml" ${EXTRA_ARGS[@]+"${EXTRA_ARGS[@]}"})
+elif [[ -z $COHORT ]]; then
     COHORT=$TMP/cohort
     "$PYTHON" "$HERE/make_cohort.py" "$COHORT" > /dev/null
 fi
@@ -333,10 +344,11 @@ snakemake_run() {  # label, then snakemake arguments; output to $TMP/<label>.out
     fi
 }
 # Test-only settings of the Slurm runs: Slurm logs in the temporary folder; squeue for job
-# status (there is no slurmdbd, so sacct cannot answer); an early first status check, as
+# status (there is no slurmdbd, so sacct cannot answer); early and frequent status checks, as
 # the jobs take seconds. Everything else comes from profiles/slurm.
 SLURM_ARGS=(--executor slurm --workflow-profile profiles/slurm --slurm-logdir "$TMP/slurm_logs"
-            --slurm-status-command squeue --slurm-init-seconds-before-status-checks 2)
+            --slurm-status-command squeue --slurm-init-seconds-before-status-checks 2
+            --seconds-between-status-checks 2)
 RC=0
 slurm_run_and_check() {  # label, then extra snakemake arguments (e.g. --forcerun RULE)
     local label=$1 start ctld_lines
