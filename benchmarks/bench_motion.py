@@ -93,6 +93,21 @@ def frame_job(args):
     return frame, t_reg, t_prop, info, moved.info, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def wall_error_split(model, error: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """|normal| and tangential parts of the node error on the wall (reference normals). The
+    label maps show only the normal part; sliding along the wall is invisible in them."""
+    wall = model.face_triangles["wall"]
+    p = model.points
+    normals = np.zeros_like(p)
+    face_normals = np.cross(p[wall[:, 1]] - p[wall[:, 0]], p[wall[:, 2]] - p[wall[:, 0]])
+    for corner in range(3):
+        np.add.at(normals, wall[:, corner], face_normals)
+    nodes = np.unique(wall)
+    n = normals[nodes] / np.linalg.norm(normals[nodes], axis=1)[:, None]
+    along = (error[nodes] * n).sum(axis=1)
+    return np.abs(along), np.linalg.norm(error[nodes] - along[:, None] * n, axis=1)
+
+
 def build_inputs(n_frames: int, seed: int, work: Path, reuse: bool = False):
     from heartmodel.geometry.cleanup import cleanup_label_map
     from heartmodel.geometry.meshcomplete import write_mesh_complete
@@ -185,8 +200,11 @@ def main():
         v_true, v_est = model.volumes(truth).sum(), model.volumes(frame_points[k]).sum()
         err = np.linalg.norm(frame_points[k] - truth_caps, axis=1)
         true_lv.append(model.volumes(truth)[lv].sum() / 1000)
+        normal, tangential = wall_error_split(model, frame_points[k] - truth_caps)
         print(f"frame {f}: model volume {v_est / 1000:7.2f} mL vs true {v_true / 1000:7.2f} "
-              f"({100 * (v_est - v_true) / v_true:+5.2f} %)  node error mean {err.mean():.2f} max {err.max():.2f} mm")
+              f"({100 * (v_est - v_true) / v_true:+5.2f} %)  node error mean {err.mean():.2f} max {err.max():.2f} mm;"
+              f" wall nodes: normal mean {normal.mean():.2f} max {normal.max():.2f}, tangential mean "
+              f"{tangential.mean():.2f} max {tangential.max():.2f} mm")
     edges = np.linalg.norm(model.points[model.tets[:, 0]] - model.points[model.tets[:, 1]], axis=1)
     print(f"mesh edge: median {np.median(edges):.2f} mm")
     print(f"LV EF: mesh frames {100 * motion.ef:.1f} %, interpolated curve {100 * motion.interpolated_ef:.1f} %, "
