@@ -78,7 +78,8 @@ def main(argv=None) -> int:
                                 channels_last=args.channels_last)
             t0 = time.perf_counter()
             env = dict(os.environ, OMP_NUM_THREADS=str(args.threads))
-            done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, encoding="utf-8", errors="replace", env=env)
+            done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                  encoding="utf-8", errors="replace", env=env)
             if done.returncode:
                 print(done.stderr, file=sys.stderr)
                 return 1

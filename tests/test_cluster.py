@@ -59,7 +59,8 @@ def dry_run(tmp_path, cohort, *options):
     # Targets first: --config takes every word after it.
     proc = subprocess.run(
         [sys.executable, "-m", "snakemake", *targets, "-n", *options, "--config", f"results={tmp_path / 'results'}",
-         f"logs={tmp_path / 'logs'}", f"cohort={cohort}"], cwd=ROOT, capture_output=True, text=True, encoding="utf-8", errors="replace", timeout=300)
+         f"logs={tmp_path / 'logs'}", f"cohort={cohort}"], cwd=ROOT, capture_output=True, text=True,
+        encoding="utf-8", errors="replace", timeout=300)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     return proc.stdout + proc.stderr
 
@@ -217,7 +218,8 @@ def run_script(args: list[str], timeout: float) -> tuple[int, str]:
     EXIT trap stops its Snakemake run, cancels jobs, stops the daemons (each in a session of its
     own) and restores /etc/slurm; KILL only if that takes longer than 90 s."""
     proc = subprocess.Popen(["bash", str(SCRIPT), *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, encoding="utf-8", errors="replace", start_new_session=True,
+                            stderr=subprocess.STDOUT, text=True, encoding="utf-8", errors="replace",
+                            start_new_session=True,
                             env={**os.environ, "PYTHON": sys.executable})
     try:
         out, _ = proc.communicate(timeout=timeout)

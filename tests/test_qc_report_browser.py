@@ -67,7 +67,8 @@ def browse(chromium, url, tmp_path, *extra, timeout=120):
     profile = tmp_path / "chromium-profile"
     profile.mkdir(exist_ok=True)
     return subprocess.run([chromium, *FLAGS, f"--user-data-dir={profile}", "--virtual-time-budget=10000",
-                           *extra, url], capture_output=True, text=True, encoding="utf-8", errors="replace", timeout=timeout)
+                           *extra, url], capture_output=True, text=True, encoding="utf-8", errors="replace",
+                           timeout=timeout)
 
 
 def test_every_figure_renders_and_every_case_has_a_row(chromium, report, tmp_path):

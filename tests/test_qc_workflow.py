@@ -47,7 +47,8 @@ def workflow(tmp_path_factory):
 def run(workflow, *args, check=True):
     tmp, snakefile, overrides = workflow
     proc = subprocess.run([sys.executable, "-m", "snakemake", "-s", str(snakefile), "--configfile", str(overrides),
-                           "--cores", "2", *args], cwd=ROOT, capture_output=True, text=True, encoding="utf-8", errors="replace", timeout=600)
+                           "--cores", "2", *args], cwd=ROOT, capture_output=True, text=True,
+                          encoding="utf-8", errors="replace", timeout=600)
     if check and proc.returncode:
         raise AssertionError(proc.stdout[-3000:] + proc.stderr[-6000:])
     return proc

@@ -16,7 +16,8 @@ def snakemake(*args: str, tmp: Path, config: dict | None = None, check: bool = T
     # --config takes every word after it: targets and options go first
     cmd = [sys.executable, "-m", "snakemake", "--cores", "2", *args, "--config",
            *[f"{k}={v}" for k, v in settings.items()]]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, encoding="utf-8", errors="replace", timeout=timeout)
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, encoding="utf-8", errors="replace",
+                          timeout=timeout)
     if check and proc.returncode != 0:
         raise AssertionError(f"snakemake {' '.join(args)} failed ({proc.returncode}):\n"
                              f"{proc.stdout[-4000:]}\n{proc.stderr[-8000:]}")

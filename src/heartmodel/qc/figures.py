@@ -118,8 +118,8 @@ def render_with_vtk(surface_path, views, timeout_s: float, size: int = 640) -> l
         prefix = str(Path(tmp) / "view")
         try:
             proc = subprocess.run([sys.executable, "-m", "heartmodel.qc.render", str(surface_path), prefix,
-                                   *views, "--size", str(size)], env=env, capture_output=True, text=True, encoding="utf-8", errors="replace",
-                                  timeout=timeout_s)
+                                   *views, "--size", str(size)], env=env, capture_output=True, text=True,
+                                  encoding="utf-8", errors="replace", timeout=timeout_s)
         except subprocess.TimeoutExpired:
             log.warning("VTK offscreen rendering timed out after %.0f s; using matplotlib", timeout_s)
             return None
