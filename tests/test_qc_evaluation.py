@@ -101,6 +101,25 @@ def test_truth_model_region_keeps_the_stub_behind_the_cap_plane():
     assert kept.sum() < ((labels == LV) | la).sum()
 
 
+def test_truth_model_region_leaves_out_a_vessel_part_reached_only_through_another_structure():
+    # An aorta whose arch folds back: the descending part lies on the LV's side of the aortic
+    # plane and touches the LA, but the model (cut at the plane) holds only the ascending stub.
+    grid = synthetic.frame_grid()
+    points = synthetic.physical_points(grid) - synthetic.grid_centre(grid)
+    labels = np.zeros(points.shape[:3], np.uint16)
+    labels[np.all(np.abs(points) <= (8, 8, 6), axis=-1)] = LV
+    la = np.all(np.abs(points - (-4, 0, 10)) <= (4, 5, 4), axis=-1)        # z 6..14, x -8..0
+    ascending = np.all(np.abs(points - (5, 0, 12)) <= (3, 3, 6), axis=-1)  # z 6..18, x 2..8
+    descending = np.all(np.abs(points - (-12, 0, 10)) <= (3, 3, 4), axis=-1)  # x -15..-9: touches LA only
+    labels[la], labels[ascending], labels[descending] = LA, AO, AO
+    image = sitk.GetImageFromArray(labels)
+    image.CopyInformation(grid)
+    centre = synthetic.grid_centre(grid) + (5, 0, 14.0)
+    volume = truth_model_region(image, {"aortic": (centre, np.array([0.0, 0.0, 1.0]))})
+    kept = (labels == LV) | la | (ascending & (points[..., 2] <= 14.0))
+    assert volume == pytest.approx(kept.sum() * np.prod(grid.GetSpacing()) / 1000)
+
+
 @pytest.fixture(scope="module")
 def phantom(tmp_path_factory):
     """A small two-frame phantom with a segmentation that is off by known amounts."""

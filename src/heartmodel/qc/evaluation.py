@@ -188,30 +188,37 @@ def truth_model_region(truth: sitk.Image, planes: dict[str, tuple[np.ndarray, np
     """Volume (mL) of truth LV + the LA/Ao parts on the model's side of its cap planes.
 
     The model holds a stub of LA and Ao cut at the cap planes, so this is the truth counterpart
-    of the model's volume. Each plane only trims its own structure (like the stage's trimmer);
-    parts not connected to the LV are dropped.
+    of the model's volume. Each plane only trims its own structure (like the stage's trimmer),
+    and of each structure only the part connected to the LV through that structure counts: an
+    aortic arch that folds back to the LV's side of the plane stays out, even where it touches
+    the LA.
     """
     labels = sitk.GetArrayFromImage(truth)
-    keep = labels == LV
+    lv = labels == LV
+    keep = lv.copy()
+    spacing, origin = np.asarray(truth.GetSpacing()), np.asarray(truth.GetOrigin())
+    direction = np.asarray(truth.GetDirection()).reshape(3, 3)
     for name, label in (("mitral", LA), ("aortic", AO)):
         hit = np.argwhere(labels == label)
         if not len(hit):
             continue
-        if name not in planes:
-            keep[tuple(hit.T)] = True
-            continue
-        centre, outward = planes[name]
-        spacing, origin = np.asarray(truth.GetSpacing()), np.asarray(truth.GetOrigin())
-        direction = np.asarray(truth.GetDirection()).reshape(3, 3)
-        points = origin + (hit[:, ::-1] * spacing) @ direction.T      # [z, y, x] index -> LPS mm
-        inside = (points - centre) @ outward <= 0
-        keep[tuple(hit[inside].T)] = True
-    region = sitk.GetImageFromArray(keep.astype(np.uint8))
-    region.CopyInformation(truth)
+        part = np.zeros_like(lv)
+        if name in planes:
+            centre, outward = planes[name]
+            points = origin + (hit[:, ::-1] * spacing) @ direction.T      # [z, y, x] index -> LPS mm
+            hit = hit[(points - centre) @ outward <= 0]
+        part[tuple(hit.T)] = True
+        keep |= part & _connected_to(lv, part, truth)
+    return float(keep.sum()) * float(np.prod(truth.GetSpacing())) / 1000.0
+
+
+def _connected_to(seed: np.ndarray, part: np.ndarray, grid: sitk.Image) -> np.ndarray:
+    """Voxels of `seed | part` in a (26-)connected component that holds a seed voxel."""
+    region = sitk.GetImageFromArray((seed | part).astype(np.uint8))
+    region.CopyInformation(grid)
     components = sitk.GetArrayFromImage(sitk.ConnectedComponent(region, True))
-    touching = np.setdiff1d(np.unique(components[labels == LV]), [0])
-    volume = np.isin(components, touching).sum() if len(touching) else keep.sum()
-    return float(volume) * float(np.prod(truth.GetSpacing())) / 1000.0
+    touching = np.setdiff1d(np.unique(components[seed]), [0])
+    return np.isin(components, touching)
 
 
 def model_frames(paths: CasePaths, reference: str | None) -> dict[str, Path]:
