@@ -73,7 +73,7 @@ def test_default_profile_is_used_and_slurm_profile_plans_the_same_jobs(tmp_path)
     # Every key of profiles/slurm must be a real option: a misspelt one fails the parse.
     cluster = dry_run(tmp_path, cohort, "--workflow-profile", "profiles/slurm")
     assert "Using workflow specific profile profiles/slurm" in cluster
-    assert planned_jobs(cluster) == planned_jobs(local) == {"preprocess_frame": 3, "network_input": 1, "total": 4}
+    assert planned_jobs(cluster) == planned_jobs(local) == {"preprocess_frame": 3, "network_input": 1}
 
 
 # --- the checks the cluster test relies on ---------------------------------------------------

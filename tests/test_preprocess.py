@@ -130,3 +130,31 @@ def test_frames_on_different_grids_are_refused():
     b = oblique_image(size=(10, 10, 11))
     with pytest.raises(InputError, match="differs from frame 00"):
         check_same_grid(b, a, "frame 01")
+
+
+@pytest.mark.parametrize("outside, expected", [("replicate", 0.5), ("constant", -1.0)])
+def test_network_grid_beyond_the_scan_repeats_its_edge_or_is_minus_one(outside, expected):
+    # A thin oblique slab: most of the network cube lies beyond it. Its edge voxels are 375 HU
+    # (0.5 after normalisation), its inside random.
+    frame = oblique_image(size=(30, 26, 8), spacing=(1.0, 1.2, 2.5), low=-1000, high=1000)
+    array = sitk.GetArrayFromImage(frame)
+    inside = array[1:-1, 1:-1, 1:-1].copy()
+    array[:] = 375.0
+    array[1:-1, 1:-1, 1:-1] = inside
+    edged = sitk.GetImageFromArray(array)
+    edged.CopyInformation(frame)
+    net = network_input(edged, "CT", PreprocessParams(network_size=48, outside_fov=outside))
+    values = sitk.GetArrayFromImage(net).ravel()
+    # network voxels whose centre lies beyond the scan (more than half a voxel outside)
+    points = np.array([net.TransformIndexToPhysicalPoint((int(i), int(j), int(k)))
+                       for k in range(0, 48, 3) for j in range(0, 48, 3) for i in range(0, 48, 3)])
+    index = np.array([edged.TransformPhysicalPointToContinuousIndex(p.tolist()) for p in points])
+    beyond = np.any((index < -0.5) | (index > np.array(edged.GetSize()) - 0.5), axis=1)
+    sampled = values.reshape(48, 48, 48)[::3, ::3, ::3].ravel()
+    assert beyond.mean() > 0.3
+    assert np.allclose(sampled[beyond], expected)
+
+
+def test_unknown_outside_fov_mode_is_refused():
+    with pytest.raises(InputError, match="outside_fov"):
+        network_input(oblique_image(), "CT", PreprocessParams(network_size=16, outside_fov="mirror"))

@@ -7,6 +7,8 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "cluster"))
+from check_submissions import planned_jobs  # noqa: E402,F401  (the one parser of a dry run's job table)
 
 
 def snakemake(*args: str, tmp: Path, config: dict | None = None, check: bool = True,
@@ -22,18 +24,3 @@ def snakemake(*args: str, tmp: Path, config: dict | None = None, check: bool = T
         raise AssertionError(f"snakemake {' '.join(args)} failed ({proc.returncode}):\n"
                              f"{proc.stdout[-4000:]}\n{proc.stderr[-8000:]}")
     return proc
-
-
-def planned_jobs(stdout: str) -> dict[str, int]:
-    """Parse the 'Job stats' table of a dry run."""
-    jobs: dict[str, int] = {}
-    lines = stdout.splitlines()
-    for i, line in enumerate(lines):
-        if line.startswith("Job stats"):
-            for row in lines[i + 3:]:
-                parts = row.split()
-                if len(parts) != 2 or not parts[1].isdigit():
-                    break
-                jobs[parts[0]] = int(parts[1])
-            break
-    return jobs
