@@ -34,6 +34,7 @@ properties:
     properties:
       network_size: {type: integer, minimum: 16, maximum: 1024}
       network_spacing: {type: string, enum: [max_extent, mean_extent]}
+      outside_fov: {type: string, enum: [replicate, constant]}
       ct_clip_hu:
         type: array
         items: {type: number}

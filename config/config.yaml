@@ -21,6 +21,7 @@ demo:
 preprocess:
   network_size: 256               # isotropic network grid, voxels per side
   network_spacing: max_extent     # max_extent | mean_extent: side = extent / network_size
+  outside_fov: replicate          # network grid beyond the scan: replicate (edge voxels) | constant (-1)
   ct_clip_hu: [-750, 750]         # CT: clip, then divide by the larger magnitude
   mr_percentiles: [20, 99]        # MR: clip to these percentiles, rescale to [-1, 1]
   max_voxels: 1000000000          # refuse larger volumes

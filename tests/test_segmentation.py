@@ -236,3 +236,30 @@ def test_component_filter_repeats_until_no_structure_has_a_stray_island():
     assert (winners == lv).sum() == 8 ** 3           # no new LV island
     assert (winners[16:19, 16:19, 16:19] == pa).all()
     assert (winners == ao).sum() == 10 * 6 * 6
+
+
+class SliceCounter(IntensityOracle):
+    def __init__(self):
+        super().__init__()
+        self.seen = 0
+
+    def forward(self, x):
+        self.seen += x.shape[0]
+        return super().forward(x)
+
+
+def test_slices_wholly_beyond_the_scan_are_not_run_and_are_background():
+    from heartmodel.segmentation.infer import predict_probabilities
+
+    n = 12
+    volume = torch.full((n, n, n), 0.2)            # the scan's edge, repeated beyond it
+    scanned = torch.zeros((n, n, n), dtype=torch.bool)
+    scanned[3:6] = True                            # the scan covers axial slices 3-5 only
+    models = [ViewModel(v, SliceCounter(), n) for v in VIEWS]
+    probs = predict_probabilities(volume, models, InferParams(batch_size=5), scanned)
+    seen = {vm.view: vm.model.seen for vm in models}
+    assert seen == {"axial": 3, "coronal": n, "sagittal": n}
+    winners = probs.argmax(0)
+    assert (winners[3:6] != 0).all()
+    # beyond the scan only the views whose slices cross it voted (2 of 3): still their class
+    assert torch.allclose(probs[0, :3], torch.tensor(1.0 / 3))

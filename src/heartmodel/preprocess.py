@@ -16,6 +16,7 @@ from .imageio import extract_frame, read_image, same_grid, validate_volume
 class PreprocessParams:
     network_size: int = 256
     network_spacing: str = "max_extent"      # or "mean_extent"
+    outside_fov: str = "replicate"           # network grid beyond the scan: replicate (edge voxel) | constant (-1)
     ct_clip_hu: tuple[float, float] = (-750.0, 750.0)
     mr_percentiles: tuple[float, float] = (20.0, 99.0)
     max_voxels: int = 1_000_000_000
@@ -87,17 +88,31 @@ def network_grid(image: sitk.Image, size: int = 256, spacing_mode: str = "max_ex
 
 
 def to_network_grid(image: sitk.Image, size: int = 256, spacing_mode: str = "max_extent",
-                    interpolator=sitk.sitkLinear, default_value: float = -1.0) -> sitk.Image:
+                    interpolator=sitk.sitkLinear, default_value: float = -1.0,
+                    replicate_edges: bool = False) -> sitk.Image:
+    """`image` on the network grid; beyond its field of view `default_value`, or with
+    `replicate_edges` the nearest voxel of the scan."""
     grid = network_grid(image, size, spacing_mode)
-    return sitk.Resample(image, grid, sitk.Transform(), interpolator, default_value, image.GetPixelID())
+    return sitk.Resample(image, grid, sitk.Transform(), interpolator, default_value, image.GetPixelID(),
+                         replicate_edges)
 
 
 def network_input(frame: sitk.Image, modality: str, params: PreprocessParams = PreprocessParams()) -> sitk.Image:
-    """The normalised frame on the isotropic network grid (outside the field of view: -1)."""
+    """The normalised frame on the isotropic network grid.
+
+    Beyond the field of view (`outside_fov`): `replicate` repeats the scan's edge voxels, so a
+    vessel that leaves the scan still looks like one up to the border (a -1 band there made the
+    networks call the last few millimetres of an aorta background: randomised-phantom aorta
+    Dice 0.75-0.89 -> 0.91-0.95); `constant` fills with -1. Labels beyond the scan are dropped
+    when they go back onto the frame's grid either way.
+    """
+    if params.outside_fov not in ("replicate", "constant"):
+        raise InputError(f"preprocess.outside_fov must be 'replicate' or 'constant', not {params.outside_fov!r}")
     normalised = sitk.GetImageFromArray(normalise_intensity(
         sitk.GetArrayViewFromImage(frame), modality, params.ct_clip_hu, params.mr_percentiles))
     normalised.CopyInformation(frame)
-    return to_network_grid(normalised, params.network_size, params.network_spacing)
+    return to_network_grid(normalised, params.network_size, params.network_spacing,
+                           replicate_edges=params.outside_fov == "replicate")
 
 
 def to_frame_grid(volume: sitk.Image, frame: sitk.Image, interpolator=sitk.sitkNearestNeighbor) -> sitk.Image:

@@ -100,8 +100,12 @@ def _to_volume_layout(probs: torch.Tensor, view: str) -> torch.Tensor:
 
 
 @torch.inference_mode()
-def predict_probabilities(volume: torch.Tensor, models: list[ViewModel], params: InferParams) -> torch.Tensor:
-    """Mean softmax (C, z, y, x) of the view networks on a cubic LPS volume [z, y, x]."""
+def predict_probabilities(volume: torch.Tensor, models: list[ViewModel], params: InferParams,
+                          scanned: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean softmax (C, z, y, x) of the view networks on a cubic LPS volume [z, y, x].
+
+    `scanned` (bool, same shape): voxels within (or next to) the scan's field of view; slices
+    without any are not run (background), as their labels would be dropped anyway."""
     n_classes = L.N_CLASSES
     total = torch.zeros((n_classes,) + tuple(volume.shape), dtype=torch.float32)
     for vm in models:
@@ -111,7 +115,9 @@ def predict_probabilities(volume: torch.Tensor, models: list[ViewModel], params:
         out[:, 0] = 1.0  # skipped (empty) slices: background
         keep = torch.arange(slices.shape[0])
         if params.skip_empty_slices:
-            keep = keep[(slices > -1.0 + 1e-4).flatten(1).any(1)]
+            keep = keep[(slices[keep] > -1.0 + 1e-4).flatten(1).any(1)]
+            if scanned is not None:
+                keep = keep[_view_slices(scanned, vm.view)[keep].flatten(1).any(1)]
         for start in range(0, len(keep), params.batch_size):
             idx = keep[start:start + params.batch_size]
             x = slices[idx].unsqueeze(1).contiguous()
@@ -220,8 +226,11 @@ def _rotation_deg(direction) -> float:
     return float(np.degrees(np.arccos(np.clip((np.trace(d) - 1.0) / 2.0, -1.0, 1.0))))
 
 
-def segment_network_volume(network: sitk.Image, models: list[ViewModel], params: InferParams) -> sitk.Image:
+def segment_network_volume(network: sitk.Image, models: list[ViewModel], params: InferParams,
+                           frame: sitk.Image | None = None) -> sitk.Image:
     """MM-WHS labels (UInt16) on a 256³-like grid over the network cube, in patient (LPS) axes.
+
+    `frame` (its grid only): slices of the cube wholly beyond the scan are not segmented.
 
     The axes are first permuted/flipped to the nearest LPS order (exact). If the scan is oblique
     (more than `reslice_above_deg` left after that), the downsampled volume is resliced (linear)
@@ -248,7 +257,8 @@ def segment_network_volume(network: sitk.Image, models: list[ViewModel], params:
             mode = "area" if input_size < n else "trilinear"
             kwargs = {} if mode == "area" else {"align_corners": False}
             volume = F.interpolate(volume[None, None], size=(input_size,) * 3, mode=mode, **kwargs)[0, 0]
-    probs = predict_probabilities(volume, models, params)
+    scanned = None if frame is None else torch.from_numpy(_scanned_voxels(frame, small))
+    probs = predict_probabilities(volume, models, params, scanned)
     filter_components(probs, params.component_filter or {})
     classes = _argmax_upsampled(probs, n).numpy()
     values = np.asarray(L.CLASS_TO_LABEL, np.uint16)[classes]
@@ -260,11 +270,22 @@ def segment_network_volume(network: sitk.Image, models: list[ViewModel], params:
     return labels
 
 
+def _scanned_voxels(frame: sitk.Image, grid: sitk.Image) -> np.ndarray:
+    """Voxels of `grid` inside the frame's field of view, grown by one voxel (the trilinear
+    upsampling of the labels reads one voxel beyond), as a bool array [z, y, x]."""
+    from scipy import ndimage
+
+    ones = sitk.Image(frame.GetSize(), sitk.sitkUInt8) + 1
+    ones.CopyInformation(frame)
+    inside = sitk.GetArrayFromImage(sitk.Resample(ones, grid, sitk.Transform(), sitk.sitkNearestNeighbor, 0))
+    return ndimage.binary_dilation(inside > 0, np.ones((3, 3, 3), bool))
+
+
 def segment_frame(network: sitk.Image, frame: sitk.Image, models: list[ViewModel],
                   params: InferParams = InferParams()) -> sitk.Image:
     """MM-WHS labels (UInt16) with exactly the frame's size, spacing, origin and direction."""
     t0 = time.perf_counter()
-    labels = segment_network_volume(network, models, params)
+    labels = segment_network_volume(network, models, params, frame)
     t1 = time.perf_counter()
     out = sitk.Resample(labels, frame, sitk.Transform(), sitk.sitkNearestNeighbor, 0, LABEL_PIXEL_TYPE)
     log.info("networks %.1f s, resampling onto the frame grid %.1f s", t1 - t0, time.perf_counter() - t1)
