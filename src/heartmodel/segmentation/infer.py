@@ -40,7 +40,7 @@ class InferParams:
     views: tuple[str, ...] = VIEWS
     batch_size: int = 16                # slices per forward pass
     input_size: int = 0                 # 0: the size the weights were trained at
-    skip_empty_slices: bool = True      # slices wholly outside the scan (-1 padding) are background
+    skip_empty_slices: bool = True      # slices wholly beyond the scan (or all -1) are background, not run
     channels_last: bool = False         # memory layout of the convolutions (measure: CPU dependent)
     # structure -> keep only its 3D components at least this fraction of its largest one
     # (1.0: largest only; the aorta may be two parts when the arch leaves the field of view)
