@@ -32,13 +32,11 @@ import SimpleITK as sitk  # noqa: E402
 from heartmodel.imageio import read_image, write_image  # noqa: E402
 from heartmodel.motion import cycle  # noqa: E402
 from heartmodel.motion.interpolate import InterpolationParams  # noqa: E402
-from heartmodel.motion.model import load_mesh_model  # noqa: E402
+from heartmodel.motion.model import load_mesh_complete  # noqa: E402
 from heartmodel.motion.propagate import PropagationParams, project_caps, propagate_mesh  # noqa: E402
 from heartmodel.motion.registration import RegistrationParams, identity_field, register_frame  # noqa: E402
 from heartmodel.motion.volume import ejection_fraction, lv_tets, mask_lv_volume_ml  # noqa: E402
 from heartmodel.svfsi.simulation import SimulationParams, build_simulation  # noqa: E402
-
-FACES = ("wall", "mitral", "aortic")
 
 
 class PeakMemory:
@@ -74,7 +72,7 @@ def frame_job(args):
     sitk.ProcessObject.SetGlobalDefaultNumberOfThreads(1)
     params = RegistrationParams.from_config(params_cfg)
     mc = work / "mesh-complete"
-    model = load_mesh_model(mc / "mesh-complete.mesh.vtu", {f: mc / "mesh-surfaces" / f"{f}.vtp" for f in FACES})
+    model = load_mesh_complete(mc)
     ref = read_image(work / "cleanup" / f"frame{ref_frame}.nii.gz")
     start = time.perf_counter()
     if frame == ref_frame:
@@ -154,7 +152,7 @@ def main():
     case, ref_frame = build_inputs(args.frames, args.seed, work, args.reuse)
     frames = [f"{k:02d}" for k in range(args.frames)]
     mc = work / "mesh-complete"
-    model = load_mesh_model(mc / "mesh-complete.mesh.vtu", {f: mc / "mesh-surfaces" / f"{f}.vtp" for f in FACES})
+    model = load_mesh_complete(mc)
 
     times = {}
     with PeakMemory() as memory:

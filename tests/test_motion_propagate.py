@@ -7,7 +7,7 @@ from scipy.spatial import cKDTree
 
 from heartmodel.errors import StageError
 from heartmodel.motion.meshops import planarity_mm
-from heartmodel.motion.model import load_mesh_model, moved_grid, read_points
+from heartmodel.motion.model import load_mesh_complete, moved_grid, read_points
 from heartmodel.motion.propagate import PropagationParams, project_caps, propagate_mesh, sample_field
 from heartmodel.motion.synthetic import SyntheticHeart, grid_points, write_mesh_complete
 from heartmodel.vtkio import read_mesh, write_mesh
@@ -26,8 +26,8 @@ def case(tmp_path_factory):
     h = SyntheticHeart()
     folder = tmp_path_factory.mktemp("mesh")
     points, tets, faces = h.tet_mesh(edge_mm=4.0)
-    paths = write_mesh_complete(folder / "mesh-complete", points, tets, faces)
-    model = load_mesh_model(paths["mesh"], {k: paths[k] for k in ("wall", "mitral", "aortic")})
+    write_mesh_complete(folder / "mesh-complete", points, tets, faces)
+    model = load_mesh_complete(folder / "mesh-complete")
     grid = h.reference_grid(spacing=1.5)
     return h, model, grid, folder
 
@@ -110,6 +110,6 @@ def test_mixed_orientation_mesh_is_refused(case, tmp_path):
     points, tets, faces = h.tet_mesh(edge_mm=4.0)
     tets = tets.copy()
     tets[0] = tets[0][[1, 0, 2, 3]]
-    paths = write_mesh_complete(tmp_path / "mc", points, tets, faces)
+    write_mesh_complete(tmp_path / "mc", points, tets, faces)
     with pytest.raises(StageError, match="orientation"):
-        load_mesh_model(paths["mesh"], {k: paths[k] for k in ("wall", "mitral", "aortic")})
+        load_mesh_complete(tmp_path / "mc")

@@ -9,7 +9,7 @@ import pytest
 from heartmodel.errors import StageError
 from heartmodel.motion import cycle
 from heartmodel.motion.interpolate import InterpolationParams
-from heartmodel.motion.model import load_mesh_model
+from heartmodel.motion.model import load_mesh_complete
 from heartmodel.motion.propagate import PropagationParams
 from heartmodel.motion.synthetic import SyntheticHeart, write_mesh_complete
 from heartmodel.motion.volume import lv_tets
@@ -63,8 +63,8 @@ def simulation(tmp_path_factory):
     h = SyntheticHeart()
     root = tmp_path_factory.mktemp("sim")
     points, tets, faces = h.tet_mesh(edge_mm=4.0)
-    paths = write_mesh_complete(root / "mesh-complete", points, tets, faces)
-    model = load_mesh_model(paths["mesh"], {k: paths[k] for k in ("wall", "mitral", "aortic")})
+    write_mesh_complete(root / "mesh-complete", points, tets, faces)
+    model = load_mesh_complete(root / "mesh-complete")
     frames = [f"{k:02d}" for k in range(6)]
     frame_points = [model.points + h.displacement(model.points, k / 6) for k in range(6)]
     lv = lv_tets(model, h.label_map(h.reference_grid(spacing=2.0), 0.0))

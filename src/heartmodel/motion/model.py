@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import vtk
@@ -95,6 +96,13 @@ def load_mesh_model(mesh_path: str | os.PathLike, face_paths: dict[str, str | os
                       face_triangles=triangles, grid=grid)
     model.orientation = reference_orientation(model.volumes(), str(mesh_path))
     return model
+
+
+def load_mesh_complete(folder: str | os.PathLike) -> MeshModel:
+    """`load_mesh_model` of a mesh-complete folder laid out as the export stage writes it."""
+    folder = Path(folder)
+    return load_mesh_model(folder / "mesh-complete.mesh.vtu",
+                           {face: folder / "mesh-surfaces" / f"{face}.vtp" for face in FACE_NAMES})
 
 
 def reference_orientation(volumes: np.ndarray, what: str) -> float:
