@@ -9,7 +9,7 @@ from heartmodel.errors import StageError
 from heartmodel.motion.meshops import planarity_mm
 from heartmodel.motion.model import load_mesh_complete, moved_grid, read_points
 from heartmodel.motion.propagate import PropagationParams, project_caps, propagate_mesh, sample_field
-from heartmodel.motion.synthetic import SyntheticHeart, grid_points, write_mesh_complete
+from heartmodel.motion.synthetic import SyntheticHeart, grid_points, mesh_complete_model, write_mesh_complete
 from heartmodel.vtkio import read_mesh, write_mesh
 
 
@@ -25,9 +25,7 @@ def field_from(grid: sitk.Image, function) -> sitk.Image:
 def case(tmp_path_factory):
     h = SyntheticHeart()
     folder = tmp_path_factory.mktemp("mesh")
-    points, tets, faces = h.tet_mesh(edge_mm=4.0)
-    write_mesh_complete(folder / "mesh-complete", points, tets, faces)
-    model = load_mesh_complete(folder / "mesh-complete")
+    model = mesh_complete_model(h, folder / "mesh-complete", edge_mm=4.0)
     grid = h.reference_grid(spacing=1.5)
     return h, model, grid, folder
 

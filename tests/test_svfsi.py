@@ -9,9 +9,8 @@ import pytest
 from heartmodel.errors import StageError
 from heartmodel.motion import cycle
 from heartmodel.motion.interpolate import InterpolationParams
-from heartmodel.motion.model import load_mesh_complete
 from heartmodel.motion.propagate import PropagationParams
-from heartmodel.motion.synthetic import SyntheticHeart, write_mesh_complete
+from heartmodel.motion.synthetic import SyntheticHeart, mesh_complete_model
 from heartmodel.motion.volume import lv_tets
 from heartmodel.svfsi.displacement import check_times, read_displacement_file, write_displacement_file
 from heartmodel.svfsi.simulation import SimulationParams, build_simulation, face_global_ids, phase_segments
@@ -62,9 +61,7 @@ def test_phase_segments():
 def simulation(tmp_path_factory):
     h = SyntheticHeart()
     root = tmp_path_factory.mktemp("sim")
-    points, tets, faces = h.tet_mesh(edge_mm=4.0)
-    write_mesh_complete(root / "mesh-complete", points, tets, faces)
-    model = load_mesh_complete(root / "mesh-complete")
+    model = mesh_complete_model(h, root / "mesh-complete", edge_mm=4.0)
     frames = [f"{k:02d}" for k in range(6)]
     frame_points = [model.points + h.displacement(model.points, k / 6) for k in range(6)]
     lv = lv_tets(model, h.label_map(h.reference_grid(spacing=2.0), 0.0))

@@ -241,6 +241,16 @@ def write_mesh_complete(folder: str | os.PathLike, points: np.ndarray, tets: np.
     return paths
 
 
+
+def mesh_complete_model(heart: SyntheticHeart, folder: str | os.PathLike, edge_mm: float = 4.0):
+    """The heart's tet mesh written as a mesh-complete folder and read back as the motion stages
+    read the exported model (`MeshModel`)."""
+    from .model import load_mesh_complete
+
+    write_mesh_complete(folder, *heart.tet_mesh(edge_mm=edge_mm))
+    return load_mesh_complete(folder)
+
+
 def _vtk_points(points):
     pts = vtk.vtkPoints()
     pts.SetDataTypeToDouble()
