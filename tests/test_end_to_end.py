@@ -2,7 +2,6 @@
 
 import csv
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -36,9 +35,7 @@ def coarse_config(tmp_path: Path, **sections) -> list[str]:
 def labelled_time_series(root: Path, truth: Path, n_frames=4, seed=11):
     """A phantom time series whose label maps sit beside the frames (label-map import)."""
     case = generate_phantom(PhantomParams(n_frames=n_frames, **SMALL), seed=seed)
-    write_phantom_case(case, root / "beating", truth / "beating", layout="frames")
-    for k in range(n_frames):
-        shutil.copy(truth / "beating" / "labels" / f"frame{k:02d}.nii.gz", root / "beating" / f"phase{k:02d}_label.nii.gz")
+    write_phantom_case(case, root / "beating", truth / "beating", layout="frames", label_in_case=True)
     return case
 
 

@@ -227,6 +227,11 @@ def test_write_layouts(tmp_path):
     write_phantom_case(case, tmp_path / "one", tmp_path / "t1", layout="single", label_in_case=True)
     assert sorted(p.name for p in (tmp_path / "one").iterdir()) == ["image.nii.gz", "image_label.nii.gz"]
     assert [p.name for p in (tmp_path / "t1" / "labels").iterdir()] == ["frame00.nii.gz"]
+    write_phantom_case(case, tmp_path / "frames", None, layout="frames", label_in_case=True)
+    assert sorted(p.name for p in (tmp_path / "frames").iterdir()) == [
+        f"phase{k:02d}{suffix}.nii.gz" for k in range(3) for suffix in ("", "_label")]
+    label = sitk.ReadImage(str(tmp_path / "frames" / "phase02_label.nii.gz"))
+    assert np.array_equal(sitk.GetArrayFromImage(label), sitk.GetArrayFromImage(case.labels[2]))
     with pytest.raises(ValueError):
         write_phantom_case(case, tmp_path / "x", None, layout="movie")
 

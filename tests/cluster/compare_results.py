@@ -33,7 +33,7 @@ RUN_RECORD_KEYS = {"jobs"}  # qc/metrics.json: each job's benchmark figures
 
 def without_run_records(value):
     if isinstance(value, dict):
-        return {k: without_run_records(v) for k, v in value.items() 
+        return {k: without_run_records(v) for k, v in value.items()
                 if k not in RUN_RECORD_KEYS and not str(k).startswith(RUN_RECORD_PREFIXES)}
     if isinstance(value, list):
         return [without_run_records(v) for v in value]

@@ -56,9 +56,7 @@ def make_pipeline_cohort(out: Path, seed: int = 7) -> dict[str, int]:
     from heartmodel.phantom import PhantomParams, generate_phantom, write_phantom_case
 
     beating = generate_phantom(PhantomParams(n_frames=PIPELINE_FRAMES["beating"], **PHANTOM_GRID), seed=seed)
-    write_phantom_case(beating, out / "beating", None, layout="frames")
-    for k, label in enumerate(beating.labels):
-        sitk.WriteImage(label, str(out / "beating" / f"phase{k:02d}_label.nii.gz"))
+    write_phantom_case(beating, out / "beating", None, layout="frames", label_in_case=True)
     scan = generate_phantom(PhantomParams(n_frames=1, contrast="CT", **PHANTOM_GRID), seed=seed + 1)
     write_phantom_case(scan, out / "scan", None, layout="single")
     return dict(PIPELINE_FRAMES)

@@ -185,8 +185,9 @@ def write_phantom_case(case: PhantomCase, image_dir: str | os.PathLike, truth_di
     `frame_pattern`.nii.gz), '4d' (image.nii.gz, 4th axis time), 'single' (image.nii.gz, frame 0),
     'dicom' (frame 0 as a DICOM series slice0000.dcm ..., int16, modality tag from the contrast).
 
-    `truth_dir` gets labels/frameNN.nii.gz and truth.json. With `label_in_case` the frame-0 label
-    map is also written beside the image as image_label.nii.gz (label-map import).
+    `truth_dir` gets labels/frameNN.nii.gz and truth.json. With `label_in_case` the label maps are
+    also written beside the images (label-map import): one `frame_pattern`_label.nii.gz per frame
+    for 'frames', else the frame-0 map as image_label.nii.gz.
     """
     image_dir = Path(image_dir)
     written = []
@@ -208,7 +209,12 @@ def write_phantom_case(case: PhantomCase, image_dir: str | os.PathLike, truth_di
                                       key=f"{case.seed}/{image_dir.name}")
     else:
         raise ValueError(f"layout must be 'frames', '4d', 'single' or 'dicom', not {layout!r}")
-    if label_in_case:
+    if label_in_case and layout == "frames":
+        for k, label in enumerate(case.labels):
+            path = image_dir / f"{frame_pattern.format(k)}_label.nii.gz"
+            write_image(label, path)
+            written.append(path)
+    elif label_in_case:
         path = image_dir / "image_label.nii.gz"
         write_image(case.labels[0], path)
         written.append(path)
