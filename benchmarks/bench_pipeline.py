@@ -1,6 +1,6 @@
 """Time the whole workflow on a named cohort and print per-stage wall time and peak memory.
 
-    python benchmarks/bench_pipeline.py [--cohort resources/demo_cohort] [--cases demo_ct_cycle]
+    python benchmarks/bench_pipeline.py [--cohort resources/demo_cohort] [--cases demo_ct_cycle ...]
         [--out /tmp/bench] [--cores 2]
 
 Runs `snakemake` into a fresh results folder, then reads the Snakemake `benchmark:` files
@@ -41,12 +41,25 @@ def main(argv=None) -> int:
     ap.add_argument("--cohort", default="resources/demo_cohort")
     ap.add_argument("--out", default="/tmp/heartmodel_bench")
     ap.add_argument("--cores", type=int, default=2)
+    ap.add_argument("--cases", nargs="*", default=[],
+                    help="only these cases of the cohort (default: all), e.g. the 10-frame demo_ct_cycle")
     ap.add_argument("--targets", nargs="*", default=[], help="snakemake targets (default: all)")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    cmd = [sys.executable, "-m", "snakemake", "--cores", str(args.cores), "--forceall",
-           "--config", f"cohort={args.cohort}", f"results={out / 'results'}", f"logs={out / 'logs'}",
-           *args.targets]
+    cohort = Path(args.cohort).resolve()
+    if args.cases:  # a cohort folder holding just these cases (links), so only they are planned
+        subset = out / "cohort"
+        subset.mkdir(parents=True, exist_ok=True)
+        for case in args.cases:
+            if not (cohort / case).is_dir():
+                ap.error(f"no case '{case}' in {cohort}")
+            link = subset / case
+            if not link.is_symlink():
+                link.symlink_to(cohort / case, target_is_directory=True)
+        cohort = subset
+    # targets before --config, which takes every word after it
+    cmd = [sys.executable, "-m", "snakemake", *args.targets, "--cores", str(args.cores), "--forceall",
+           "--config", f"cohort={cohort}", f"results={out / 'results'}", f"logs={out / 'logs'}"]
     start = time.perf_counter()
     proc = subprocess.run(cmd, cwd=ROOT)
     wall = time.perf_counter() - start
