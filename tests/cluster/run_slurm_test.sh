@@ -128,6 +128,10 @@ cleanup() {
         fi
     fi
     stop_pid watcher "${WATCHER_PID:-}"
+    if [[ -n ${LOCAL_PID:-} ]] && kill -0 "$LOCAL_PID" 2> /dev/null; then  # the background local run
+        pkill -TERM -P "$LOCAL_PID" 2> /dev/null
+        stop_pid "local run" "$LOCAL_PID"
+    fi
     stop_pid slurmd "$SLURMD_PID"
     stop_pid slurmctld "$SLURMCTLD_PID"
     stop_pid munged "$MUNGED_PID"
@@ -366,18 +370,31 @@ slurm_run_and_check() {  # label, then extra snakemake arguments (e.g. --forceru
     "$PYTHON" "$HERE/check_submissions.py" --dry-run "$TMP/$label-plan.out" --run "$TMP/$label.out" \
         --slurmctld-log "$TMP/$label-slurmctld.log" --slurmd-log "$TMP/daemons/slurmd.log" \
         --scontrol "$TMP/$label-scontrol.txt" --json "$TMP/$label-submissions.json" || RC=1
+    wait_local_run
     "$PYTHON" "$HERE/compare_results.py" "$TMP/local/results" "$TMP/slurm/results" \
         --alias "$TMP/local" "$TMP/slurm" \
         --json "$TMP/$label-comparison.json" || RC=1
 }
 
+# The local run goes in the background while the Slurm run, which mostly waits for job
+# start-up and status checks, goes on: the results are compared once both have finished.
+LOCAL_PID=""
 T2=$(now)
-log "local run (profiles/default) ..."
+log "local run (profiles/default), in the background ..."
 # shellcheck disable=SC2046
-snakemake_run local --cores 2 --config $(settings local)
-TIMINGS+=("local_run_s=$(since "$T2")")
+( snakemake_run local --cores 2 --config $(settings local); since "$T2" > "$TMP/local_run_s" ) &
+LOCAL_PID=$!
+wait_local_run() {
+    local rc=0
+    [[ -n $LOCAL_PID ]] || return 0
+    wait "$LOCAL_PID" || rc=$?
+    LOCAL_PID=""
+    [[ $rc == 0 ]] || fail "the local run failed (see above)"
+    TIMINGS+=("local_run_s=$(cat "$TMP/local_run_s")")
+}
 
 slurm_run_and_check slurm
+wait_local_run
 # The rules' own logs must exist for the same jobs in both runs.
 LOGS_LOCAL=$(cd "$TMP/local/logs" && find . -type f | sort)
 LOGS_SLURM=$(cd "$TMP/slurm/logs" && find . -type f | sort)
