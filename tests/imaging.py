@@ -28,8 +28,11 @@ def oblique_image(size=(40, 32, 20), spacing=(0.8, 1.1, 2.5), origin=(-12.0, 30.
 
 
 def write_dicom_series(image: sitk.Image, folder: Path, modality: str = "CT",
-                       series_uid: str | None = None, prefix: str = "slice") -> Path:
-    """Write a 3D image as a DICOM series (one file per slice) with position/orientation tags."""
+                       series_uid: str | None = None, prefix: str = "slice",
+                       extra_tags=None, first_instance: int = 1) -> Path:
+    """Write a 3D image as a DICOM series (one file per slice) with position/orientation tags.
+    `extra_tags`: tag -> value, or a function of the slice index giving that dict; instance
+    numbers (and SOP UIDs) start at `first_instance` (several phases in one series)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     image = sitk.Cast(image, sitk.sitkInt16)
@@ -44,14 +47,15 @@ def write_dicom_series(image: sitk.Image, folder: Path, modality: str = "CT",
             "0008|0060": modality,
             "0020|000e": series_uid,
             "0020|000d": series_uid + ".1",
-            "0008|0018": f"{series_uid}.{k + 1}",
-            "0020|0013": str(k + 1),
+            "0008|0018": f"{series_uid}.{k + first_instance}",
+            "0020|0013": str(k + first_instance),
             "0020|0032": "\\".join(f"{v:.6f}" for v in position),
             "0020|0037": "\\".join(f"{v:.9f}" for v in (direction[0], direction[3], direction[6],
                                                         direction[1], direction[4], direction[7])),
             "0018|0050": f"{image.GetSpacing()[2]:.6f}",
             "0028|0030": f"{image.GetSpacing()[1]:.6f}\\{image.GetSpacing()[0]:.6f}",
         }
+        tags.update((extra_tags(k) if callable(extra_tags) else extra_tags) or {})
         for key, value in tags.items():
             slice_.SetMetaData(key, value)
         writer.SetFileName(str(folder / f"{prefix}{k:04d}.dcm"))

@@ -2,7 +2,8 @@
 
 Each sub-folder of the cohort folder is a case. A case holds one of: a single 3D image; several
 3D images (time frames, natural sort order); one 4D NIfTI (4th axis = time); sub-folders that are
-DICOM series (one per frame); or one DICOM series. Image files whose name matches the label
+DICOM series (one per frame); or one DICOM series (a 3D volume, or every phase of the cycle:
+slice positions repeated, phases told apart by their temporal tags). Image files whose name matches the label
 pattern are label maps to import instead of predicting. An optional samples sheet (TSV) defines
 the cases and beats auto-discovery. Problems are collected per case, never raised, so one bad
 case does not stop the others.
@@ -17,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import InputError
+from . import dicomio
 from .imageio import dicom_modality, dicom_series_ids, image_frame_count, is_image_file, nifti_time_points
 
 CASE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -26,7 +28,8 @@ SHEET_COLUMNS = ("case", "modality", "reference_frame", "label_map", "cycle_dura
 
 @dataclass(frozen=True)
 class FrameSource:
-    """Where one 3D frame comes from: a file (with a time index for 4D files) or a DICOM folder."""
+    """Where one 3D frame comes from: a file (with a time index for 4D files) or a DICOM folder
+    (with a phase index when its series holds every phase)."""
 
     path: str
     index: int = 0
@@ -144,7 +147,8 @@ def discover_case(name: str, folder: Path, row: dict[str, str], label_pattern: s
         if not reference.isdigit() or int(reference) >= len(images):
             raise InputError(f"reference_frame '{reference}' is not a frame index below {len(images)}")
         reference = frame_id(int(reference))
-    duration = float(row["cycle_duration_s"]) if row.get("cycle_duration_s") else cycle_duration_s
+    duration = (float(row["cycle_duration_s"]) if row.get("cycle_duration_s")
+                else _dicom_cycle_duration_of(images) or cycle_duration_s)
     if not duration > 0:
         raise InputError(f"cycle_duration_s must be positive, got {duration}")
     overrides = {k: v for k, v in row.items() if k not in SHEET_COLUMNS and v}
@@ -163,9 +167,15 @@ def _find_frames(folder: Path, label_pattern: str) -> tuple[list[FrameSource], l
     if image_files:
         images = _image_sources(image_files)
     elif series_dirs:
+        for p in series_dirs:
+            if len(dicom_series_ids(p)) == 1 and dicomio.phase_count(p) > 1:
+                raise InputError(f"{p.name}: a DICOM series folder of a frame holds several time frames; "
+                                 "give either one series per frame or one series with every phase")
         images = [FrameSource(str(p)) for p in series_dirs]
     elif dicom_series_ids(folder):
-        images = [FrameSource(str(folder))]
+        # one series: a 3D volume, or every phase of the cycle (several: preprocessing says so)
+        n_frames = dicomio.phase_count(folder) if len(dicom_series_ids(folder)) == 1 else 1
+        images = [FrameSource(str(folder), i) for i in range(n_frames)]
     else:
         raise InputError("no readable image (.nii, .nii.gz, .mha, .mhd, .nrrd or DICOM series) found")
     return images, _label_sources(label_files)
@@ -210,3 +220,9 @@ def write_problems(problems: list[CohortProblem], path: str | Path) -> None:
 
     lines = ["case\tpath\treason"] + [f"{p.case}\t{p.path}\t{p.message}" for p in problems]
     write_text(path, "\n".join(lines) + "\n")
+
+
+def _dicom_cycle_duration_of(images: list[FrameSource]) -> float | None:
+    """R-R interval recorded in a time series' DICOM headers (beats the config default)."""
+    first = Path(images[0].path)
+    return dicomio.cycle_duration_s(first) if len(images) > 1 and first.is_dir() else None

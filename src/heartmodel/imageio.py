@@ -11,6 +11,9 @@ import numpy as np
 import SimpleITK as sitk
 
 from .atomic import atomic_path
+from .dicomio import dicom_series_ids  # noqa: F401  (re-exported)
+from .dicomio import modality as dicom_modality  # noqa: F401
+from .dicomio import read_series as read_dicom_series
 from .errors import InputError
 
 IMAGE_SUFFIXES = (".nii.gz", ".nii", ".mha", ".mhd", ".nrrd", ".nhdr")
@@ -21,63 +24,8 @@ def is_image_file(path: str | os.PathLike) -> bool:
     return any(name.endswith(s) for s in IMAGE_SUFFIXES) and not name.startswith(".")
 
 
-def dicom_series_ids(folder: str | os.PathLike) -> list[str]:
-    return list(sitk.ImageSeriesReader.GetGDCMSeriesIDs(str(folder)) or [])
-
-
-def read_dicom_series(folder: str | os.PathLike) -> sitk.Image:
-    folder = str(folder)
-    ids = dicom_series_ids(folder)
-    if not ids:
-        raise InputError(f"{folder}: no DICOM series found")
-    if len(ids) > 1:
-        raise InputError(f"{folder}: holds {len(ids)} DICOM series ({', '.join(ids)}); put one series per folder")
-    files = sitk.ImageSeriesReader.GetGDCMSeriesFileNames(folder, ids[0])
-    if len(files) < 2:
-        raise InputError(f"{folder}: DICOM series has a single slice; a 3D volume is needed")
-    reader = sitk.ImageSeriesReader()
-    reader.SetFileNames(files)
-    reader.MetaDataDictionaryArrayUpdateOn()
-    try:
-        image = reader.Execute()
-    except RuntimeError as exc:
-        raise InputError(f"{folder}: cannot read DICOM series: {_first_line(exc)}") from None
-    _check_dicom_spacing(files, folder)
-    return image
-
-
-def _check_dicom_spacing(files: list[str], folder: str) -> None:
-    """A series with missing slices reads fine but has uneven slice positions: refuse it."""
-    positions = []
-    for f in files:
-        r = sitk.ImageFileReader()
-        r.SetFileName(f)
-        r.ReadImageInformation()
-        if r.HasMetaDataKey("0020|0032"):
-            positions.append([float(v) for v in r.GetMetaData("0020|0032").split("\\")])
-    if len(positions) < 3:
-        return
-    p = np.asarray(positions)
-    steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    if steps.min() <= 0 or steps.max() > 1.5 * np.median(steps):
-        raise InputError(f"{folder}: DICOM series is incomplete or mixed (slice gaps "
-                         f"{steps.min():.2f}-{steps.max():.2f} mm)")
-
-
-def dicom_modality(folder: str | os.PathLike) -> str | None:
-    """The Modality tag (0008|0060) of the first file of the series in `folder`, if any."""
-    ids = dicom_series_ids(folder)
-    if not ids:
-        return None
-    files = sitk.ImageSeriesReader.GetGDCMSeriesFileNames(str(folder), ids[0])
-    reader = sitk.ImageFileReader()
-    reader.SetFileName(files[0])
-    reader.ReadImageInformation()
-    return reader.GetMetaData("0008|0060").strip() if reader.HasMetaDataKey("0008|0060") else None
-
-
 def read_image(path: str | os.PathLike) -> sitk.Image:
-    """Read a 3D or 4D image file or a DICOM series folder, geometry kept."""
+    """Read a 3D or 4D image file or a (single-phase) DICOM series folder, geometry kept."""
     path = Path(path)
     if path.is_dir():
         return read_dicom_series(path)

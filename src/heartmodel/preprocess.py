@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import SimpleITK as sitk
 
 from .cohort import FrameSource
 from .errors import InputError
-from .imageio import extract_frame, read_image, same_grid, validate_volume
+from .imageio import extract_frame, read_dicom_series, read_image, same_grid, validate_volume
 
 
 @dataclass(frozen=True)
@@ -31,7 +32,10 @@ class PreprocessParams:
 
 def load_frame(source: FrameSource, params: PreprocessParams = PreprocessParams()) -> sitk.Image:
     """The frame as a float32 3D image with origin, spacing and direction of the input."""
-    image = extract_frame(read_image(source.path), source.index)
+    if Path(source.path).is_dir():     # a DICOM series, maybe holding every phase
+        image = read_dicom_series(source.path, source.index)
+    else:
+        image = extract_frame(read_image(source.path), source.index)
     if image.GetNumberOfComponentsPerPixel() != 1:
         raise InputError(f"{source}: image has {image.GetNumberOfComponentsPerPixel()} components per voxel; "
                          "a scalar (grey-value) image is needed")

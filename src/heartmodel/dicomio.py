@@ -1,0 +1,178 @@
+"""DICOM series: one 3D volume, or a time series whose phases share one series.
+
+A cardiac CT or MR export often puts every phase of the cycle into one series: each slice
+position then holds one image per phase. The phases are told apart by TemporalPositionIdentifier
+(0020,0100), else TriggerTime (0018,1060); at each position the k-th image in that order belongs
+to phase k (trigger times of one phase differ slightly from slice to slice in cine MR, so they are
+ranked per position, not matched across positions). The cardiac cycle length comes from
+NominalInterval (0018,1062, the R-R interval in ms) or HeartRate (0018,1088).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import SimpleITK as sitk
+
+from .errors import InputError
+
+POSITION, ORIENTATION = "0020|0032", "0020|0037"
+TEMPORAL_POSITION, TRIGGER_TIME, INSTANCE_NUMBER = "0020|0100", "0018|1060", "0020|0013"
+NOMINAL_INTERVAL, HEART_RATE, MODALITY = "0018|1062", "0018|1088", "0008|0060"
+CYCLE_RANGE_S = (0.2, 3.0)      # plausible R-R intervals (300 to 20 beats per minute)
+
+
+@dataclass
+class SliceHeader:
+    file: str
+    position: np.ndarray                # ImagePositionPatient (mm)
+    normal_offset: float                # position along the slice normal (mm)
+    temporal: float | None              # phase rank key: TemporalPositionIdentifier or TriggerTime
+    instance: int
+
+
+def dicom_series_ids(folder: str | os.PathLike) -> list[str]:
+    return list(sitk.ImageSeriesReader.GetGDCMSeriesIDs(str(folder)) or [])
+
+
+def series_files(folder: str | os.PathLike) -> list[str]:
+    """The files of the single DICOM series in `folder` (InputError if none or several)."""
+    folder = str(folder)
+    ids = dicom_series_ids(folder)
+    if not ids:
+        raise InputError(f"{folder}: no DICOM series found")
+    if len(ids) > 1:
+        raise InputError(f"{folder}: holds {len(ids)} DICOM series ({', '.join(ids)}); put one series per folder")
+    return list(sitk.ImageSeriesReader.GetGDCMSeriesFileNames(folder, ids[0]))
+
+
+def _tag(reader: sitk.ImageFileReader, key: str) -> str | None:
+    return reader.GetMetaData(key).strip() if reader.HasMetaDataKey(key) else None
+
+
+def _float(text: str | None) -> float | None:
+    try:
+        return float(text) if text not in (None, "") else None
+    except ValueError:
+        return None
+
+
+def read_headers(files: list[str]) -> list[SliceHeader]:
+    headers = []
+    for f in files:
+        reader = sitk.ImageFileReader()
+        reader.SetFileName(f)
+        try:
+            reader.ReadImageInformation()
+        except RuntimeError as exc:
+            raise InputError(f"{f}: unreadable DICOM header ({str(exc).strip().splitlines()[-1]})") from None
+        position = _tag(reader, POSITION)
+        orientation = _tag(reader, ORIENTATION)
+        pos = np.array([float(v) for v in position.split("\\")]) if position else np.full(3, np.nan)
+        if orientation:
+            o = [float(v) for v in orientation.split("\\")]
+            normal = np.cross(o[:3], o[3:6])
+        else:
+            normal = np.array([0.0, 0.0, 1.0])
+        temporal = _float(_tag(reader, TEMPORAL_POSITION))
+        if temporal is None:
+            temporal = _float(_tag(reader, TRIGGER_TIME))
+        instance = _float(_tag(reader, INSTANCE_NUMBER))
+        headers.append(SliceHeader(f, pos, float(pos @ normal), temporal,
+                                   int(instance) if instance is not None else 0))
+    return headers
+
+
+def phase_files(folder: str | os.PathLike) -> list[list[str]]:
+    """File names per phase (time order), each sorted along the slice normal; one list for an
+    ordinary 3D series."""
+    headers = read_headers(series_files(folder))
+    if any(np.isnan(h.position).any() for h in headers):
+        return [[h.file for h in headers]]          # no positions: leave the order to GDCM
+    by_position: dict[tuple, list[SliceHeader]] = {}
+    for h in headers:
+        by_position.setdefault(tuple(np.round(h.position, 2)), []).append(h)
+    counts = sorted({len(v) for v in by_position.values()})
+    if counts == [1]:
+        return [[h.file for h in sorted(headers, key=lambda h: h.normal_offset)]]
+    if len(counts) > 1:
+        raise InputError(f"{folder}: DICOM series has {counts[0]} to {counts[-1]} images per slice position; "
+                         "a time series needs the same number of phases at every position (incomplete export?)")
+    if any(h.temporal is None for h in headers):
+        raise InputError(f"{folder}: DICOM series repeats slice positions ({counts[0]} images each) but has no "
+                         "TemporalPositionIdentifier or TriggerTime to tell the time frames apart; "
+                         "put one frame per folder")
+    n_phases = counts[0]
+    stacks = [sorted(v, key=lambda h: (h.temporal, h.instance)) for v in by_position.values()]
+    stacks.sort(key=lambda stack: stack[0].normal_offset)
+    return [[stack[k].file for stack in stacks] for k in range(n_phases)]
+
+
+def phase_count(folder: str | os.PathLike) -> int:
+    return len(phase_files(folder))
+
+
+def read_series(folder: str | os.PathLike, phase: int | None = None) -> sitk.Image:
+    """Phase `phase` of the DICOM series in `folder` as a 3D image (geometry from the headers);
+    `None`: the series must be a single 3D volume."""
+    phases = phase_files(folder)
+    if phase is None:
+        if len(phases) > 1:
+            raise InputError(f"{folder}: DICOM series holds {len(phases)} time frames; one was expected")
+        phase = 0
+    if not 0 <= phase < len(phases):
+        raise InputError(f"{folder}: frame {phase} requested, the DICOM series has {len(phases)}")
+    files = phases[phase]
+    if len(files) < 2:
+        raise InputError(f"{folder}: DICOM series has a single slice; a 3D volume is needed")
+    reader = sitk.ImageSeriesReader()
+    reader.SetFileNames(files)
+    reader.MetaDataDictionaryArrayUpdateOn()
+    try:
+        image = reader.Execute()
+    except RuntimeError as exc:
+        raise InputError(f"{folder}: cannot read DICOM series: {str(exc).strip().splitlines()[-1]}") from None
+    check_spacing(files, str(folder))
+    return image
+
+
+def check_spacing(files: list[str], folder: str) -> None:
+    """A series with missing slices reads fine but has uneven slice positions: refuse it."""
+    positions = [h.position for h in read_headers(files) if not np.isnan(h.position).any()]
+    if len(positions) < 3:
+        return
+    steps = np.linalg.norm(np.diff(np.asarray(positions), axis=0), axis=1)
+    if steps.min() <= 0 or steps.max() > 1.5 * np.median(steps):
+        raise InputError(f"{folder}: DICOM series is incomplete or mixed (slice gaps "
+                         f"{steps.min():.2f}-{steps.max():.2f} mm)")
+
+
+def first_header(folder: str | os.PathLike) -> sitk.ImageFileReader | None:
+    ids = dicom_series_ids(folder)
+    if not ids:
+        return None
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(sitk.ImageSeriesReader.GetGDCMSeriesFileNames(str(folder), ids[0])[0])
+    reader.ReadImageInformation()
+    return reader
+
+
+def modality(folder: str | os.PathLike) -> str | None:
+    """The Modality tag of the first file of the series in `folder`, if any."""
+    reader = first_header(folder)
+    return _tag(reader, MODALITY) if reader is not None else None
+
+
+def cycle_duration_s(folder: str | os.PathLike) -> float | None:
+    """The cardiac cycle length recorded in the series (NominalInterval, else HeartRate), if plausible."""
+    reader = first_header(folder)
+    if reader is None:
+        return None
+    interval_ms = _float(_tag(reader, NOMINAL_INTERVAL))
+    heart_rate = _float(_tag(reader, HEART_RATE))
+    duration = (interval_ms / 1000.0 if interval_ms and interval_ms > 0
+                else 60.0 / heart_rate if heart_rate and heart_rate > 0 else None)
+    lo, hi = CYCLE_RANGE_S
+    return duration if duration is not None and lo <= duration <= hi else None

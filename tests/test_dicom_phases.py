@@ -1,0 +1,112 @@
+"""A DICOM series holding every phase of the cycle: frames, their order and geometry, the cycle length."""
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+
+from heartmodel import dicomio
+from heartmodel.cohort import discover_cohort
+from heartmodel.errors import InputError
+from heartmodel.preprocess import load_frame
+from imaging import oblique_image, write_dicom_series
+
+SIZE = (12, 10, 9)
+UID = "1.2.826.0.1.3680043.2.1125.77"
+
+
+def phase_image(phase):
+    return sitk.Cast(oblique_image(size=SIZE, seed=10 + phase, low=-500, high=500), sitk.sitkInt16)
+
+
+def write_phases(folder, n_phases=3, tags=lambda phase, k: {}, order=None, drop=None):
+    """All phases into one folder and one series; `drop` = (phase, slice) left out."""
+    for phase in order or range(n_phases):
+        image = phase_image(phase)
+
+        def extra(k, phase=phase):
+            return {"0018|1060": f"{100.0 * phase + 0.7 * k:.1f}", **tags(phase, k)}
+
+        write_dicom_series(image, folder, modality="MR", series_uid=UID, prefix=f"p{phase}_",
+                           extra_tags=extra, first_instance=1 + phase * SIZE[2])
+    if drop is not None:
+        (folder / f"p{drop[0]}_{drop[1]:04d}.dcm").unlink()
+    return folder
+
+
+def test_every_phase_is_a_frame_in_time_order_on_the_input_grid(tmp_path):
+    # written out of order, with cine-like trigger times that differ from slice to slice
+    case = write_phases(tmp_path / "cohort" / "cine", order=[2, 0, 1],
+                        tags=lambda phase, k: {"0018|1062": "850"})
+    cases, problems = discover_cohort(tmp_path / "cohort")
+    assert not problems
+    cine = cases["cine"]
+    assert cine.frames == ["00", "01", "02"] and cine.modality == "MR"
+    assert cine.cycle_duration_s == pytest.approx(0.85)          # NominalInterval, ms
+    for phase, source in enumerate(cine.images):
+        frame = load_frame(source)
+        truth = phase_image(phase)
+        np.testing.assert_array_equal(sitk.GetArrayFromImage(frame), sitk.GetArrayFromImage(truth))
+        np.testing.assert_allclose(frame.GetOrigin(), truth.GetOrigin(), atol=1e-4)
+        np.testing.assert_allclose(frame.GetSpacing(), truth.GetSpacing(), atol=1e-4)
+        np.testing.assert_allclose(frame.GetDirection(), truth.GetDirection(), atol=1e-6)
+    assert not np.allclose(frame.GetDirection(), np.eye(3).ravel())   # oblique
+
+
+def test_temporal_position_beats_trigger_time_and_heart_rate_gives_the_cycle(tmp_path):
+    # trigger times say 0, 1, 2 but TemporalPositionIdentifier says the reverse
+    folder = write_phases(tmp_path / "c" / "case",
+                          tags=lambda phase, k: {"0020|0100": str(3 - phase), "0018|1088": "75"})
+    phases = dicomio.phase_files(folder)
+    assert [p[0].split("/")[-1] for p in phases] == ["p2_0000.dcm", "p1_0000.dcm", "p0_0000.dcm"]
+    assert dicomio.cycle_duration_s(folder) == pytest.approx(0.8)    # 60 / 75 bpm
+    cases, _ = discover_cohort(tmp_path / "c")
+    frame0 = load_frame(cases["case"].images[0])
+    np.testing.assert_array_equal(sitk.GetArrayFromImage(frame0), sitk.GetArrayFromImage(phase_image(2)))
+
+
+def test_implausible_cycle_length_falls_back_to_the_config(tmp_path):
+    write_phases(tmp_path / "c" / "case", tags=lambda phase, k: {"0018|1062": "0"})
+    cases, _ = discover_cohort(tmp_path / "c", cycle_duration_s=0.9)
+    assert cases["case"].cycle_duration_s == pytest.approx(0.9)
+
+
+def test_an_ordinary_series_is_one_frame_and_keeps_the_config_cycle(tmp_path):
+    write_dicom_series(phase_image(0), tmp_path / "c" / "scan", extra_tags={"0018|1062": "700"})
+    cases, _ = discover_cohort(tmp_path / "c", cycle_duration_s=1.1)
+    assert cases["scan"].frames == ["00"]
+    assert cases["scan"].cycle_duration_s == pytest.approx(1.1)      # a single frame has no cycle
+
+
+@pytest.mark.parametrize("kind, message", [
+    ("no_temporal_tags", "no TemporalPositionIdentifier or TriggerTime"),
+    ("missing_slice", "same number of phases"),
+])
+def test_broken_phase_series_are_refused_clearly(tmp_path, kind, message):
+    folder = tmp_path / "c" / "case"
+    if kind == "no_temporal_tags":
+        for phase in range(2):      # positions repeat, nothing says which image is which phase
+            write_dicom_series(phase_image(phase), folder, series_uid=UID, prefix=f"p{phase}_",
+                               first_instance=1 + phase * SIZE[2])
+    else:
+        write_phases(folder, drop=(1, 4))
+    cases, problems = discover_cohort(tmp_path / "c")
+    assert "case" not in cases
+    assert len(problems) == 1 and message in problems[0].message
+    with pytest.raises(InputError, match=message):
+        dicomio.read_series(folder, 0)
+
+
+def test_a_frame_folder_holding_several_phases_is_refused(tmp_path):
+    write_phases(tmp_path / "c" / "case" / "t0")
+    write_dicom_series(phase_image(0), tmp_path / "c" / "case" / "t1")
+    cases, problems = discover_cohort(tmp_path / "c")
+    assert "case" not in cases and "several time frames" in problems[0].message
+
+
+def test_one_series_per_frame_reads_the_cycle_length_too(tmp_path):
+    for k in range(2):
+        write_dicom_series(phase_image(k), tmp_path / "c" / "case" / f"t{k}", series_uid=f"{UID}.{k}",
+                           extra_tags={"0018|1088": "50"})
+    cases, _ = discover_cohort(tmp_path / "c")
+    assert cases["case"].frames == ["00", "01"]
+    assert cases["case"].cycle_duration_s == pytest.approx(1.2)      # 60 / 50 bpm
