@@ -10,6 +10,7 @@ NominalInterval (0018,1062, the R-R interval in ms) or HeartRate (0018,1088).
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass
 
@@ -88,6 +89,17 @@ def read_headers(files: list[str]) -> list[SliceHeader]:
 def phase_files(folder: str | os.PathLike) -> list[list[str]]:
     """File names per phase (time order), each sorted along the slice normal; one list for an
     ordinary 3D series."""
+    folder = os.path.abspath(folder)
+    # discovery and reading both ask; headers of a large series take seconds to read
+    return [list(files) for files in _phase_files(folder, os.stat(folder).st_mtime_ns)]
+
+
+@functools.lru_cache(maxsize=64)
+def _phase_files(folder: str, mtime_ns: int) -> tuple[tuple[str, ...], ...]:
+    return tuple(tuple(files) for files in _group_phases(folder))
+
+
+def _group_phases(folder: str) -> list[list[str]]:
     headers = read_headers(series_files(folder))
     if any(np.isnan(h.position).any() for h in headers):
         return [[h.file for h in headers]]          # no positions: leave the order to GDCM
