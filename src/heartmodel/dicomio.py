@@ -108,7 +108,7 @@ def _group_phases(folder: str) -> list[list[str]]:
         by_position.setdefault(tuple(np.round(h.position, 2)), []).append(h)
     counts = sorted({len(v) for v in by_position.values()})
     if counts == [1]:
-        return [[h.file for h in sorted(headers, key=lambda h: h.normal_offset)]]
+        return [[h.file for h in headers]]          # GDCM's order (along the normal)
     if len(counts) > 1:
         raise InputError(f"{folder}: DICOM series has {counts[0]} to {counts[-1]} images per slice position; "
                          "a time series needs the same number of phases at every position (incomplete export?)")
