@@ -3,8 +3,8 @@
 Each sub-folder of the cohort folder is a case. A case holds one of: a single 3D image; several
 3D images (time frames, natural sort order); one 4D NIfTI (4th axis = time); sub-folders that are
 DICOM series (one per frame); or one DICOM series (a 3D volume, or every phase of the cycle:
-slice positions repeated, phases told apart by their temporal tags). Image files whose name matches the label
-pattern are label maps to import instead of predicting. An optional samples sheet (TSV) defines
+slice positions repeated, phases told apart by their temporal tags). Image files whose name
+matches the label pattern are label maps to import instead of predicting. An optional samples sheet (TSV) defines
 the cases and beats auto-discovery. Problems are collected per case, never raised, so one bad
 case does not stop the others.
 """
@@ -17,8 +17,8 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import InputError
 from . import dicomio
+from .errors import InputError
 from .imageio import dicom_modality, dicom_series_ids, image_frame_count, is_image_file, nifti_time_points
 
 CASE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import SimpleITK as sitk
 
-from .errors import InputError
+from .errors import InputError, itk_message
 
 POSITION, ORIENTATION = "0020|0032", "0020|0037"
 TEMPORAL_POSITION, TRIGGER_TIME, INSTANCE_NUMBER = "0020|0100", "0018|1060", "0020|0013"
@@ -68,7 +68,7 @@ def read_headers(files: list[str]) -> list[SliceHeader]:
         try:
             reader.ReadImageInformation()
         except RuntimeError as exc:
-            raise InputError(f"{f}: unreadable DICOM header ({str(exc).strip().splitlines()[-1]})") from None
+            raise InputError(f"{f}: unreadable DICOM header ({itk_message(exc)})") from None
         position = _tag(reader, POSITION)
         orientation = _tag(reader, ORIENTATION)
         pos = np.array([float(v) for v in position.split("\\")]) if position else np.full(3, np.nan)
@@ -145,7 +145,7 @@ def read_series(folder: str | os.PathLike, phase: int | None = None) -> sitk.Ima
     try:
         image = reader.Execute()
     except RuntimeError as exc:
-        raise InputError(f"{folder}: cannot read DICOM series: {str(exc).strip().splitlines()[-1]}") from None
+        raise InputError(f"{folder}: cannot read DICOM series: {itk_message(exc)}") from None
     check_spacing(files, str(folder))
     return image
 

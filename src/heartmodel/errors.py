@@ -19,3 +19,12 @@ class StageError(RuntimeError):
 
 class InputError(StageError):
     """The input data of a case is unreadable or unusable."""
+
+
+def itk_message(exc: Exception) -> str:
+    """The useful line of an ITK/SimpleITK exception (after 'Description:', else the last)."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    for line in lines:
+        if "description" in line.lower():
+            return line.split(":", 1)[-1].strip()
+    return lines[-1] if lines else type(exc).__name__

@@ -14,7 +14,7 @@ from .atomic import atomic_path
 from .dicomio import dicom_series_ids  # noqa: F401  (re-exported)
 from .dicomio import modality as dicom_modality  # noqa: F401
 from .dicomio import read_series as read_dicom_series
-from .errors import InputError
+from .errors import InputError, itk_message
 
 IMAGE_SUFFIXES = (".nii.gz", ".nii", ".mha", ".mhd", ".nrrd", ".nhdr")
 
@@ -36,7 +36,7 @@ def read_image(path: str | os.PathLike) -> sitk.Image:
     try:
         return sitk.ReadImage(str(path))
     except RuntimeError as exc:
-        raise InputError(f"{path}: unreadable or truncated image file ({_first_line(exc)})") from None
+        raise InputError(f"{path}: unreadable or truncated image file ({itk_message(exc)})") from None
 
 
 def _check_gzip_complete(path: Path) -> None:
@@ -71,7 +71,7 @@ def image_frame_count(path: str | os.PathLike) -> int:
     try:
         reader.ReadImageInformation()
     except RuntimeError as exc:
-        raise InputError(f"{path}: unreadable image header ({_first_line(exc)})") from None
+        raise InputError(f"{path}: unreadable image header ({itk_message(exc)})") from None
     size = reader.GetSize()
     return int(size[3]) if len(size) == 4 else 1
 
@@ -126,12 +126,3 @@ def same_grid(a: sitk.Image, b: sitk.Image, tol: float = 1e-4) -> bool:
             and np.allclose(a.GetSpacing(), b.GetSpacing(), atol=tol)
             and np.allclose(a.GetOrigin(), b.GetOrigin(), atol=tol * 10)
             and np.allclose(a.GetDirection(), b.GetDirection(), atol=tol))
-
-
-def _first_line(exc: Exception) -> str:
-    lines = [l.strip() for l in str(exc).splitlines() if l.strip()]
-    # ITK messages put the useful part after 'Description:' or at the end
-    for line in lines:
-        if "description" in line.lower():
-            return line.split(":", 1)[-1].strip()
-    return lines[-1] if lines else type(exc).__name__
