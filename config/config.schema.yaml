@@ -220,6 +220,7 @@ properties:
           relax_rings: {type: integer, minimum: 0}
           boundary_relax: {type: boolean}
           max_boundary_correction_mm: {type: number, minimum: 0}
+          cap_blend_rings: {type: integer, minimum: 0}
         additionalProperties: false
     additionalProperties: false
   interpolation:

@@ -166,6 +166,7 @@ registration:
     relax_rings: 2                # repair: initial node rings around collapsed tets
     boundary_relax: true          # repair, last resort: smooth boundary displacement too
     max_boundary_correction_mm: 0.5   # ... moving no boundary node more than this
+    cap_blend_rings: 3            # cap planarisation fades out over this many node rings (0: cap nodes only)
 interpolation:
   n_times: 201                    # motion states per cycle incl. t=0 and t=T (paper: 2000)
   method: cubic                   # cubic (periodic spline) | linear

@@ -86,6 +86,51 @@ def test_interior_collapse_is_repaired(case):
     assert result.info["boundary_correction_mm"] <= 0.5
 
 
+def cap_dome(model, depth_mm, falloff_mm):
+    """Displacement bending the mitral cap into a dome towards the LV (centre `depth_mm`, rim 0),
+    fading with distance from the cap plane over `falloff_mm`."""
+    from heartmodel.motion.meshops import fit_plane
+    cap = model.faces["mitral"]
+    centre, normal = fit_plane(model.points[cap])
+    inward = normal if np.dot(model.points.mean(axis=0) - centre, normal) > 0 else -normal
+    radius = np.linalg.norm(model.points[cap] - centre, axis=1).max()
+
+    def dome(p):
+        rel = p - centre
+        along = rel @ normal
+        across2 = np.sum(rel ** 2, axis=1) - along ** 2
+        size = depth_mm * np.clip(1 - across2 / radius ** 2, 0, None) * np.exp(-0.5 * (along / falloff_mm) ** 2)
+        return size[:, None] * inward[None, :]
+    return dome
+
+
+def test_bent_cap_is_planarised_without_crushing_its_rim(case):
+    """Projecting the cap nodes of a smoothly bent opening onto their plane pushes the rim past
+    the wall nodes below it; fading the correction over a few node rings does not."""
+    _, model, grid, _ = case
+    field = field_from(grid, cap_dome(model, depth_mm=9.0, falloff_mm=10.0))
+    with pytest.raises(StageError, match="fold"):    # the rim tets cannot be repaired
+        propagate_mesh(model, field, PropagationParams(cap_blend_rings=0))
+    blended = propagate_mesh(model, field, PropagationParams())
+    assert blended.info["collapsed_tets_initial"] == 0
+    assert blended.info["cap_planarity_mm"]["mitral"] < 1e-9
+    assert (model.volumes(blended.points) >= 0.02 * model.volumes()).all()
+
+
+def test_a_bend_of_the_cap_alone_is_undone_at_the_cap(case):
+    """A field bending only the cap (sharp fall-off) is best undone at the cap nodes: the
+    planarisation keeps whichever leaves the larger smallest tet volume."""
+    from heartmodel.motion.propagate import planarise_caps
+    _, model, grid, _ = case
+    field = field_from(grid, cap_dome(model, depth_mm=6.0, falloff_mm=2.0))
+    moved = model.points + sample_field(field, model.points)[0]
+    ratio = lambda points: (model.volumes(points) / model.volumes()).min()
+    cap_only, _ = planarise_caps(model, moved, 0)
+    chosen, planarity = planarise_caps(model, moved, 3)
+    assert ratio(chosen) >= ratio(cap_only) > 0.02
+    assert planarity["mitral"] < 1e-9
+
+
 def test_folding_boundary_fails_clearly(case):
     _, model, grid, _ = case
     rng = np.random.default_rng(0)

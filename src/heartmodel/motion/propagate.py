@@ -15,6 +15,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 import SimpleITK as sitk
 from scipy.ndimage import map_coordinates
 
@@ -31,6 +32,7 @@ class PropagationParams:
     relax_rings: int = 2                    # initial neighbourhood (node rings) around bad tets
     boundary_relax: bool = True             # last resort: smooth boundary displacement too
     max_boundary_correction_mm: float = 0.5  # ... but never move a boundary node more than this
+    cap_blend_rings: int = 3                # cap planarisation fades out over this many node rings
 
     @classmethod
     def from_config(cls, cfg: dict | None) -> "PropagationParams":
@@ -75,6 +77,47 @@ def project_caps(model: MeshModel, points: np.ndarray) -> tuple[np.ndarray, dict
     return points, planarity
 
 
+def planarise_caps(model: MeshModel, points: np.ndarray, blend_rings: int) -> tuple[np.ndarray, dict]:
+    """Cap nodes onto their least-squares planes, the correction fading out harmonically over
+    `blend_rings` node rings around the caps: moving the cap nodes alone can crush the thin
+    tets at a cap's rim when a smooth registration field bends the opening by a millimetre or
+    more. A field that bends only the cap itself is better undone at the cap alone: of the two,
+    the one whose smallest tet volume ratio is larger is kept."""
+    projected, planarity = project_caps(model, points)
+    if blend_rings <= 0:
+        return projected, planarity
+    blended = _blend_cap_correction(model, points, projected, blend_rings)
+    reference = model.volumes()
+    if (model.volumes(blended) / reference).min() >= (model.volumes(projected) / reference).min():
+        return blended, planarity
+    return projected, planarity
+
+
+def _blend_cap_correction(model: MeshModel, points: np.ndarray, projected: np.ndarray,
+                          blend_rings: int) -> np.ndarray:
+    """`projected` with the cap nodes' correction extended harmonically over the rings around them."""
+    caps = np.zeros(model.n_points, bool)
+    for name in CAP_NAMES:
+        if name in model.faces:
+            caps[model.faces[name]] = True
+    adjacency = model.adjacency()
+    ring = np.where(caps, 0, -1)
+    frontier = caps
+    for r in range(1, blend_rings + 2):
+        frontier = ((adjacency @ frontier.astype(np.float32)) > 0) & (ring < 0)
+        ring[frontier] = r
+    free = np.nonzero((ring >= 1) & (ring <= blend_rings))[0]
+    if not len(free):
+        return projected
+    correction = projected - points                  # zero off the caps
+    laplacian = (sp.diags(np.asarray(adjacency.sum(axis=1)).ravel()) - adjacency).tocsr()
+    fixed = np.nonzero(caps)[0]                      # the outermost ring and beyond stay at 0
+    rhs = -(laplacian[free][:, fixed] @ correction[fixed])
+    blended = projected.copy()
+    blended[free] += spla.spsolve(laplacian[free][:, free].tocsc(), rhs).reshape(len(free), 3)
+    return blended
+
+
 def collapsed_tets(model: MeshModel, points: np.ndarray, min_ratio: float,
                    reference_volumes: np.ndarray | None = None) -> np.ndarray:
     ref = model.volumes() if reference_volumes is None else reference_volumes
@@ -88,7 +131,7 @@ def propagate_mesh(model: MeshModel, field: sitk.Image, params: PropagationParam
     if outside:
         raise StageError(f"{what}: {outside} mesh nodes lie outside the registration field; "
                          f"increase registration.crop_margin_mm")
-    points, _ = project_caps(model, model.points + disp)
+    points, _ = planarise_caps(model, model.points + disp, params.cap_blend_rings)
     points, info = repair(model, points, params, what)
     _, planarity = project_caps(model, points)
     info.update({"max_displacement_mm": float(np.linalg.norm(points - model.points, axis=1).max()),
