@@ -89,26 +89,30 @@ def read_headers(files: list[str]) -> list[SliceHeader]:
 def phase_files(folder: str | os.PathLike) -> list[list[str]]:
     """File names per phase (time order), each sorted along the slice normal; one list for an
     ordinary 3D series."""
+    return [[h.file for h in phase] for phase in phase_headers(folder)]
+
+
+def phase_headers(folder: str | os.PathLike) -> tuple[tuple[SliceHeader, ...], ...]:
     folder = os.path.abspath(folder)
-    # discovery and reading both ask; headers of a large series take seconds to read
-    return [list(files) for files in _phase_files(folder, os.stat(folder).st_mtime_ns)]
+    # discovery and reading both ask; the headers of a large series take seconds to read
+    return _phase_headers(folder, os.stat(folder).st_mtime_ns)
 
 
 @functools.lru_cache(maxsize=64)
-def _phase_files(folder: str, mtime_ns: int) -> tuple[tuple[str, ...], ...]:
-    return tuple(tuple(files) for files in _group_phases(folder))
+def _phase_headers(folder: str, mtime_ns: int) -> tuple[tuple[SliceHeader, ...], ...]:
+    return tuple(tuple(phase) for phase in _group_phases(folder))
 
 
-def _group_phases(folder: str) -> list[list[str]]:
+def _group_phases(folder: str) -> list[list[SliceHeader]]:
     headers = read_headers(series_files(folder))
     if any(np.isnan(h.position).any() for h in headers):
-        return [[h.file for h in headers]]          # no positions: leave the order to GDCM
+        return [headers]                            # no positions: leave the order to GDCM
     by_position: dict[tuple, list[SliceHeader]] = {}
     for h in headers:
         by_position.setdefault(tuple(np.round(h.position, 2)), []).append(h)
     counts = sorted({len(v) for v in by_position.values()})
     if counts == [1]:
-        return [[h.file for h in headers]]          # GDCM's order (along the normal)
+        return [headers]                            # GDCM's order (along the normal)
     if len(counts) > 1:
         raise InputError(f"{folder}: DICOM series has {counts[0]} to {counts[-1]} images per slice position; "
                          "a time series needs the same number of phases at every position (incomplete export?)")
@@ -119,7 +123,7 @@ def _group_phases(folder: str) -> list[list[str]]:
     n_phases = counts[0]
     stacks = [sorted(v, key=lambda h: (h.temporal, h.instance)) for v in by_position.values()]
     stacks.sort(key=lambda stack: stack[0].normal_offset)
-    return [[stack[k].file for stack in stacks] for k in range(n_phases)]
+    return [[stack[k] for stack in stacks] for k in range(n_phases)]
 
 
 def phase_count(folder: str | os.PathLike) -> int:
@@ -129,14 +133,15 @@ def phase_count(folder: str | os.PathLike) -> int:
 def read_series(folder: str | os.PathLike, phase: int | None = None) -> sitk.Image:
     """Phase `phase` of the DICOM series in `folder` as a 3D image (geometry from the headers);
     `None`: the series must be a single 3D volume."""
-    phases = phase_files(folder)
+    phases = phase_headers(folder)
     if phase is None:
         if len(phases) > 1:
             raise InputError(f"{folder}: DICOM series holds {len(phases)} time frames; one was expected")
         phase = 0
     if not 0 <= phase < len(phases):
         raise InputError(f"{folder}: frame {phase} requested, the DICOM series has {len(phases)}")
-    files = phases[phase]
+    headers = phases[phase]
+    files = [h.file for h in headers]
     if len(files) < 2:
         raise InputError(f"{folder}: DICOM series has a single slice; a 3D volume is needed")
     reader = sitk.ImageSeriesReader()
@@ -146,13 +151,13 @@ def read_series(folder: str | os.PathLike, phase: int | None = None) -> sitk.Ima
         image = reader.Execute()
     except RuntimeError as exc:
         raise InputError(f"{folder}: cannot read DICOM series: {itk_message(exc)}") from None
-    check_spacing(files, str(folder))
+    check_spacing(headers, str(folder))
     return image
 
 
-def check_spacing(files: list[str], folder: str) -> None:
+def check_spacing(headers, folder: str) -> None:
     """A series with missing slices reads fine but has uneven slice positions: refuse it."""
-    positions = [h.position for h in read_headers(files) if not np.isnan(h.position).any()]
+    positions = [h.position for h in headers if not np.isnan(h.position).any()]
     if len(positions) < 3:
         return
     steps = np.linalg.norm(np.diff(np.asarray(positions), axis=0), axis=1)
