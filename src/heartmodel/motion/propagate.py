@@ -1,7 +1,9 @@
 """Move the reference tet mesh into a frame with a registration displacement field (stage 8).
 
 Every node moves by the field (trilinear sampling in physical space); the nodes of each cap
-are then projected onto the cap's least-squares plane, so the openings stay planar. A tet
+are then projected onto the cap's least-squares plane, so the openings stay planar, with the
+correction faded out over a few node rings around the caps where that keeps the rim tets
+larger. A tet
 that would collapse (volume below `min_volume_ratio` of its reference volume, inverted
 included) is repaired by Laplacian relaxation of the displacement of the interior nodes
 around it (boundary fixed: the boundary motion is what the solver will impose); only if that
