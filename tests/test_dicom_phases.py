@@ -110,3 +110,17 @@ def test_one_series_per_frame_reads_the_cycle_length_too(tmp_path):
     cases, _ = discover_cohort(tmp_path / "c")
     assert cases["case"].frames == ["00", "01"]
     assert cases["case"].cycle_duration_s == pytest.approx(1.2)      # 60 / 50 bpm
+
+
+def test_phase_counts_are_remembered_on_disk_until_the_folder_changes(tmp_path, monkeypatch):
+    folder = write_phases(tmp_path / "c" / "cine")
+    cache = tmp_path / "cache"
+    cases, _ = discover_cohort(tmp_path / "c", cache_dir=cache)
+    assert cases["cine"].frames == ["00", "01", "02"] and len(list(cache.glob("*.json"))) == 1
+    dicomio._phase_headers.cache_clear()
+    monkeypatch.setattr(dicomio, "read_headers", lambda files: pytest.fail("headers read again"))
+    assert dicomio.phase_count(folder, cache) == 3                   # from the disk cache
+    monkeypatch.undo()
+    (folder / "p2_0004.dcm").unlink()                                # the folder changed
+    with pytest.raises(InputError, match="same number of phases"):
+        dicomio.phase_count(folder, cache)

@@ -87,8 +87,10 @@ def natural_sorted(items, key=lambda x: x):
 
 def discover_cohort(cohort_dir: str | Path, samples: str | Path | None = None,
                     label_pattern: str = "*label*", default_modality: str = "CT",
-                    cycle_duration_s: float = 1.0) -> tuple[dict[str, Case], list[CohortProblem]]:
-    """Return the valid cases (by name) and the problems found with the others."""
+                    cycle_duration_s: float = 1.0, cache_dir: str | Path | None = None,
+                    ) -> tuple[dict[str, Case], list[CohortProblem]]:
+    """Return the valid cases (by name) and the problems found with the others. `cache_dir`:
+    where to remember the phase counts of DICOM series (see `dicomio.phase_count`)."""
     cohort_dir = Path(cohort_dir)
     cases: dict[str, Case] = {}
     problems: list[CohortProblem] = []
@@ -102,7 +104,8 @@ def discover_cohort(cohort_dir: str | Path, samples: str | Path | None = None,
                    if p.is_dir() and not p.name.startswith(".")]
     for name, folder, row in entries:
         try:
-            cases[name] = discover_case(name, folder, row, label_pattern, default_modality, cycle_duration_s)
+            cases[name] = discover_case(name, folder, row, label_pattern, default_modality, cycle_duration_s,
+                                        cache_dir)
         except InputError as exc:
             problems.append(CohortProblem(name, str(folder), exc.reason))
     return cases, problems
@@ -127,12 +130,12 @@ def read_samples_sheet(path: str | Path) -> list[dict[str, str]]:
 
 
 def discover_case(name: str, folder: Path, row: dict[str, str], label_pattern: str,
-                  default_modality: str, cycle_duration_s: float) -> Case:
+                  default_modality: str, cycle_duration_s: float, cache_dir: str | Path | None = None) -> Case:
     if not CASE_NAME.match(name):
         raise InputError("illegal case name: use letters, digits, '_', '-' or '.', starting with a letter or digit")
     if not folder.is_dir():
         raise InputError("case folder does not exist")
-    images, labels = _find_frames(folder, label_pattern)
+    images, labels = _find_frames(folder, label_pattern, cache_dir)
     if row.get("label_map"):
         labels = _label_sources([Path(p) if Path(p).is_absolute() else folder / p
                                  for p in row["label_map"].split(",")])
@@ -156,7 +159,8 @@ def discover_case(name: str, folder: Path, row: dict[str, str], label_pattern: s
                 reference_frame=reference, cycle_duration_s=duration, overrides=overrides)
 
 
-def _find_frames(folder: Path, label_pattern: str) -> tuple[list[FrameSource], list[FrameSource]]:
+def _find_frames(folder: Path, label_pattern: str,
+                 cache_dir: str | Path | None = None) -> tuple[list[FrameSource], list[FrameSource]]:
     entries = [p for p in natural_sorted(folder.iterdir(), key=lambda p: p.name) if not p.name.startswith(".")]
     files = [p for p in entries if p.is_file() and is_image_file(p)]
     label_files = [p for p in files if fnmatch.fnmatch(p.name.lower(), label_pattern.lower())]
@@ -168,13 +172,13 @@ def _find_frames(folder: Path, label_pattern: str) -> tuple[list[FrameSource], l
         images = _image_sources(image_files)
     elif series_dirs:
         for p in series_dirs:
-            if len(dicom_series_ids(p)) == 1 and dicomio.phase_count(p) > 1:
+            if len(dicom_series_ids(p)) == 1 and dicomio.phase_count(p, cache_dir) > 1:
                 raise InputError(f"{p.name}: a DICOM series folder of a frame holds several time frames; "
                                  "give either one series per frame or one series with every phase")
         images = [FrameSource(str(p)) for p in series_dirs]
     elif dicom_series_ids(folder):
         # one series: a 3D volume, or every phase of the cycle (several: preprocessing says so)
-        n_frames = dicomio.phase_count(folder) if len(dicom_series_ids(folder)) == 1 else 1
+        n_frames = dicomio.phase_count(folder, cache_dir) if len(dicom_series_ids(folder)) == 1 else 1
         images = [FrameSource(str(folder), i) for i in range(n_frames)]
     else:
         raise InputError("no readable image (.nii, .nii.gz, .mha, .mhd, .nrrd or DICOM series) found")

@@ -11,12 +11,16 @@ NominalInterval (0018,1062, the R-R interval in ms) or HeartRate (0018,1088).
 from __future__ import annotations
 
 import functools
+import hashlib
+import json
 import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import SimpleITK as sitk
 
+from .atomic import write_json
 from .errors import InputError, itk_message
 
 POSITION, ORIENTATION = "0020|0032", "0020|0037"
@@ -126,8 +130,26 @@ def _group_phases(folder: str) -> list[list[SliceHeader]]:
     return [[stack[k] for stack in stacks] for k in range(n_phases)]
 
 
-def phase_count(folder: str | os.PathLike) -> int:
-    return len(phase_files(folder))
+def phase_count(folder: str | os.PathLike, cache_dir: str | os.PathLike | None = None) -> int:
+    """Number of phases. With `cache_dir`, remembered on disk per folder and folder mtime:
+    counting reads every header (~1 ms a file), and the cohort is discovered at every
+    Snakemake start, on a cluster in every job."""
+    if cache_dir is None:
+        return len(phase_headers(folder))
+    folder = os.path.abspath(folder)
+    stamp = f"{folder}\n{os.stat(folder).st_mtime_ns}\n{len(os.listdir(folder))}"
+    path = Path(cache_dir) / f"{hashlib.sha1(stamp.encode()).hexdigest()}.json"
+    try:
+        return int(json.loads(path.read_text(encoding="utf-8"))["phases"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    count = len(phase_headers(folder))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json(path, {"folder": folder, "phases": count})
+    except OSError:
+        pass                                        # a read-only results folder only costs time
+    return count
 
 
 def read_series(folder: str | os.PathLike, phase: int | None = None) -> sitk.Image:

@@ -29,6 +29,7 @@ CASES, COHORT_PROBLEMS = discover_cohort(
     label_pattern=config["label_pattern"],
     default_modality=config["default_modality"],
     cycle_duration_s=config["cycle_duration_s"],
+    cache_dir=f"{RESULTS}/.cache/dicom_phases",   # each cluster job discovers the cohort again
 )
 for _problem in COHORT_PROBLEMS:
     print(f"WARNING: skipping {_problem}", file=sys.stderr)
