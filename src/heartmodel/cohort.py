@@ -4,9 +4,9 @@ Each sub-folder of the cohort folder is a case. A case holds one of: a single 3D
 3D images (time frames, natural sort order); one 4D NIfTI (4th axis = time); sub-folders that are
 DICOM series (one per frame); or one DICOM series (a 3D volume, or every phase of the cycle:
 slice positions repeated, phases told apart by their temporal tags). Image files whose name
-matches the label pattern are label maps to import instead of predicting. An optional samples sheet (TSV) defines
-the cases and beats auto-discovery. Problems are collected per case, never raised, so one bad
-case does not stop the others.
+matches the label pattern are label maps to import instead of predicting. An optional samples
+sheet (TSV) defines the cases and beats auto-discovery. Problems are collected per case, never
+raised, so one bad case does not stop the others.
 """
 
 from __future__ import annotations
@@ -165,20 +165,21 @@ def _find_frames(folder: Path, label_pattern: str,
     files = [p for p in entries if p.is_file() and is_image_file(p)]
     label_files = [p for p in files if fnmatch.fnmatch(p.name.lower(), label_pattern.lower())]
     image_files = [p for p in files if p not in label_files]
-    series_dirs = [p for p in entries if p.is_dir() and dicom_series_ids(p)]
+    series_ids = {p: dicom_series_ids(p) for p in entries if p.is_dir()}    # a GDCM scan each
+    series_dirs = [p for p, ids in series_ids.items() if ids]
     if image_files and series_dirs:
         raise InputError("holds both image files and DICOM series folders; keep one kind per case")
     if image_files:
         images = _image_sources(image_files)
     elif series_dirs:
         for p in series_dirs:
-            if len(dicom_series_ids(p)) == 1 and dicomio.phase_count(p, cache_dir) > 1:
+            if len(series_ids[p]) == 1 and dicomio.phase_count(p, cache_dir) > 1:
                 raise InputError(f"{p.name}: a DICOM series folder of a frame holds several time frames; "
                                  "give either one series per frame or one series with every phase")
         images = [FrameSource(str(p)) for p in series_dirs]
-    elif dicom_series_ids(folder):
+    elif folder_ids := dicom_series_ids(folder):
         # one series: a 3D volume, or every phase of the cycle (several: preprocessing says so)
-        n_frames = dicomio.phase_count(folder, cache_dir) if len(dicom_series_ids(folder)) == 1 else 1
+        n_frames = dicomio.phase_count(folder, cache_dir) if len(folder_ids) == 1 else 1
         images = [FrameSource(str(folder), i) for i in range(n_frames)]
     else:
         raise InputError("no readable image (.nii, .nii.gz, .mha, .mhd, .nrrd or DICOM series) found")
