@@ -61,7 +61,6 @@ def test_bad_cases_fail_alone_with_clear_reasons(tmp_path):
         "absurd": "spacing",
         "mixed_grid": "differs from frame 00",
         "holey_dicom": "incomplete",
-        "two_series": "2 DICOM series",
     }
     for case, words in expected.items():
         markers = list((results / case / "status").glob("*.failed"))
@@ -71,6 +70,7 @@ def test_bad_cases_fail_alone_with_clear_reasons(tmp_path):
         assert not list((results / case / "images").glob("*.nii.gz")) or case == "mixed_grid"
     # problems found while discovering the cohort are reported before any job runs
     assert "four_d_one" in proc.stderr and "single time frame" in proc.stderr
+    assert "two_series" in proc.stderr and "2 DICOM series cover the same slice positions" in proc.stderr
     assert proc.returncode != 0     # snakemake itself reports the failed jobs
 
 

@@ -124,3 +124,53 @@ def test_phase_counts_are_remembered_on_disk_until_the_folder_changes(tmp_path, 
     (folder / "p2_0004.dcm").unlink()                                # the folder changed
     with pytest.raises(InputError, match="same number of phases"):
         dicomio.phase_count(folder, cache)
+
+
+def write_cine_stack(folder, n_phases=3):
+    """Cine MR as many scanners export it: one series per slice position, each with every phase."""
+    for k in range(SIZE[2]):
+        for phase in range(n_phases):
+            write_dicom_series(phase_image(phase)[:, :, k:k + 1], folder, modality="MR",
+                               series_uid=f"{UID}.{k + 1}", prefix=f"s{k}_p{phase}_", first_instance=phase + 1,
+                               extra_tags={"0018|1060": f"{80.0 * phase + 1.3 * k:.1f}", "0018|1062": "900"})
+    return folder
+
+
+def test_one_series_per_slice_is_stacked_and_localisers_are_left_out(tmp_path, caplog):
+    folder = write_cine_stack(tmp_path / "c" / "cine")
+    # a long-axis view (other orientation and matrix) and a one-slice localiser beside the stack
+    write_dicom_series(oblique_image(size=(14, 14, 3), angle_deg=70, seed=3), folder, modality="MR",
+                       series_uid=f"{UID}.100", prefix="lax_")
+    write_dicom_series(oblique_image(size=(16, 16, 1), angle_deg=0, seed=4), folder, modality="MR",
+                       series_uid=f"{UID}.101", prefix="loc_")
+    cases, problems = discover_cohort(tmp_path / "c")
+    assert not problems
+    cine = cases["cine"]
+    assert cine.frames == ["00", "01", "02"] and cine.modality == "MR"
+    assert cine.cycle_duration_s == pytest.approx(0.9)
+    for phase, source in enumerate(cine.images):
+        frame = load_frame(source)
+        truth = phase_image(phase)
+        np.testing.assert_array_equal(sitk.GetArrayFromImage(frame), sitk.GetArrayFromImage(truth))
+        np.testing.assert_allclose(frame.GetOrigin(), truth.GetOrigin(), atol=1e-4)
+        np.testing.assert_allclose(frame.GetSpacing(), truth.GetSpacing(), atol=1e-4)
+        np.testing.assert_allclose(frame.GetDirection(), truth.GetDirection(), atol=1e-6)
+    assert "left out 2 series" in caplog.text
+
+
+def test_two_series_of_one_volume_and_time_are_refused(tmp_path):
+    folder = tmp_path / "c" / "case"
+    for k, uid in enumerate([f"{UID}.1", f"{UID}.2"]):      # e.g. two reconstruction kernels
+        write_dicom_series(phase_image(k), folder, series_uid=uid, prefix=f"r{k}_",
+                           extra_tags={"0018|1060": "350"})
+    cases, problems = discover_cohort(tmp_path / "c")
+    assert "case" not in cases and "share one slice position and time" in problems[0].message
+
+
+def test_series_that_form_no_stack_are_refused(tmp_path):
+    folder = tmp_path / "c" / "case"
+    for k, angle in enumerate([0, 40, 80]):                 # three single-slice views
+        write_dicom_series(oblique_image(size=(16, 16, 1), angle_deg=angle, seed=k), folder,
+                           series_uid=f"{UID}.{k + 1}", prefix=f"v{k}_")
+    cases, problems = discover_cohort(tmp_path / "c")
+    assert "case" not in cases and "no 3D stack" in problems[0].message

@@ -173,13 +173,13 @@ def _find_frames(folder: Path, label_pattern: str,
         images = _image_sources(image_files)
     elif series_dirs:
         for p in series_dirs:
-            if len(series_ids[p]) == 1 and dicomio.phase_count(p, cache_dir) > 1:
+            if dicomio.phase_count(p, cache_dir) > 1:
                 raise InputError(f"{p.name}: a DICOM series folder of a frame holds several time frames; "
                                  "give either one series per frame or one series with every phase")
         images = [FrameSource(str(p)) for p in series_dirs]
-    elif folder_ids := dicom_series_ids(folder):
-        # one series: a 3D volume, or every phase of the cycle (several: preprocessing says so)
-        n_frames = dicomio.phase_count(folder, cache_dir) if len(folder_ids) == 1 else 1
+    elif dicom_series_ids(folder):
+        # one series or stack: a 3D volume, or every phase of the cycle
+        n_frames = dicomio.phase_count(folder, cache_dir)
         images = [FrameSource(str(folder), i) for i in range(n_frames)]
     else:
         raise InputError("no readable image (.nii, .nii.gz, .mha, .mhd, .nrrd or DICOM series) found")

@@ -1,7 +1,10 @@
-"""DICOM series: one 3D volume, or a time series whose phases share one series.
+"""DICOM series: one 3D volume, or a time series whose phases share one series or one stack.
 
 A cardiac CT or MR export often puts every phase of the cycle into one series: each slice
-position then holds one image per phase. The phases are told apart by TemporalPositionIdentifier
+position then holds one image per phase. Cine MR often writes one series per slice position
+instead (each with every phase), next to localisers and long-axis views: a folder with several
+series is read as the largest stack of parallel images of one matrix and pixel size, and the
+other series are left out (logged). The phases are told apart by TemporalPositionIdentifier
 (0020,0100), else TriggerTime (0018,1060); at each position the k-th image in that order belongs
 to phase k (trigger times of one phase differ slightly from slice to slice in cine MR, so they are
 ranked per position, not matched across positions). The cardiac cycle length comes from
@@ -13,6 +16,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +31,8 @@ POSITION, ORIENTATION = "0020|0032", "0020|0037"
 TEMPORAL_POSITION, TRIGGER_TIME, INSTANCE_NUMBER = "0020|0100", "0018|1060", "0020|0013"
 NOMINAL_INTERVAL, HEART_RATE, MODALITY = "0018|1062", "0018|1088", "0008|0060"
 CYCLE_RANGE_S = (0.2, 3.0)      # plausible R-R intervals (300 to 20 beats per minute)
+ORIENTATION_TOLERANCE = 1e-3    # direction cosines of parallel slices agree to this
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -36,21 +42,51 @@ class SliceHeader:
     normal_offset: float                # position along the slice normal (mm)
     temporal: float | None              # phase rank key: TemporalPositionIdentifier or TriggerTime
     instance: int
+    series: str = ""                    # SeriesInstanceUID as GDCM groups the files
+    plane: tuple = ()                   # orientation (rounded), matrix and pixel size: slices of one stack share it
 
 
 def dicom_series_ids(folder: str | os.PathLike) -> list[str]:
     return list(sitk.ImageSeriesReader.GetGDCMSeriesIDs(str(folder)) or [])
 
 
-def series_files(folder: str | os.PathLike) -> list[str]:
-    """The files of the single DICOM series in `folder` (InputError if none or several)."""
+def stack_headers(folder: str | os.PathLike) -> list[SliceHeader]:
+    """Headers of the images to read from `folder`: its single series, or of several series the
+    largest set of parallel slices sharing matrix and pixel size (most slice positions, then
+    most images); the series outside it are left out with a log message."""
     folder = str(folder)
     ids = dicom_series_ids(folder)
     if not ids:
         raise InputError(f"{folder}: no DICOM series found")
-    if len(ids) > 1:
-        raise InputError(f"{folder}: holds {len(ids)} DICOM series ({', '.join(ids)}); put one series per folder")
-    return list(sitk.ImageSeriesReader.GetGDCMSeriesFileNames(folder, ids[0]))
+    headers = []
+    for uid in ids:
+        headers += read_headers(list(sitk.ImageSeriesReader.GetGDCMSeriesFileNames(folder, uid)), uid)
+    if len(ids) == 1:
+        return headers
+    if any(np.isnan(h.position).any() for h in headers):
+        raise InputError(f"{folder}: holds {len(ids)} DICOM series without ImagePositionPatient; "
+                         "they cannot be stacked: put one series per folder")
+    stacks: dict[tuple, list[SliceHeader]] = {}
+    for h in headers:
+        stacks.setdefault(h.plane, []).append(h)
+
+    def extent(stack):
+        return len({tuple(np.round(h.position, 2)) for h in stack}), len(stack)
+    best = max(stacks.values(), key=extent)
+    if extent(best)[0] < 2:
+        raise InputError(f"{folder}: holds {len(ids)} DICOM series but no two parallel slices of one matrix "
+                         "and pixel size at different positions: no 3D stack to read")
+    used = {h.series for h in best}
+    left_out = [uid for uid in ids if uid not in used]
+    mixed = used & {h.series for h in headers if h.plane != best[0].plane}
+    if mixed:
+        raise InputError(f"{folder}: DICOM series {', '.join(sorted(mixed))} mixes slice orientations or matrices; "
+                         "put one stack per folder")
+    if left_out:
+        log.warning("%s: %d of %d DICOM series read as one stack (%d slice positions); left out %d series "
+                    "of another orientation, matrix or pixel size (localisers, other views?): %s",
+                    folder, len(used), len(ids), extent(best)[0], len(left_out), ", ".join(left_out))
+    return best
 
 
 def _tag(reader: sitk.ImageFileReader, key: str) -> str | None:
@@ -64,7 +100,7 @@ def _float(text: str | None) -> float | None:
         return None
 
 
-def read_headers(files: list[str]) -> list[SliceHeader]:
+def read_headers(files: list[str], series: str = "") -> list[SliceHeader]:
     headers = []
     for f in files:
         reader = sitk.ImageFileReader()
@@ -77,16 +113,18 @@ def read_headers(files: list[str]) -> list[SliceHeader]:
         orientation = _tag(reader, ORIENTATION)
         pos = np.array([float(v) for v in position.split("\\")]) if position else np.full(3, np.nan)
         if orientation:
-            o = [float(v) for v in orientation.split("\\")]
+            o = np.array([float(v) for v in orientation.split("\\")])
             normal = np.cross(o[:3], o[3:6])
         else:
-            normal = np.array([0.0, 0.0, 1.0])
+            o, normal = np.array([1.0, 0, 0, 0, 1, 0]), np.array([0.0, 0.0, 1.0])
+        plane = (tuple(np.round(o / ORIENTATION_TOLERANCE).astype(int)), tuple(reader.GetSize()[:2]),
+                 tuple(np.round(np.asarray(reader.GetSpacing()[:2]), 4)))
         temporal = _float(_tag(reader, TEMPORAL_POSITION))
         if temporal is None:
             temporal = _float(_tag(reader, TRIGGER_TIME))
         instance = _float(_tag(reader, INSTANCE_NUMBER))
         headers.append(SliceHeader(f, pos, float(pos @ normal), temporal,
-                                   int(instance) if instance is not None else 0))
+                                   int(instance) if instance is not None else 0, series, plane))
     return headers
 
 
@@ -108,7 +146,7 @@ def _phase_headers(folder: str, mtime_ns: int) -> tuple[tuple[SliceHeader, ...],
 
 
 def _group_phases(folder: str) -> list[list[SliceHeader]]:
-    headers = read_headers(series_files(folder))
+    headers = stack_headers(folder)
     if any(np.isnan(h.position).any() for h in headers):
         return [headers]                            # no positions: leave the order to GDCM
     by_position: dict[tuple, list[SliceHeader]] = {}
@@ -121,11 +159,20 @@ def _group_phases(folder: str) -> list[list[SliceHeader]]:
         raise InputError(f"{folder}: DICOM series has {counts[0]} to {counts[-1]} images per slice position; "
                          "a time series needs the same number of phases at every position (incomplete export?)")
     if any(h.temporal is None for h in headers):
-        raise InputError(f"{folder}: DICOM series repeats slice positions ({counts[0]} images each) but has no "
-                         "TemporalPositionIdentifier or TriggerTime to tell the time frames apart; "
-                         "put one frame per folder")
+        n_series = len({h.series for h in headers})
+        what = f"{n_series} DICOM series cover" if n_series > 1 else "DICOM series repeats"
+        raise InputError(f"{folder}: {what} the same slice positions ({counts[0]} images each) with no "
+                         "TemporalPositionIdentifier or TriggerTime to tell time frames apart; "
+                         "put one series per folder")
     n_phases = counts[0]
     stacks = [sorted(v, key=lambda h: (h.temporal, h.instance)) for v in by_position.values()]
+    for stack in stacks:
+        times = [h.temporal for h in stack]
+        repeated = [t for t in times if times.count(t) > 1]
+        if repeated:
+            raise InputError(f"{folder}: several DICOM images share one slice position and time "
+                             f"({stack[0].position.round(2).tolist()} mm, time {repeated[0]:g}): two "
+                             "reconstructions or acquisitions in one folder? Put one per folder")
     stacks.sort(key=lambda stack: stack[0].normal_offset)
     return [[stack[k] for stack in stacks] for k in range(n_phases)]
 
@@ -192,8 +239,11 @@ def first_header(folder: str | os.PathLike) -> sitk.ImageFileReader | None:
     ids = dicom_series_ids(folder)
     if not ids:
         return None
+    # several series: the first image of the stack that is read, not of a localiser
+    first = (phase_headers(folder)[0][0].file if len(ids) > 1
+             else sitk.ImageSeriesReader.GetGDCMSeriesFileNames(str(folder), ids[0])[0])
     reader = sitk.ImageFileReader()
-    reader.SetFileName(sitk.ImageSeriesReader.GetGDCMSeriesFileNames(str(folder), ids[0])[0])
+    reader.SetFileName(first)
     reader.ReadImageInformation()
     return reader
 
