@@ -61,3 +61,73 @@ def write_dicom_series(image: sitk.Image, folder: Path, modality: str = "CT",
         writer.SetFileName(str(folder / f"{prefix}{k:04d}.dcm"))
         writer.Execute(slice_)
     return folder
+
+
+def write_enhanced_dicom(phases: list[sitk.Image], path: Path, modality: str = "MR",
+                         rescale: tuple[float, float] | None = None, temporal: str = "index",
+                         shuffle_seed: int | None = 0, rr_interval_ms: float | None = None) -> Path:
+    """Every phase (3D images on one grid) as frames of one enhanced multi-frame DICOM file,
+    geometry in the functional groups as scanners write it; frames in a shuffled order.
+    `rescale` (slope, intercept): stored values are (value - intercept) / slope. `temporal`:
+    'index' (TemporalPositionIndex) or 'trigger' (NominalCardiacTriggerDelayTime)."""
+    from pydicom.dataset import Dataset, FileMetaDataset
+    from pydicom.sequence import Sequence
+    from pydicom.uid import ExplicitVRLittleEndian, generate_uid
+
+    first = phases[0]
+    direction = np.asarray(first.GetDirection()).reshape(3, 3)
+    spacing = first.GetSpacing()
+    frames = [(t, k) for t in range(len(phases)) for k in range(first.GetDepth())]
+    if shuffle_seed is not None:
+        np.random.default_rng(shuffle_seed).shuffle(frames)
+    slope, intercept = rescale or (1.0, 0.0)
+    sop_class = "1.2.840.10008.5.1.4.1.1.4.1" if modality == "MR" else "1.2.840.10008.5.1.4.1.1.2.1"
+    meta = FileMetaDataset()
+    meta.MediaStorageSOPClassUID = sop_class
+    meta.MediaStorageSOPInstanceUID = generate_uid()
+    meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds = Dataset()
+    ds.file_meta = meta
+    ds.SOPClassUID, ds.SOPInstanceUID = sop_class, meta.MediaStorageSOPInstanceUID
+    ds.StudyInstanceUID, ds.SeriesInstanceUID, ds.FrameOfReferenceUID = generate_uid(), generate_uid(), generate_uid()
+    ds.Modality, ds.PatientID, ds.InstanceNumber = modality, "phantom", 1
+    ds.Rows, ds.Columns, ds.NumberOfFrames = first.GetSize()[1], first.GetSize()[0], len(frames)
+    ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"
+    ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 1
+    measures, orientation = Dataset(), Dataset()
+    measures.PixelSpacing = [f"{spacing[1]:.6f}", f"{spacing[0]:.6f}"]
+    measures.SliceThickness = f"{spacing[2]:.6f}"
+    orientation.ImageOrientationPatient = [f"{v:.9f}" for v in (*direction[:, 0], *direction[:, 1])]
+    shared = Dataset()
+    shared.PixelMeasuresSequence, shared.PlaneOrientationSequence = Sequence([measures]), Sequence([orientation])
+    if rescale:
+        transform = Dataset()
+        transform.RescaleSlope, transform.RescaleIntercept, transform.RescaleType = slope, intercept, "US"
+        shared.PixelValueTransformationSequence = Sequence([transform])
+    if rr_interval_ms:
+        rr = Dataset()
+        rr.RRIntervalTimeNominal = rr_interval_ms
+        shared.CardiacSynchronizationSequence = Sequence([rr])
+    ds.SharedFunctionalGroupsSequence = Sequence([shared])
+    per_frame, planes = [], []
+    for t, k in frames:
+        item, position, content = Dataset(), Dataset(), Dataset()
+        position.ImagePositionPatient = [f"{v:.6f}" for v in first.TransformIndexToPhysicalPoint((0, 0, k))]
+        item.PlanePositionSequence = Sequence([position])
+        content.InStackPositionNumber = k + 1
+        if temporal == "index":
+            content.TemporalPositionIndex = t + 1
+        else:
+            sync = Dataset()
+            sync.NominalCardiacTriggerDelayTime = 90.0 * t + 0.5 * k
+            item.CardiacSynchronizationSequence = Sequence([sync])
+        item.FrameContentSequence = Sequence([content])
+        per_frame.append(item)
+        stored = (sitk.GetArrayFromImage(phases[t])[k].astype(np.float64) - intercept) / slope
+        planes.append(np.round(stored).astype(np.int16))
+    ds.PerFrameFunctionalGroupsSequence = Sequence(per_frame)
+    ds.PixelData = np.stack(planes).tobytes()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ds.save_as(path, enforce_file_format=True)
+    return path

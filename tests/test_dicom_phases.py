@@ -8,7 +8,7 @@ from heartmodel import dicomio
 from heartmodel.cohort import discover_cohort
 from heartmodel.errors import InputError
 from heartmodel.preprocess import load_frame
-from imaging import oblique_image, write_dicom_series
+from imaging import oblique_image, write_dicom_series, write_enhanced_dicom
 
 SIZE = (12, 10, 9)
 UID = "1.2.826.0.1.3680043.2.1125.77"
@@ -155,7 +155,7 @@ def test_one_series_per_slice_is_stacked_and_localisers_are_left_out(tmp_path, c
         np.testing.assert_allclose(frame.GetOrigin(), truth.GetOrigin(), atol=1e-4)
         np.testing.assert_allclose(frame.GetSpacing(), truth.GetSpacing(), atol=1e-4)
         np.testing.assert_allclose(frame.GetDirection(), truth.GetDirection(), atol=1e-6)
-    assert "left out 2 series" in caplog.text
+    assert "left out 4 images" in caplog.text and "from 2 series" in caplog.text
 
 
 def test_two_series_of_one_volume_and_time_are_refused(tmp_path):
@@ -174,3 +174,40 @@ def test_series_that_form_no_stack_are_refused(tmp_path):
                            series_uid=f"{UID}.{k + 1}", prefix=f"v{k}_")
     cases, problems = discover_cohort(tmp_path / "c")
     assert "case" not in cases and "no 3D stack" in problems[0].message
+
+
+@pytest.mark.parametrize("modality, rescale, temporal", [("CT", (1.0, -1024.0), "index"), ("MR", (0.5, 0.0), "trigger")])
+def test_a_multiframe_file_gives_every_phase_on_its_grid(tmp_path, modality, rescale, temporal):
+    # enhanced DICOM: frames shuffled, geometry and time only in the functional groups
+    write_enhanced_dicom([phase_image(p) for p in range(3)], tmp_path / "c" / "cine" / "IM0001",
+                         modality=modality, rescale=rescale, temporal=temporal, rr_interval_ms=780)
+    cases, problems = discover_cohort(tmp_path / "c")
+    assert not problems
+    cine = cases["cine"]
+    assert cine.frames == ["00", "01", "02"] and cine.modality == modality
+    assert cine.cycle_duration_s == pytest.approx(0.78)
+    for phase, source in enumerate(cine.images):
+        frame = load_frame(source)
+        truth = phase_image(phase)
+        np.testing.assert_allclose(sitk.GetArrayFromImage(frame), sitk.GetArrayFromImage(truth))
+        np.testing.assert_allclose(frame.GetOrigin(), truth.GetOrigin(), atol=1e-4)
+        np.testing.assert_allclose(frame.GetSpacing(), truth.GetSpacing(), atol=1e-4)
+        np.testing.assert_allclose(frame.GetDirection(), truth.GetDirection(), atol=1e-6)
+
+
+def test_a_multiframe_volume_is_one_frame(tmp_path):
+    write_enhanced_dicom([phase_image(1)], tmp_path / "c" / "scan" / "IM0001", modality="CT")
+    cases, _ = discover_cohort(tmp_path / "c")
+    assert cases["scan"].frames == ["00"]
+    frame = load_frame(cases["scan"].images[0])
+    np.testing.assert_array_equal(sitk.GetArrayFromImage(frame), sitk.GetArrayFromImage(phase_image(1)))
+
+
+def test_a_multiframe_file_without_frame_geometry_is_refused(tmp_path):
+    import pydicom
+    path = write_enhanced_dicom([phase_image(0)], tmp_path / "c" / "case" / "IM0001")
+    ds = pydicom.dcmread(path)
+    del ds.PerFrameFunctionalGroupsSequence[3].PlanePositionSequence
+    ds.save_as(path)
+    cases, problems = discover_cohort(tmp_path / "c")
+    assert "case" not in cases and "frame 4" in problems[0].message and "no position" in problems[0].message

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import SimpleITK as sitk
 
+from . import dicom_enhanced
 from .atomic import write_json
 from .errors import InputError, itk_message
 
@@ -44,6 +45,12 @@ class SliceHeader:
     instance: int
     series: str = ""                    # SeriesInstanceUID as GDCM groups the files
     plane: tuple = ()                   # orientation (rounded), matrix and pixel size: slices of one stack share it
+    frame: int = -1                     # frame index in a multi-frame (enhanced) file; -1: single-frame file
+
+
+def _plane(orientation: np.ndarray, size, spacing) -> tuple:
+    return (tuple(np.round(np.asarray(orientation) / ORIENTATION_TOLERANCE).astype(int)), tuple(size),
+            tuple(np.round(np.asarray(spacing, float), 4)))
 
 
 def dicom_series_ids(folder: str | os.PathLike) -> list[str]:
@@ -51,9 +58,9 @@ def dicom_series_ids(folder: str | os.PathLike) -> list[str]:
 
 
 def stack_headers(folder: str | os.PathLike) -> list[SliceHeader]:
-    """Headers of the images to read from `folder`: its single series, or of several series the
-    largest set of parallel slices sharing matrix and pixel size (most slice positions, then
-    most images); the series outside it are left out with a log message."""
+    """Headers of the images to read from `folder`: all of them when they share one orientation,
+    matrix and pixel size; else the largest such set (most slice positions, then most images),
+    leaving out (with a log message) localisers and other views."""
     folder = str(folder)
     ids = dicom_series_ids(folder)
     if not ids:
@@ -61,31 +68,26 @@ def stack_headers(folder: str | os.PathLike) -> list[SliceHeader]:
     headers = []
     for uid in ids:
         headers += read_headers(list(sitk.ImageSeriesReader.GetGDCMSeriesFileNames(folder, uid)), uid)
-    if len(ids) == 1:
-        return headers
-    if any(np.isnan(h.position).any() for h in headers):
-        raise InputError(f"{folder}: holds {len(ids)} DICOM series without ImagePositionPatient; "
-                         "they cannot be stacked: put one series per folder")
     stacks: dict[tuple, list[SliceHeader]] = {}
     for h in headers:
         stacks.setdefault(h.plane, []).append(h)
+    if len(stacks) == 1:
+        return headers
+    if any(np.isnan(h.position).any() for h in headers):
+        raise InputError(f"{folder}: DICOM images of several orientations or matrices without "
+                         "ImagePositionPatient cannot be stacked: put one series per folder")
 
     def extent(stack):
         return len({tuple(np.round(h.position, 2)) for h in stack}), len(stack)
     best = max(stacks.values(), key=extent)
     if extent(best)[0] < 2:
-        raise InputError(f"{folder}: holds {len(ids)} DICOM series but no two parallel slices of one matrix "
-                         "and pixel size at different positions: no 3D stack to read")
-    used = {h.series for h in best}
-    left_out = [uid for uid in ids if uid not in used]
-    mixed = used & {h.series for h in headers if h.plane != best[0].plane}
-    if mixed:
-        raise InputError(f"{folder}: DICOM series {', '.join(sorted(mixed))} mixes slice orientations or matrices; "
-                         "put one stack per folder")
-    if left_out:
-        log.warning("%s: %d of %d DICOM series read as one stack (%d slice positions); left out %d series "
-                    "of another orientation, matrix or pixel size (localisers, other views?): %s",
-                    folder, len(used), len(ids), extent(best)[0], len(left_out), ", ".join(left_out))
+        raise InputError(f"{folder}: no two parallel DICOM slices of one matrix and pixel size at different "
+                         "positions: no 3D stack to read")
+    left_out = [h for h in headers if h.plane != best[0].plane]
+    log.warning("%s: read one stack of %d images at %d slice positions; left out %d images of another "
+                "orientation, matrix or pixel size (localisers, other views?) from %d series: %s",
+                folder, len(best), extent(best)[0], len(left_out), len({h.series for h in left_out}),
+                ", ".join(sorted({h.series for h in left_out})))
     return best
 
 
@@ -109,6 +111,9 @@ def read_headers(files: list[str], series: str = "") -> list[SliceHeader]:
             reader.ReadImageInformation()
         except RuntimeError as exc:
             raise InputError(f"{f}: unreadable DICOM header ({itk_message(exc)})") from None
+        if reader.GetDimension() > 2 and reader.GetSize()[2] > 1:
+            headers += _multiframe_headers(f, series, reader.GetSize()[:2])
+            continue
         position = _tag(reader, POSITION)
         orientation = _tag(reader, ORIENTATION)
         pos = np.array([float(v) for v in position.split("\\")]) if position else np.full(3, np.nan)
@@ -117,14 +122,22 @@ def read_headers(files: list[str], series: str = "") -> list[SliceHeader]:
             normal = np.cross(o[:3], o[3:6])
         else:
             o, normal = np.array([1.0, 0, 0, 0, 1, 0]), np.array([0.0, 0.0, 1.0])
-        plane = (tuple(np.round(o / ORIENTATION_TOLERANCE).astype(int)), tuple(reader.GetSize()[:2]),
-                 tuple(np.round(np.asarray(reader.GetSpacing()[:2]), 4)))
+        plane = _plane(o, reader.GetSize()[:2], reader.GetSpacing()[:2])
         temporal = _float(_tag(reader, TEMPORAL_POSITION))
         if temporal is None:
             temporal = _float(_tag(reader, TRIGGER_TIME))
         instance = _float(_tag(reader, INSTANCE_NUMBER))
         headers.append(SliceHeader(f, pos, float(pos @ normal), temporal,
                                    int(instance) if instance is not None else 0, series, plane))
+    return headers
+
+
+def _multiframe_headers(path: str, series: str, size) -> list[SliceHeader]:
+    headers = []
+    for info in dicom_enhanced.frame_infos(path):
+        normal = np.cross(info.orientation[:3], info.orientation[3:6])
+        headers.append(SliceHeader(path, info.position, float(info.position @ normal), info.temporal, info.index,
+                                   series, _plane(info.orientation, size, info.pixel_spacing), info.index))
     return headers
 
 
@@ -154,7 +167,7 @@ def _group_phases(folder: str) -> list[list[SliceHeader]]:
         by_position.setdefault(tuple(np.round(h.position, 2)), []).append(h)
     counts = sorted({len(v) for v in by_position.values()})
     if counts == [1]:
-        return [headers]                            # GDCM's order (along the normal)
+        return [sorted(headers, key=lambda h: h.normal_offset)]
     if len(counts) > 1:
         raise InputError(f"{folder}: DICOM series has {counts[0]} to {counts[-1]} images per slice position; "
                          "a time series needs the same number of phases at every position (incomplete export?)")
@@ -210,9 +223,13 @@ def read_series(folder: str | os.PathLike, phase: int | None = None) -> sitk.Ima
     if not 0 <= phase < len(phases):
         raise InputError(f"{folder}: frame {phase} requested, the DICOM series has {len(phases)}")
     headers = phases[phase]
-    files = [h.file for h in headers]
-    if len(files) < 2:
+    if len(headers) < 2:
         raise InputError(f"{folder}: DICOM series has a single slice; a 3D volume is needed")
+    if any(h.frame >= 0 for h in headers):
+        image = _stack_multiframe(headers, str(folder))
+        check_spacing(headers, str(folder))
+        return image
+    files = [h.file for h in headers]
     reader = sitk.ImageSeriesReader()
     reader.SetFileNames(files)
     reader.MetaDataDictionaryArrayUpdateOn()
@@ -221,6 +238,24 @@ def read_series(folder: str | os.PathLike, phase: int | None = None) -> sitk.Ima
     except RuntimeError as exc:
         raise InputError(f"{folder}: cannot read DICOM series: {itk_message(exc)}") from None
     check_spacing(headers, str(folder))
+    return image
+
+
+def _stack_multiframe(headers: list[SliceHeader], folder: str) -> sitk.Image:
+    """One phase of multi-frame files as a 3D image; `headers` are sorted along the slice normal."""
+    if any(h.frame < 0 for h in headers) or len({h.file for h in headers}) > 1:
+        raise InputError(f"{folder}: a time frame spans several multi-frame DICOM files (or mixes them with "
+                         "single-frame files); put one acquisition per folder")
+    path = headers[0].file
+    infos = {i.index: i for i in dicom_enhanced.frame_infos(path)}
+    frames = [infos[h.frame] for h in headers]
+    image = sitk.GetImageFromArray(dicom_enhanced.read_frames(path, frames))
+    row, column = frames[0].orientation[:3], frames[0].orientation[3:6]
+    normal = np.cross(row, column)
+    step = float((frames[1].position - frames[0].position) @ normal)
+    image.SetOrigin(frames[0].position.tolist())
+    image.SetSpacing([*frames[0].pixel_spacing, step])
+    image.SetDirection(np.column_stack([row, column, normal]).ravel().tolist())
     return image
 
 
@@ -255,11 +290,14 @@ def modality(folder: str | os.PathLike) -> str | None:
 
 
 def cycle_duration_s(folder: str | os.PathLike) -> float | None:
-    """The cardiac cycle length recorded in the series (NominalInterval, else HeartRate), if plausible."""
+    """The cardiac cycle length recorded in the series (NominalInterval or, in a multi-frame file,
+    RRIntervalTimeNominal; else HeartRate), if plausible."""
     reader = first_header(folder)
     if reader is None:
         return None
     interval_ms = _float(_tag(reader, NOMINAL_INTERVAL))
+    if interval_ms is None and reader.GetDimension() > 2 and reader.GetSize()[2] > 1:
+        interval_ms = dicom_enhanced.rr_interval_ms(reader.GetFileName())   # in the functional groups
     heart_rate = _float(_tag(reader, HEART_RATE))
     duration = (interval_ms / 1000.0 if interval_ms and interval_ms > 0
                 else 60.0 / heart_rate if heart_rate and heart_rate > 0 else None)

@@ -1,0 +1,102 @@
+"""Enhanced (multi-frame) DICOM: one file holding every slice, and maybe every phase.
+
+The geometry of each frame lives in its functional groups (per frame, else shared):
+PlanePositionSequence, PlaneOrientationSequence, PixelMeasuresSequence; its time in
+FrameContentSequence (TemporalPositionIndex) or CardiacSynchronizationSequence
+(NominalCardiacTriggerDelayTime); its rescale in PixelValueTransformationSequence. GDCM reads
+such a file as one block of frames without that geometry, so the frames are described here and
+`dicomio` stacks and orders them like single-slice files.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pydicom
+from pydicom.dataset import Dataset
+from pydicom.pixels import iter_pixels
+
+from .errors import InputError
+
+
+@dataclass
+class FrameInfo:
+    index: int                          # 0-based frame number in the file
+    position: np.ndarray                # ImagePositionPatient (mm)
+    orientation: np.ndarray             # row and column direction cosines
+    pixel_spacing: tuple[float, float]  # along x (columns), along y (rows), mm
+    temporal: float | None              # TemporalPositionIndex, else the trigger delay (ms)
+    slope: float
+    intercept: float
+
+
+def _lookup(frame: Dataset, shared: Dataset, sequence: str, attribute: str):
+    for group in (frame, shared):
+        items = group.get(sequence)
+        if items and attribute in items[0]:
+            return items[0].get(attribute)
+    return None
+
+
+def _read(path: str, stop_before_pixels: bool = True) -> Dataset:
+    try:
+        return pydicom.dcmread(path, stop_before_pixels=stop_before_pixels)
+    except Exception as exc:    # pydicom raises many types on broken files
+        raise InputError(f"{path}: unreadable multi-frame DICOM ({exc})") from None
+
+
+def frame_infos(path: str) -> list[FrameInfo]:
+    ds = _read(path)
+    n_frames = int(ds.get("NumberOfFrames", 1) or 1)
+    shared = ds.SharedFunctionalGroupsSequence[0] if ds.get("SharedFunctionalGroupsSequence") else Dataset()
+    per_frame = list(ds.get("PerFrameFunctionalGroupsSequence") or [])
+    if len(per_frame) != n_frames:
+        raise InputError(f"{path}: multi-frame DICOM describes {len(per_frame)} of its {n_frames} frames "
+                         "(PerFrameFunctionalGroupsSequence); its geometry is unknown")
+    infos = []
+    for i, item in enumerate(per_frame):
+        position = _lookup(item, shared, "PlanePositionSequence", "ImagePositionPatient")
+        orientation = _lookup(item, shared, "PlaneOrientationSequence", "ImageOrientationPatient")
+        spacing = _lookup(item, shared, "PixelMeasuresSequence", "PixelSpacing")
+        if position is None or orientation is None or spacing is None:
+            raise InputError(f"{path}: frame {i + 1} of the multi-frame DICOM has no position, orientation "
+                             "or pixel spacing in its functional groups")
+        temporal = _lookup(item, shared, "FrameContentSequence", "TemporalPositionIndex")
+        if temporal is None:
+            temporal = _lookup(item, shared, "CardiacSynchronizationSequence", "NominalCardiacTriggerDelayTime")
+        slope = _lookup(item, shared, "PixelValueTransformationSequence", "RescaleSlope")
+        intercept = _lookup(item, shared, "PixelValueTransformationSequence", "RescaleIntercept")
+        infos.append(FrameInfo(
+            index=i, position=np.asarray(position, float), orientation=np.asarray(orientation, float),
+            pixel_spacing=(float(spacing[1]), float(spacing[0])),
+            temporal=float(temporal) if temporal is not None else None,
+            slope=float(slope if slope is not None else ds.get("RescaleSlope", 1.0)),
+            intercept=float(intercept if intercept is not None else ds.get("RescaleIntercept", 0.0))))
+    return infos
+
+
+def rr_interval_ms(path: str) -> float | None:
+    """The nominal R-R interval of a multi-frame file (CardiacSynchronizationSequence), if any."""
+    ds = _read(path)
+    shared = ds.SharedFunctionalGroupsSequence[0] if ds.get("SharedFunctionalGroupsSequence") else Dataset()
+    per_frame = ds.get("PerFrameFunctionalGroupsSequence") or [Dataset()]
+    value = _lookup(per_frame[0], shared, "CardiacSynchronizationSequence", "RRIntervalTimeNominal")
+    return float(value) if value is not None else None
+
+
+def read_frames(path: str, frames: list[FrameInfo]) -> np.ndarray:
+    """The frames' pixels as a (z, y, x) array in the order given, rescaled (float32) when the
+    file says so, else in their stored type."""
+    wanted = [f.index for f in frames]
+    try:
+        by_index = dict(zip(sorted(wanted), iter_pixels(path, indices=sorted(wanted))))
+    except Exception as exc:
+        raise InputError(f"{path}: cannot decode the multi-frame DICOM pixels ({exc}); "
+                         "compressed transfer syntaxes may need pylibjpeg or gdcm for pydicom") from None
+    volume = np.stack([by_index[i] for i in wanted])
+    if all(f.slope == 1.0 and f.intercept == 0.0 for f in frames):
+        return volume
+    slopes = np.array([f.slope for f in frames], np.float32)[:, None, None]
+    intercepts = np.array([f.intercept for f in frames], np.float32)[:, None, None]
+    return volume.astype(np.float32) * slopes + intercepts
