@@ -4,7 +4,8 @@ A cardiac CT or MR export often puts every phase of the cycle into one series: e
 position then holds one image per phase. Cine MR often writes one series per slice position
 instead (each with every phase), next to localisers and long-axis views: a folder with several
 series is read as the largest stack of parallel images of one matrix and pixel size, and the
-other series are left out (logged). The phases are told apart by TemporalPositionIdentifier
+other series are left out (logged). An enhanced multi-frame file (`dicom_enhanced`) gives one
+header per frame and is then stacked and ordered the same way. The phases are told apart by TemporalPositionIdentifier
 (0020,0100), else TriggerTime (0018,1060); at each position the k-th image in that order belongs
 to phase k (trigger times of one phase differ slightly from slice to slice in cine MR, so they are
 ranked per position, not matched across positions). The cardiac cycle length comes from
@@ -44,13 +45,28 @@ class SliceHeader:
     temporal: float | None              # phase rank key: TemporalPositionIdentifier or TriggerTime
     instance: int
     series: str = ""                    # SeriesInstanceUID as GDCM groups the files
-    plane: tuple = ()                   # orientation (rounded), matrix and pixel size: slices of one stack share it
+    plane: tuple = ()                   # orientation, matrix and pixel size: the slices of one stack share them
     frame: int = -1                     # frame index in a multi-frame (enhanced) file; -1: single-frame file
 
 
 def _plane(orientation: np.ndarray, size, spacing) -> tuple:
-    return (tuple(np.round(np.asarray(orientation) / ORIENTATION_TOLERANCE).astype(int)), tuple(size),
-            tuple(np.round(np.asarray(spacing, float), 4)))
+    return tuple(np.asarray(orientation, float)), tuple(size), tuple(float(v) for v in spacing)
+
+
+def _same_plane(a: tuple, b: tuple) -> bool:
+    return (a[1] == b[1] and np.allclose(a[0], b[0], rtol=0, atol=ORIENTATION_TOLERANCE)
+            and np.allclose(a[2], b[2], rtol=1e-4, atol=1e-4))
+
+
+def _group_by_plane(headers: list[SliceHeader]) -> list[list[SliceHeader]]:
+    groups: list[list[SliceHeader]] = []
+    for h in headers:
+        group = next((g for g in groups if _same_plane(g[0].plane, h.plane)), None)
+        if group is None:
+            groups.append([h])
+        else:
+            group.append(h)
+    return groups
 
 
 def dicom_series_ids(folder: str | os.PathLike) -> list[str]:
@@ -68,9 +84,7 @@ def stack_headers(folder: str | os.PathLike) -> list[SliceHeader]:
     headers = []
     for uid in ids:
         headers += read_headers(list(sitk.ImageSeriesReader.GetGDCMSeriesFileNames(folder, uid)), uid)
-    stacks: dict[tuple, list[SliceHeader]] = {}
-    for h in headers:
-        stacks.setdefault(h.plane, []).append(h)
+    stacks = _group_by_plane(headers)
     if len(stacks) == 1:
         return headers
     if any(np.isnan(h.position).any() for h in headers):
@@ -79,11 +93,11 @@ def stack_headers(folder: str | os.PathLike) -> list[SliceHeader]:
 
     def extent(stack):
         return len({tuple(np.round(h.position, 2)) for h in stack}), len(stack)
-    best = max(stacks.values(), key=extent)
+    best = max(stacks, key=extent)
     if extent(best)[0] < 2:
         raise InputError(f"{folder}: no two parallel DICOM slices of one matrix and pixel size at different "
                          "positions: no 3D stack to read")
-    left_out = [h for h in headers if h.plane != best[0].plane]
+    left_out = [h for stack in stacks if stack is not best for h in stack]
     log.warning("%s: read one stack of %d images at %d slice positions; left out %d images of another "
                 "orientation, matrix or pixel size (localisers, other views?) from %d series: %s",
                 folder, len(best), extent(best)[0], len(left_out), len({h.series for h in left_out}),
@@ -175,8 +189,8 @@ def _group_phases(folder: str) -> list[list[SliceHeader]]:
         n_series = len({h.series for h in headers})
         what = f"{n_series} DICOM series cover" if n_series > 1 else "DICOM series repeats"
         raise InputError(f"{folder}: {what} the same slice positions ({counts[0]} images each) with no "
-                         "TemporalPositionIdentifier or TriggerTime to tell time frames apart; "
-                         "put one series per folder")
+                         "TemporalPositionIdentifier or TriggerTime (multi-frame: TemporalPositionIndex or "
+                         "trigger delay) to tell time frames apart; put one series per folder")
     n_phases = counts[0]
     stacks = [sorted(v, key=lambda h: (h.temporal, h.instance)) for v in by_position.values()]
     for stack in stacks:
