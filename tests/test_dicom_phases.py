@@ -1,5 +1,7 @@
 """A DICOM series holding every phase of the cycle: frames, their order and geometry, the cycle length."""
 
+import os
+
 import numpy as np
 import pytest
 import SimpleITK as sitk
@@ -118,8 +120,12 @@ def test_phase_counts_are_remembered_on_disk_until_the_folder_changes(tmp_path, 
     cases, _ = discover_cohort(tmp_path / "c", cache_dir=cache)
     assert cases["cine"].frames == ["00", "01", "02"] and len(list(cache.glob("*.json"))) == 1
     dicomio._phase_headers.cache_clear()
-    monkeypatch.setattr(dicomio, "read_headers", lambda files: pytest.fail("headers read again"))
+    monkeypatch.setattr(dicomio, "read_headers", lambda *args: pytest.fail("headers read again"))
     assert dicomio.phase_count(folder, cache) == 3                   # from the disk cache
+    rewritten = folder / "p1_0003.dcm"                               # rewritten in place, folder unchanged
+    os.utime(rewritten, ns=(rewritten.stat().st_atime_ns, rewritten.stat().st_mtime_ns + 10**9))
+    with pytest.raises(pytest.fail.Exception, match="headers read again"):
+        dicomio.phase_count(folder, cache)
     monkeypatch.undo()
     (folder / "p2_0004.dcm").unlink()                                # the folder changed
     with pytest.raises(InputError, match="same number of phases"):

@@ -204,15 +204,25 @@ def _group_phases(folder: str) -> list[list[SliceHeader]]:
     return [[stack[k] for stack in stacks] for k in range(n_phases)]
 
 
+def _folder_stamp(folder: str) -> str:
+    """Hash of the folder's file names, sizes and modification times (a stat each: microseconds,
+    against a millisecond per header read): any added, removed or rewritten file changes it."""
+    digest = hashlib.sha1(folder.encode())
+    with os.scandir(folder) as entries:
+        for entry in sorted(entries, key=lambda e: e.name):
+            info = entry.stat()
+            digest.update(f"\n{entry.name}\t{info.st_size}\t{info.st_mtime_ns}".encode())
+    return digest.hexdigest()
+
+
 def phase_count(folder: str | os.PathLike, cache_dir: str | os.PathLike | None = None) -> int:
-    """Number of phases. With `cache_dir`, remembered on disk per folder and folder mtime:
+    """Number of phases. With `cache_dir`, remembered on disk per folder and its files' sizes and times:
     counting reads every header (~1 ms a file), and the cohort is discovered at every
     Snakemake start, on a cluster in every job."""
     if cache_dir is None:
         return len(phase_headers(folder))
     folder = os.path.abspath(folder)
-    stamp = f"{folder}\n{os.stat(folder).st_mtime_ns}\n{len(os.listdir(folder))}"
-    path = Path(cache_dir) / f"{hashlib.sha1(stamp.encode()).hexdigest()}.json"
+    path = Path(cache_dir) / f"{_folder_stamp(folder)}.json"
     try:
         return int(json.loads(path.read_text(encoding="utf-8"))["phases"])
     except (OSError, ValueError, KeyError, TypeError):
