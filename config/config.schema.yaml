@@ -211,6 +211,15 @@ properties:
       bspline_iterations: {type: integer, minimum: 1}
       bspline_sampling: {type: number, exclusiveMinimum: 0, maximum: 1}
       seed: {type: integer}
+      lv_prior:
+        type: object
+        properties:
+          enabled: {type: boolean}
+          blend_mm: {type: number, exclusiveMinimum: 0}
+          wall_band_mm: {type: number, minimum: 0}
+          wall_fade_mm: {type: number, exclusiveMinimum: 0}
+          normal_smooth_mm: {type: number, minimum: 0}
+        additionalProperties: false
       propagation:
         type: object
         properties:

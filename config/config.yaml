@@ -159,6 +159,12 @@ registration:
   bspline_iterations: 30          # method bspline: LBFGSB iterations per level
   bspline_sampling: 0.1           # method bspline: fraction of voxels sampled by the metric
   seed: 1                         # random sampling seed (affine, bspline)
+  lv_prior:                       # segmentation source: the LV's affine motion where labels show none
+    enabled: true                 # (motion along the walls, inside the LV); normal wall motion kept
+    blend_mm: 4.0                 # Gaussian sigma of the LV mask weighting it
+    wall_band_mm: 3.0             # within this depth of the LV wall only its tangential part is used
+    wall_fade_mm: 5.0             # ... fading to all of it over this much deeper
+    normal_smooth_mm: 2.0         # smoothing of the LV distance map whose gradient is the wall normal
   propagation:
     min_volume_ratio: 0.02        # every tet keeps >= this fraction of its reference volume
     relax_sweeps: 20              # repair: Jacobi sweeps between checks

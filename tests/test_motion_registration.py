@@ -7,11 +7,22 @@ import SimpleITK as sitk
 from heartmodel import labels as lab
 from heartmodel.errors import StageError
 from heartmodel.motion.features import FeatureParams, label_feature
+from heartmodel.motion.lvprior import LVPriorParams, apply_lv_prior
 from heartmodel.motion.model import MeshModel
 from heartmodel.motion.propagate import sample_field
 from heartmodel.motion.registration import (RegistrationParams, identity_field, jacobian_determinant,
                                             on_reference_grid, register_frame)
 from heartmodel.motion.synthetic import SyntheticHeart
+from imaging import rotation as rotation_about
+
+
+def voxel_points(grid):
+    """Physical points of every voxel centre, as a (z, y, x, 3) array."""
+    size = grid.GetSize()
+    k, j, i = np.meshgrid(*[np.arange(s) for s in size[::-1]], indexing="ij")
+    index = np.stack([i, j, k], axis=-1).astype(float)
+    direction = np.asarray(grid.GetDirection()).reshape(3, 3)
+    return np.asarray(grid.GetOrigin()) + (index * np.asarray(grid.GetSpacing())) @ direction.T
 
 FAST = dict(shrink_factors=[2, 1], demons_iterations=[30, 15], affine_iterations=30)
 
@@ -156,3 +167,40 @@ def test_empty_frame_is_a_stage_error(heart):
     empty.CopyInformation(ref)
     with pytest.raises(StageError):
         register_frame(ref, empty, RegistrationParams(**FAST))
+
+
+def test_lv_prior_keeps_the_wall_normal_motion_and_takes_the_lv_motion_inside():
+    """A spherical LV (radius 20 mm) on an oblique grid, a registration field that contracts it
+    radially and slides it sideways, and an LV affine motion that scales it: near the wall only
+    the tangential part changes, deep inside the field is the LV motion, far outside untouched."""
+    spacing, n, radius = 1.0, 72, 20.0
+    grid = sitk.Image([n] * 3, sitk.sitkUInt16)
+    grid.SetSpacing([spacing] * 3)
+    direction = rotation_about((1.0, 2.0, 3.0), 30.0)
+    grid.SetDirection(direction.ravel().tolist())
+    centre = np.array([10.0, -20.0, 40.0])
+    grid.SetOrigin((centre - direction @ np.full(3, spacing * (n - 1) / 2)).tolist())
+    points = voxel_points(grid)
+    offset = points - centre
+    r = np.linalg.norm(offset, axis=-1)
+    labels = sitk.GetImageFromArray(np.where(r <= radius, lab.LV, 0).astype(np.uint16))
+    labels.CopyInformation(grid)
+    radial = offset / np.maximum(r, 1e-9)[..., None]
+    u = -0.1 * offset + np.array([0.0, 0.0, 2.0])            # contraction + a slide along z
+    field_image = sitk.GetImageFromArray(u, isVector=True)
+    field_image.CopyInformation(grid)
+    affine = sitk.AffineTransform(3)
+    affine.SetCenter(centre.tolist())
+    affine.SetMatrix((0.8 * np.eye(3)).ravel().tolist())     # u_lv = -0.2 * offset
+    out = sitk.GetArrayFromImage(apply_lv_prior(field_image, affine, labels, LVPriorParams()))
+    change = out - u
+    u_lv = -0.2 * offset
+    wall = np.abs(r - radius) < 1.5
+    normal_change = np.abs((change * radial).sum(-1))[wall]           # the change is ~2.5 mm:
+    assert normal_change.mean() < 0.01 and normal_change.max() < 0.1  # normal motion kept ...
+    tangential = change - (change * radial).sum(-1, keepdims=True) * radial
+    assert np.linalg.norm(tangential, axis=-1)[wall].mean() > 0.5    # ... the slide is corrected
+    deep = r < radius - 12
+    np.testing.assert_allclose(out[deep], u_lv[deep], atol=0.1)
+    far = r > radius + 16
+    np.testing.assert_allclose(out[far], u[far], atol=0.05)

@@ -7,7 +7,8 @@ x_frame = x_ref + u(x_ref). It is stored as a displacement field u (vector image
 the reference grid, cropped to the heart, whatever method produced it.
 
 Coarse to fine: an optional affine stage (mean squares) initialises a multi-resolution demons
-(fast symmetric forces, or diffeomorphic) or a B-spline registration (LBFGSB).
+(fast symmetric forces, or diffeomorphic) or a B-spline registration (LBFGSB). On label maps the
+LV's own affine motion then fills in what they cannot show (`lvprior`).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import SimpleITK as sitk
 from ..errors import StageError
 from ..imageio import same_grid
 from .features import FeatureParams, image_feature, label_feature
+from .lvprior import LVPriorParams, apply_lv_prior
 
 METHODS = ("demons", "diffeomorphic_demons", "bspline")
 
@@ -44,6 +46,7 @@ class RegistrationParams:
     bspline_iterations: int = 30        # LBFGSB iterations per level
     bspline_sampling: float = 0.1       # fraction of voxels sampled by the metric
     seed: int = 1                       # random sampling seed (affine, bspline)
+    lv_prior: dict = field(default_factory=dict)   # {enabled, blend_mm, wall_band_mm, ...} (LVPriorParams)
 
     @classmethod
     def from_config(cls, cfg: dict | None) -> "RegistrationParams":
@@ -63,6 +66,16 @@ class RegistrationParams:
             raise StageError(f"registration.method must be one of {', '.join(METHODS)}, not '{self.method}'")
         if self.method != "bspline" and len(self.demons_iterations) != len(self.shrink_factors):
             raise StageError("registration.demons_iterations needs one entry per shrink factor")
+        unknown = sorted(set(self.lv_prior) - {"enabled"} - set(LVPriorParams.__dataclass_fields__))
+        if unknown:
+            raise StageError(f"unknown registration.lv_prior keys: {', '.join(unknown)}")
+
+    @property
+    def lv_prior_enabled(self) -> bool:
+        return bool(self.lv_prior.get("enabled", True))
+
+    def lv_prior_params(self) -> LVPriorParams:
+        return LVPriorParams(**{k: float(v) for k, v in self.lv_prior.items() if k != "enabled"})
 
     def features(self) -> FeatureParams:
         return FeatureParams(label_weights=dict(self.label_weights), clamp_mm=self.clamp_mm,
@@ -157,11 +170,17 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
         displacement = bspline_stage(fixed, moving, affine, params)
     else:
         displacement = demons_stage(fixed, moving, affine, params)
+    t_deformable = time.perf_counter() - start - t_features - t_affine
+    if is_label and params.lv_prior_enabled:
+        lv_only = FeatureParams(label_weights={"LV": 1.0}, clamp_mm=params.clamp_mm, smooth_mm=params.feature_smooth_mm)
+        lv_affine = affine_stage(label_feature(fixed_raw, lv_only), label_feature(moving_raw, lv_only), params)
+        displacement = apply_lv_prior(displacement, lv_affine, fixed_raw, params.lv_prior_params())
     info = {
         "method": params.method, "source": params.source,
         "grid_size": list(fixed.GetSize()), "spacing_mm": list(fixed.GetSpacing()),
         "seconds": round(time.perf_counter() - start, 2),
         "seconds_features": round(t_features, 2), "seconds_affine": round(t_affine, 2),
+        "seconds_deformable": round(t_deformable, 2), "lv_prior": is_label and params.lv_prior_enabled,
     }
     info.update(field_diagnostics(displacement, fixed, moving))
     return RegistrationResult(field=sitk.Cast(displacement, sitk.sitkVectorFloat32), info=info)
