@@ -20,6 +20,15 @@ def phase_image(phase):
     return sitk.Cast(oblique_image(size=SIZE, seed=10 + phase, low=-500, high=500), sitk.sitkInt16)
 
 
+def assert_is_phase(frame, phase):
+    """`frame` holds phase `phase`'s voxels on its oblique grid."""
+    truth = phase_image(phase)
+    np.testing.assert_allclose(sitk.GetArrayFromImage(frame), sitk.GetArrayFromImage(truth))
+    np.testing.assert_allclose(frame.GetOrigin(), truth.GetOrigin(), atol=1e-4)
+    np.testing.assert_allclose(frame.GetSpacing(), truth.GetSpacing(), atol=1e-4)
+    np.testing.assert_allclose(frame.GetDirection(), truth.GetDirection(), atol=1e-6)
+
+
 def write_phases(folder, n_phases=3, tags=lambda phase, k: {}, order=None, drop=None):
     """All phases into one folder and one series; `drop` = (phase, slice) left out."""
     for phase in order or range(n_phases):
@@ -45,13 +54,8 @@ def test_every_phase_is_a_frame_in_time_order_on_the_input_grid(tmp_path):
     assert cine.frames == ["00", "01", "02"] and cine.modality == "MR"
     assert cine.cycle_duration_s == pytest.approx(0.85)          # NominalInterval, ms
     for phase, source in enumerate(cine.images):
-        frame = load_frame(source)
-        truth = phase_image(phase)
-        np.testing.assert_array_equal(sitk.GetArrayFromImage(frame), sitk.GetArrayFromImage(truth))
-        np.testing.assert_allclose(frame.GetOrigin(), truth.GetOrigin(), atol=1e-4)
-        np.testing.assert_allclose(frame.GetSpacing(), truth.GetSpacing(), atol=1e-4)
-        np.testing.assert_allclose(frame.GetDirection(), truth.GetDirection(), atol=1e-6)
-    assert not np.allclose(frame.GetDirection(), np.eye(3).ravel())   # oblique
+        assert_is_phase(load_frame(source), phase)
+    assert not np.allclose(phase_image(0).GetDirection(), np.eye(3).ravel())   # oblique
 
 
 def test_temporal_position_beats_trigger_time_and_heart_rate_gives_the_cycle(tmp_path):
@@ -155,12 +159,7 @@ def test_one_series_per_slice_is_stacked_and_localisers_are_left_out(tmp_path, c
     assert cine.frames == ["00", "01", "02"] and cine.modality == "MR"
     assert cine.cycle_duration_s == pytest.approx(0.9)
     for phase, source in enumerate(cine.images):
-        frame = load_frame(source)
-        truth = phase_image(phase)
-        np.testing.assert_array_equal(sitk.GetArrayFromImage(frame), sitk.GetArrayFromImage(truth))
-        np.testing.assert_allclose(frame.GetOrigin(), truth.GetOrigin(), atol=1e-4)
-        np.testing.assert_allclose(frame.GetSpacing(), truth.GetSpacing(), atol=1e-4)
-        np.testing.assert_allclose(frame.GetDirection(), truth.GetDirection(), atol=1e-6)
+        assert_is_phase(load_frame(source), phase)
     assert "left out 4 images" in caplog.text and "from 2 series" in caplog.text
 
 
@@ -193,12 +192,7 @@ def test_a_multiframe_file_gives_every_phase_on_its_grid(tmp_path, modality, res
     assert cine.frames == ["00", "01", "02"] and cine.modality == modality
     assert cine.cycle_duration_s == pytest.approx(0.78)
     for phase, source in enumerate(cine.images):
-        frame = load_frame(source)
-        truth = phase_image(phase)
-        np.testing.assert_allclose(sitk.GetArrayFromImage(frame), sitk.GetArrayFromImage(truth))
-        np.testing.assert_allclose(frame.GetOrigin(), truth.GetOrigin(), atol=1e-4)
-        np.testing.assert_allclose(frame.GetSpacing(), truth.GetSpacing(), atol=1e-4)
-        np.testing.assert_allclose(frame.GetDirection(), truth.GetDirection(), atol=1e-6)
+        assert_is_phase(load_frame(source), phase)
 
 
 def test_a_multiframe_volume_is_one_frame(tmp_path):
