@@ -211,3 +211,27 @@ def test_a_multiframe_file_without_frame_geometry_is_refused(tmp_path):
     ds.save_as(path)
     cases, problems = discover_cohort(tmp_path / "c")
     assert "case" not in cases and "frame 4" in problems[0].message and "no position" in problems[0].message
+
+
+def test_a_malformed_header_fails_its_case_only(tmp_path, monkeypatch):
+    write_dicom_series(phase_image(0), tmp_path / "c" / "good")
+    import pydicom
+    bad = write_dicom_series(phase_image(1), tmp_path / "c" / "bad") / "slice0004.dcm"
+    ds = pydicom.dcmread(bad)
+    ds.ImagePositionPatient = [1.5, 2.0]                     # two numbers
+    ds.save_as(bad)
+    write_dicom_series(phase_image(2), tmp_path / "c" / "odd")
+    cases, problems = discover_cohort(tmp_path / "c")
+    assert "good" in cases and "odd" in cases
+    assert [p.case for p in problems] == ["bad"] and "malformed ImagePositionPatient" in problems[0].message
+    # an unexpected failure inside a library is reported for that case, the others go on
+    real = dicomio.phase_count
+
+    def flaky(folder, *args):
+        if str(folder).endswith("odd"):
+            raise RuntimeError("library hiccup")
+        return real(folder, *args)
+    monkeypatch.setattr(dicomio, "phase_count", flaky)
+    cases, problems = discover_cohort(tmp_path / "c")
+    assert "good" in cases and sorted(p.case for p in problems) == ["bad", "odd"]
+    assert "RuntimeError: library hiccup" in [p for p in problems if p.case == "odd"][0].message

@@ -108,6 +108,8 @@ def discover_cohort(cohort_dir: str | Path, samples: str | Path | None = None,
                                         cache_dir)
         except InputError as exc:
             problems.append(CohortProblem(name, str(folder), exc.reason))
+        except Exception as exc:    # a malformed file must not stop the other cases
+            problems.append(CohortProblem(name, str(folder), f"could not be read ({type(exc).__name__}: {exc})"))
     return cases, problems
 
 

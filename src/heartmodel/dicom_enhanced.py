@@ -67,12 +67,20 @@ def frame_infos(path: str) -> list[FrameInfo]:
             temporal = _lookup(item, shared, "CardiacSynchronizationSequence", "NominalCardiacTriggerDelayTime")
         slope = _lookup(item, shared, "PixelValueTransformationSequence", "RescaleSlope")
         intercept = _lookup(item, shared, "PixelValueTransformationSequence", "RescaleIntercept")
-        infos.append(FrameInfo(
-            index=i, position=np.asarray(position, float), orientation=np.asarray(orientation, float),
-            pixel_spacing=(float(spacing[1]), float(spacing[0])),
-            temporal=float(temporal) if temporal is not None else None,
-            slope=float(slope if slope is not None else ds.get("RescaleSlope", 1.0)),
-            intercept=float(intercept if intercept is not None else ds.get("RescaleIntercept", 0.0))))
+        try:
+            info = FrameInfo(
+                index=i, position=np.asarray(position, float), orientation=np.asarray(orientation, float),
+                pixel_spacing=(float(spacing[1]), float(spacing[0])),
+                temporal=float(temporal) if temporal is not None else None,
+                slope=float(slope if slope is not None else ds.get("RescaleSlope", 1.0)),
+                intercept=float(intercept if intercept is not None else ds.get("RescaleIntercept", 0.0)))
+            valid = info.position.shape == (3,) and info.orientation.shape == (6,) and min(info.pixel_spacing) > 0
+        except (TypeError, ValueError, IndexError):
+            valid = False
+        if not valid:
+            raise InputError(f"{path}: frame {i + 1} of the multi-frame DICOM has a malformed position, "
+                             "orientation or pixel spacing")
+        infos.append(info)
     return infos
 
 

@@ -116,6 +116,16 @@ def _float(text: str | None) -> float | None:
         return None
 
 
+def _numbers(text: str, count: int, path: str, name: str) -> np.ndarray:
+    try:
+        values = np.array([float(v) for v in text.split("\\")])
+    except ValueError:
+        values = np.array([])
+    if values.shape != (count,) or not np.isfinite(values).all():
+        raise InputError(f"{path}: malformed {name} '{text}' ({count} numbers expected)")
+    return values
+
+
 def read_headers(files: list[str], series: str = "") -> list[SliceHeader]:
     headers = []
     for f in files:
@@ -130,9 +140,9 @@ def read_headers(files: list[str], series: str = "") -> list[SliceHeader]:
             continue
         position = _tag(reader, POSITION)
         orientation = _tag(reader, ORIENTATION)
-        pos = np.array([float(v) for v in position.split("\\")]) if position else np.full(3, np.nan)
+        pos = _numbers(position, 3, f, "ImagePositionPatient") if position else np.full(3, np.nan)
         if orientation:
-            o = np.array([float(v) for v in orientation.split("\\")])
+            o = _numbers(orientation, 6, f, "ImageOrientationPatient")
             normal = np.cross(o[:3], o[3:6])
         else:
             o, normal = np.array([1.0, 0, 0, 0, 1, 0]), np.array([0.0, 0.0, 1.0])
