@@ -235,3 +235,28 @@ def test_a_malformed_header_fails_its_case_only(tmp_path, monkeypatch):
     cases, problems = discover_cohort(tmp_path / "c")
     assert "good" in cases and sorted(p.case for p in problems) == ["bad", "odd"]
     assert "RuntimeError: library hiccup" in [p for p in problems if p.case == "odd"][0].message
+
+
+def test_multiframe_pixels_pydicom_cannot_decode_are_read_by_gdcm(tmp_path, monkeypatch):
+    from heartmodel import dicom_enhanced
+
+    def no_decoder(*args, **kwargs):
+        raise NotImplementedError("no decoder for JPEG 2000")
+    monkeypatch.setattr(dicom_enhanced, "iter_pixels", no_decoder)
+    write_enhanced_dicom([phase_image(p) for p in range(2)], tmp_path / "c" / "ct" / "IM0001",
+                         modality="CT", rescale=(1.0, -1024.0))
+    cases, problems = discover_cohort(tmp_path / "c")
+    assert not problems
+    for phase, source in enumerate(cases["ct"].images):
+        assert_is_phase(load_frame(source), phase)
+    # frames that differ in rescale cannot go through GDCM's single rescale
+    import pydicom
+    path = tmp_path / "c" / "ct" / "IM0001"
+    ds = pydicom.dcmread(path)
+    ds.PerFrameFunctionalGroupsSequence[0].PixelValueTransformationSequence = pydicom.Sequence([pydicom.Dataset()])
+    ds.PerFrameFunctionalGroupsSequence[0].PixelValueTransformationSequence[0].RescaleSlope = 2.0
+    ds.PerFrameFunctionalGroupsSequence[0].PixelValueTransformationSequence[0].RescaleIntercept = 0.0
+    ds.save_as(path)
+    dicomio._phase_headers.cache_clear()
+    with pytest.raises(InputError, match="differ in rescale"):
+        dicomio.read_series(path.parent, 0)

@@ -17,7 +17,7 @@ import pydicom
 from pydicom.dataset import Dataset
 from pydicom.pixels import iter_pixels
 
-from .errors import InputError
+from .errors import InputError, itk_message
 
 
 @dataclass
@@ -95,16 +95,35 @@ def rr_interval_ms(path: str) -> float | None:
 
 def read_frames(path: str, frames: list[FrameInfo]) -> np.ndarray:
     """The frames' pixels as a (z, y, x) array in the order given, rescaled (float32) when the
-    file says so, else in their stored type."""
+    file says so, else in their stored type. pydicom reads only these frames; where it cannot
+    decode them (a compressed transfer syntax without its plugin) GDCM reads the whole file."""
     wanted = [f.index for f in frames]
     try:
         by_index = dict(zip(sorted(wanted), iter_pixels(path, indices=sorted(wanted))))
-    except Exception as exc:
-        raise InputError(f"{path}: cannot decode the multi-frame DICOM pixels ({exc}); "
-                         "compressed transfer syntaxes may need pylibjpeg or gdcm for pydicom") from None
+    except Exception as exc:    # no decoder for this transfer syntax, or broken pixel data
+        return _read_frames_gdcm(path, frames, exc)
     volume = np.stack([by_index[i] for i in wanted])
     if all(f.slope == 1.0 and f.intercept == 0.0 for f in frames):
         return volume
     slopes = np.array([f.slope for f in frames], np.float32)[:, None, None]
     intercepts = np.array([f.intercept for f in frames], np.float32)[:, None, None]
     return volume.astype(np.float32) * slopes + intercepts
+
+
+def _read_frames_gdcm(path: str, frames: list[FrameInfo], reason: Exception) -> np.ndarray:
+    """GDCM (SimpleITK) decodes every transfer syntax and applies the rescale, one for all
+    frames: refused when the file's frames differ in rescale."""
+    import SimpleITK as sitk
+
+    if len({(f.slope, f.intercept) for f in frame_infos(path)}) > 1:
+        raise InputError(f"{path}: cannot decode the multi-frame DICOM pixels with pydicom ({reason}), and "
+                         "its frames differ in rescale, which GDCM would apply as one") from None
+    try:
+        image = sitk.ReadImage(path)
+    except RuntimeError as exc:
+        raise InputError(f"{path}: cannot decode the multi-frame DICOM pixels (pydicom: {reason}; "
+                         f"GDCM: {itk_message(exc)})") from None
+    array = sitk.GetArrayViewFromImage(image)
+    volume = np.stack([array[f.index] for f in frames])
+    rescaled = any(f.slope != 1.0 or f.intercept != 0.0 for f in frames)
+    return volume.astype(np.float32) if rescaled else volume
