@@ -195,8 +195,14 @@ def test_a_multiframe_file_gives_every_phase_on_its_grid(tmp_path, modality, res
         assert_is_phase(load_frame(source), phase)
 
 
-def test_a_multiframe_volume_is_one_frame(tmp_path):
-    write_enhanced_dicom([phase_image(1)], tmp_path / "c" / "scan" / "IM0001", modality="CT")
+def test_a_multiframe_volume_is_one_frame_also_compressed(tmp_path):
+    import pydicom
+    from pydicom.uid import RLELossless
+
+    path = write_enhanced_dicom([phase_image(1)], tmp_path / "c" / "scan" / "IM0001", modality="CT")
+    ds = pydicom.dcmread(path)
+    ds.compress(RLELossless)
+    ds.save_as(path)
     cases, _ = discover_cohort(tmp_path / "c")
     assert cases["scan"].frames == ["00"]
     frame = load_frame(cases["scan"].images[0])
