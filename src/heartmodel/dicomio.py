@@ -46,7 +46,7 @@ class SliceHeader:
     instance: int
     series: str = ""                    # SeriesInstanceUID as GDCM groups the files
     plane: tuple = ()                   # orientation, matrix and pixel size: the slices of one stack share them
-    frame: int = -1                     # frame index in a multi-frame (enhanced) file; -1: single-frame file
+    frame: dicom_enhanced.FrameInfo | None = None   # the frame of a multi-frame (enhanced) file
 
 
 def _plane(orientation: np.ndarray, size, spacing) -> tuple:
@@ -161,7 +161,7 @@ def _multiframe_headers(path: str, series: str, size) -> list[SliceHeader]:
     for info in dicom_enhanced.frame_infos(path):
         normal = np.cross(info.orientation[:3], info.orientation[3:6])
         headers.append(SliceHeader(path, info.position, float(info.position @ normal), info.temporal, info.index,
-                                   series, _plane(info.orientation, size, info.pixel_spacing), info.index))
+                                   series, _plane(info.orientation, size, info.pixel_spacing), info))
     return headers
 
 
@@ -259,7 +259,7 @@ def read_series(folder: str | os.PathLike, phase: int | None = None) -> sitk.Ima
     headers = phases[phase]
     if len(headers) < 2:
         raise InputError(f"{folder}: DICOM series has a single slice; a 3D volume is needed")
-    if any(h.frame >= 0 for h in headers):
+    if any(h.frame is not None for h in headers):
         image = _stack_multiframe(headers, str(folder))
         check_spacing(headers, str(folder))
         return image
@@ -277,12 +277,11 @@ def read_series(folder: str | os.PathLike, phase: int | None = None) -> sitk.Ima
 
 def _stack_multiframe(headers: list[SliceHeader], folder: str) -> sitk.Image:
     """One phase of multi-frame files as a 3D image; `headers` are sorted along the slice normal."""
-    if any(h.frame < 0 for h in headers) or len({h.file for h in headers}) > 1:
+    if any(h.frame is None for h in headers) or len({h.file for h in headers}) > 1:
         raise InputError(f"{folder}: a time frame spans several multi-frame DICOM files (or mixes them with "
                          "single-frame files); put one acquisition per folder")
     path = headers[0].file
-    infos = {i.index: i for i in dicom_enhanced.frame_infos(path)}
-    frames = [infos[h.frame] for h in headers]
+    frames = [h.frame for h in headers]
     image = sitk.GetImageFromArray(dicom_enhanced.read_frames(path, frames))
     row, column = frames[0].orientation[:3], frames[0].orientation[3:6]
     normal = np.cross(row, column)
