@@ -39,17 +39,21 @@ def _lookup(frame: Dataset, shared: Dataset, sequence: str, attribute: str):
     return None
 
 
-def _read(path: str, stop_before_pixels: bool = True) -> Dataset:
+def _read_header(path: str) -> Dataset:
     try:
-        return pydicom.dcmread(path, stop_before_pixels=stop_before_pixels)
+        return pydicom.dcmread(path, stop_before_pixels=True)
     except Exception as exc:    # pydicom raises many types on broken files
         raise InputError(f"{path}: unreadable multi-frame DICOM ({exc})") from None
 
 
+def _shared_group(ds: Dataset) -> Dataset:
+    return ds.SharedFunctionalGroupsSequence[0] if ds.get("SharedFunctionalGroupsSequence") else Dataset()
+
+
 def frame_infos(path: str) -> list[FrameInfo]:
-    ds = _read(path)
+    ds = _read_header(path)
     n_frames = int(ds.get("NumberOfFrames", 1) or 1)
-    shared = ds.SharedFunctionalGroupsSequence[0] if ds.get("SharedFunctionalGroupsSequence") else Dataset()
+    shared = _shared_group(ds)
     per_frame = list(ds.get("PerFrameFunctionalGroupsSequence") or [])
     if len(per_frame) != n_frames:
         raise InputError(f"{path}: multi-frame DICOM describes {len(per_frame)} of its {n_frames} frames "
@@ -86,10 +90,9 @@ def frame_infos(path: str) -> list[FrameInfo]:
 
 def rr_interval_ms(path: str) -> float | None:
     """The nominal R-R interval of a multi-frame file (CardiacSynchronizationSequence), if any."""
-    ds = _read(path)
-    shared = ds.SharedFunctionalGroupsSequence[0] if ds.get("SharedFunctionalGroupsSequence") else Dataset()
+    ds = _read_header(path)
     per_frame = ds.get("PerFrameFunctionalGroupsSequence") or [Dataset()]
-    value = _lookup(per_frame[0], shared, "CardiacSynchronizationSequence", "RRIntervalTimeNominal")
+    value = _lookup(per_frame[0], _shared_group(ds), "CardiacSynchronizationSequence", "RRIntervalTimeNominal")
     return float(value) if value is not None else None
 
 

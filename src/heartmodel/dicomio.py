@@ -5,10 +5,10 @@ position then holds one image per phase. Cine MR often writes one series per sli
 instead (each with every phase), next to localisers and long-axis views: a folder with several
 series is read as the largest stack of parallel images of one matrix and pixel size, and the
 other series are left out (logged). An enhanced multi-frame file (`dicom_enhanced`) gives one
-header per frame and is then stacked and ordered the same way. The phases are told apart by TemporalPositionIdentifier
-(0020,0100), else TriggerTime (0018,1060); at each position the k-th image in that order belongs
-to phase k (trigger times of one phase differ slightly from slice to slice in cine MR, so they are
-ranked per position, not matched across positions). The cardiac cycle length comes from
+header per frame and is then stacked and ordered the same way. The phases are told apart by
+TemporalPositionIdentifier (0020,0100), else TriggerTime (0018,1060); at each position the k-th
+image in that order belongs to phase k (trigger times of one phase differ slightly from slice to
+slice in cine MR, so they are ranked per position, not matched across positions). The cardiac cycle length comes from
 NominalInterval (0018,1062, the R-R interval in ms) or HeartRate (0018,1088).
 """
 
