@@ -12,17 +12,8 @@ from heartmodel.motion.model import MeshModel
 from heartmodel.motion.propagate import sample_field
 from heartmodel.motion.registration import (RegistrationParams, identity_field, jacobian_determinant,
                                             on_reference_grid, register_frame)
-from heartmodel.motion.synthetic import SyntheticHeart
+from heartmodel.motion.synthetic import SyntheticHeart, grid_points
 from imaging import rotation as rotation_about
-
-
-def voxel_points(grid):
-    """Physical points of every voxel centre, as a (z, y, x, 3) array."""
-    size = grid.GetSize()
-    k, j, i = np.meshgrid(*[np.arange(s) for s in size[::-1]], indexing="ij")
-    index = np.stack([i, j, k], axis=-1).astype(float)
-    direction = np.asarray(grid.GetDirection()).reshape(3, 3)
-    return np.asarray(grid.GetOrigin()) + (index * np.asarray(grid.GetSpacing())) @ direction.T
 
 FAST = dict(shrink_factors=[2, 1], demons_iterations=[30, 15], affine_iterations=30)
 
@@ -180,7 +171,7 @@ def test_lv_prior_keeps_the_wall_normal_motion_and_takes_the_lv_motion_inside():
     grid.SetDirection(direction.ravel().tolist())
     centre = np.array([10.0, -20.0, 40.0])
     grid.SetOrigin((centre - direction @ np.full(3, spacing * (n - 1) / 2)).tolist())
-    points = voxel_points(grid)
+    points = grid_points(grid).reshape(n, n, n, 3)
     offset = points - centre
     r = np.linalg.norm(offset, axis=-1)
     labels = sitk.GetImageFromArray(np.where(r <= radius, lab.LV, 0).astype(np.uint16))
