@@ -65,8 +65,8 @@ def test_loss_is_cross_entropy_plus_n_minus_dice():
 def test_tiny_model_training_lowers_the_loss():
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
-    images, classes = sample_batch([toy_source()], ["axial"], 8, rng, SampleParams(size=32, spacing_mm=(3.0, 3.5)),
-                                   SynthParams())
+    sample = SampleParams(size=32, crop=0, spacing_mm=(3.0, 3.5))
+    images, classes = sample_batch([toy_source()], ["axial"], 8, rng, sample, SynthParams())
     images, classes = torch.from_numpy(images), torch.from_numpy(classes)
     model = UNet2D(TINY)
     optimiser = torch.optim.Adam(model.parameters(), lr=1e-2)
@@ -83,7 +83,7 @@ def test_tiny_model_training_lowers_the_loss():
 def test_training_writes_weights_log_and_resumes(tmp_path):
     params = TrainParams(base_filters=2, depth=2, batch_size=2, steps_per_epoch=2, shared_epochs=1, view_epochs=1,
                          validation_slices=2, workers=0, learning_rate=1e-3,
-                         sample=SampleParams(size=16, spacing_mm=(5.0, 6.0)))
+                         sample=SampleParams(size=16, crop=0, spacing_mm=(5.0, 6.0)))
     sources = [toy_source(0)]
     written = train_all(sources, [toy_source(1)], params, tmp_path, views=("axial",))
     assert set(written) == {"axial"} and written["axial"].exists()

@@ -55,7 +55,7 @@ def test_sampled_slices_have_labels_images_and_padding_outside_the_source():
     labels = toy_heart_labels(size=(30, 28, 24), spacing=(3.0, 3.2, 3.5), direction=rotation((1, 2, 3), 27.0))
     source = Source("toy", classes_from_mmwhs(labels), None)
     rng = np.random.default_rng(1)
-    params = SampleParams(size=64, spacing_mm=(2.0, 2.5), foreground_probability=1.0)
+    params = SampleParams(size=64, crop=0, spacing_mm=(2.0, 2.5), foreground_probability=1.0)
     seen = set()
     for view in ("axial", "coronal", "sagittal"):
         image, classes = sample_slice(source, view, rng, params, SynthParams())
@@ -65,7 +65,7 @@ def test_sampled_slices_have_labels_images_and_padding_outside_the_source():
         seen |= set(np.unique(classes).tolist())
     assert {3} <= seen  # the LV is always hit by foreground slices of this toy heart
     # a slice wider than the source grid: the part outside is padding (-1) and background
-    wide = SampleParams(size=64, spacing_mm=(4.0, 4.0), foreground_probability=1.0, shift_mm=0.0)
+    wide = SampleParams(size=64, crop=0, spacing_mm=(4.0, 4.0), foreground_probability=1.0, shift_mm=0.0)
     image, classes = sample_slice(source, "axial", np.random.default_rng(2), wide,
                                   SynthParams(padding_probability=0.0))
     assert (image == -1.0).mean() > 0.2
@@ -76,7 +76,7 @@ def test_real_image_is_used_when_asked():
     image = toy_heart_image(labels, "CT")
     normalised = sitk.Clamp(image, sitk.sitkFloat32, -750.0, 750.0) / 750.0
     source = Source("toy", classes_from_mmwhs(labels), normalised)
-    params = SampleParams(size=48, spacing_mm=(2.0, 2.0), real_image_probability=1.0, rotation_deg=0.0)
+    params = SampleParams(size=48, crop=0, spacing_mm=(2.0, 2.0), real_image_probability=1.0, rotation_deg=0.0)
     synth = SynthParams(blur_px=(0.0, 0.0), bias_amplitude=(0.0, 0.0), noise_std=(0.0, 0.0), gamma_log_std=0.0)
     img, classes = sample_slice(source, "axial", np.random.default_rng(3), params, synth)
     # contrast CT: LV blood (380 HU) brighter than myocardium (80 HU)

@@ -34,7 +34,7 @@ _VIEW_AXES = {
 @dataclass(frozen=True)
 class SampleParams:
     size: int = 128                                   # network input side at inference (recorded in the weights)
-    crop: int = 0                                     # training slice side (0: size); the net is fully convolutional
+    crop: int = 96                                    # training slice side (0: size); the net is fully convolutional
     spacing_mm: tuple[float, float] = (0.9, 2.0)      # scaling: voxel size range (log-uniform)
     shift_mm: float = 25.0                            # in-plane shift of the heart from the centre
     rotation_deg: float = 25.0                        # random 3D rotation of the slice plane

@@ -51,8 +51,8 @@ class TrainParams:
     lr_patience: int = 5
     lr_min: float = 5e-6
     steps_per_epoch: int = 50
-    shared_epochs: int = 0          # epochs of the all-views network the view networks start from
-    view_epochs: int = 20           # epochs per view network
+    shared_epochs: int = 90         # epochs of the all-views network the view networks start from (0: none)
+    view_epochs: int = 8            # epochs per view network
     validation_slices: int = 48     # per view, fixed (seeded) slices of the validation sources
     seed: int = 0
     threads: int = 1
@@ -320,17 +320,18 @@ def label_dir_sources(folders: list[str], table="auto") -> list[Source]:
     return [s for folder in folders for s in label_map_sources(folder, table)]
 
 
-def main(argv: list[str] | None = None, configure_logging: bool = True) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line; its data defaults are config.yaml's `segmentation.training` ones."""
     parser = argparse.ArgumentParser(prog="python -m heartmodel.segmentation.train", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", required=True, help="folder for unet_<view>.pt, checkpoints and the log")
     parser.add_argument("--config", help="YAML file whose `segmentation.training` section sets TrainParams")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a TrainParams field (JSON value), e.g. --set view_epochs=30")
-    parser.add_argument("--phantom-cases", type=int, default=24, help="training phantom cases")
+    parser.add_argument("--phantom-cases", type=int, default=20, help="training phantom cases")
     parser.add_argument("--phantom-seed", type=int, default=10000, help="seed of the first training phantom")
     parser.add_argument("--phantom-frames", type=int, default=2, help="frames (cardiac phases) per phantom")
-    parser.add_argument("--val-cases", type=int, default=4, help="validation phantom cases")
+    parser.add_argument("--val-cases", type=int, default=3, help="validation phantom cases")
     parser.add_argument("--val-seed", type=int, default=20000, help="seed of the first validation phantom")
     parser.add_argument("--label-dir", action="append", default=[],
                         help="extra folder of label maps (shapes only; images are synthesised)")
@@ -338,6 +339,11 @@ def main(argv: list[str] | None = None, configure_logging: bool = True) -> int:
     parser.add_argument("--views", default=",".join(VIEWS), help="views to train (comma separated)")
     parser.add_argument("--cache", help="folder to keep generated phantom sources in (reused when present)")
     parser.add_argument("--log", help="also log to this file")
+    return parser
+
+
+def main(argv: list[str] | None = None, configure_logging: bool = True) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
 
     if configure_logging:
