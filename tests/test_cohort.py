@@ -115,3 +115,129 @@ def test_truncated_file_is_reported_not_raised(tmp_path):
     cases, problems = discover_cohort(root)
     assert set(cases) == {"ok"}
     assert problems[0].case == "broken" and "unreadable" in problems[0].message
+
+
+# --- case names that contain the label pattern (issue #15) ----------------------------------------
+
+def label_of(image):
+    return sitk.Cast(image > 0, sitk.sitkUInt8)
+
+
+def frame(seed=0):
+    return oblique_image(size=(12, 10, 9), seed=seed)
+
+
+def names(sources):
+    return [Path(s.path).name for s in sources]
+
+
+def test_case_name_holding_the_pattern_keeps_its_images_in_every_layout(tmp_path):
+    root = tmp_path / "cohort"
+    # single file: the reported case, and one without a label map
+    write(frame(), root / "oddlabels" / "oddlabels_phase0.nii.gz")
+    write(label_of(frame()), root / "oddlabels" / "oddlabels_label.nii.gz")
+    write(frame(), root / "unlabelled_01" / "unlabelled_01.nii.gz")
+    # several frame files, with and without label maps
+    for k in (2, 0, 1):
+        write(frame(k), root / "unlabelled_07" / f"unlabelled_07_phase{k}.nii.gz")
+        write(label_of(frame(k)), root / "unlabelled_07" / f"unlabelled_07_phase{k}_label.nii.gz")
+        write(frame(k), root / "unlabelled_08" / f"unlabelled_08_phase{k}.nii.gz")
+    # one 4D NIfTI and its 4D label map
+    write(join_4d([frame(s) for s in range(3)]), root / "labelled_cine" / "labelled_cine.nii.gz")
+    write(join_4d([label_of(frame(s)) for s in range(3)]), root / "labelled_cine" / "labelled_cine_label.nii.gz")
+    # DICOM series folders (one per frame) named after the case, a label map per frame beside them
+    for k in (1, 0):
+        write_dicom_series(frame(k), root / "labelled_dicom" / f"labelled_dicom_t{k}", modality="MR",
+                           prefix="labelled_dicom_")
+        write(label_of(frame(k)), root / "labelled_dicom" / f"labelled_dicom_t{k}_label.nii.gz")
+    # one DICOM series in the case folder, slices and label map named after the case
+    write_dicom_series(frame(), root / "labelled_one", prefix="labelled_one_")
+    write(label_of(frame()), root / "labelled_one" / "labelled_one_label.nii.gz")
+    cases, problems = discover_cohort(root)
+    assert not problems, [str(p) for p in problems]
+    odd = cases["oddlabels"]
+    assert names(odd.images) == ["oddlabels_phase0.nii.gz"] and names(odd.label_maps) == ["oddlabels_label.nii.gz"]
+    assert names(cases["unlabelled_01"].images) == ["unlabelled_01.nii.gz"] and not cases["unlabelled_01"].label_maps
+    ts = cases["unlabelled_07"]
+    assert names(ts.images) == [f"unlabelled_07_phase{k}.nii.gz" for k in range(3)]
+    assert names(ts.label_maps) == [f"unlabelled_07_phase{k}_label.nii.gz" for k in range(3)]
+    assert names(cases["unlabelled_08"].images) == [f"unlabelled_08_phase{k}.nii.gz" for k in range(3)]
+    assert not cases["unlabelled_08"].label_maps
+    cine = cases["labelled_cine"]
+    assert [(Path(s.path).name, s.index) for s in cine.images] == [("labelled_cine.nii.gz", i) for i in range(3)]
+    assert [(Path(s.path).name, s.index) for s in cine.label_maps] == [("labelled_cine_label.nii.gz", i)
+                                                                     for i in range(3)]
+    dicom = cases["labelled_dicom"]
+    assert names(dicom.images) == ["labelled_dicom_t0", "labelled_dicom_t1"] and dicom.modality == "MR"
+    assert names(dicom.label_maps) == ["labelled_dicom_t0_label.nii.gz", "labelled_dicom_t1_label.nii.gz"]
+    one = cases["labelled_one"]
+    assert one.images == [FrameSource(str(root / "labelled_one"))]
+    assert names(one.label_maps) == ["labelled_one_label.nii.gz"]
+
+
+def test_files_named_otherwise_than_the_case_are_told_apart_by_their_own_part_and_voxels(tmp_path):
+    root = tmp_path / "cohort"
+    # a study prefix holding the pattern, case folders named otherwise
+    for k in range(2):
+        write(frame(k), root / "p7" / f"unlabelled_07_phase{k}.nii.gz")
+    write(frame(), root / "p8" / "unlabelled_08.nii.gz")
+    write(frame(), root / "p9" / "unlabelled_09_ct.nii.gz")
+    write(label_of(frame()), root / "p9" / "unlabelled_09_label.nii.gz")
+    # label maps whose names share the pattern as prefix, beside DICOM frames: the voxels say labels
+    for phase in ("ed", "es"):
+        write_dicom_series(frame(), root / "dicom_ed_es" / phase)
+        write(label_of(frame()), root / "dicom_ed_es" / f"label_{phase}.nii.gz")
+    cases, problems = discover_cohort(root)
+    assert not problems, [str(p) for p in problems]
+    assert names(cases["p7"].images) == ["unlabelled_07_phase0.nii.gz", "unlabelled_07_phase1.nii.gz"]
+    assert names(cases["p8"].images) == ["unlabelled_08.nii.gz"]
+    assert names(cases["p9"].images) == ["unlabelled_09_ct.nii.gz"]
+    assert names(cases["p9"].label_maps) == ["unlabelled_09_label.nii.gz"]
+    assert names(cases["dicom_ed_es"].images) == ["ed", "es"]
+    assert names(cases["dicom_ed_es"].label_maps) == ["label_ed.nii.gz", "label_es.nii.gz"]
+
+
+def test_a_case_whose_label_maps_cannot_be_told_fails_alone_and_the_sheet_settles_it(tmp_path):
+    root = tmp_path / "cohort"
+    # a binary mask given as the image: both files look like label maps by name and voxels
+    write(label_of(frame(1)), root / "labelled" / "labelled_mask.nii.gz")
+    write(label_of(frame(2)), root / "labelled" / "labelled_seg.nii.gz")
+    write(frame(), root / "fine" / "scan.nii.gz")
+    cases, problems = discover_cohort(root)
+    assert set(cases) == {"fine"}
+    (problem,) = problems
+    text = str(problem)
+    assert "case 'labelled' stage 'discovery'" in text
+    assert "cannot tell the label maps from the images" in text
+    assert "labelled_mask.nii.gz" in text and "labelled_seg.nii.gz" in text
+    assert "label_map column" in text and "*label*" in text
+    sheet = tmp_path / "samples.tsv"
+    sheet.write_text("case\tlabel_map\nlabelled\tlabelled_seg.nii.gz\nfine\t\n")
+    cases, problems = discover_cohort(root, samples=sheet)
+    assert not problems and set(cases) == {"labelled", "fine"}
+    assert names(cases["labelled"].images) == ["labelled_mask.nii.gz"]
+    assert names(cases["labelled"].label_maps) == ["labelled_seg.nii.gz"]
+
+
+def test_label_maps_named_in_the_sheet_are_no_frames(tmp_path):
+    root = tmp_path / "cohort"
+    write(frame(), root / "a" / "ct.nii.gz")
+    write(label_of(frame()), root / "a" / "seg.nii.gz")          # does not match the pattern
+    sheet = tmp_path / "samples.tsv"
+    sheet.write_text("case\tlabel_map\na\t seg.nii.gz \n")
+    cases, problems = discover_cohort(root, samples=sheet)
+    assert not problems
+    assert names(cases["a"].images) == ["ct.nii.gz"] and names(cases["a"].label_maps) == ["seg.nii.gz"]
+
+
+def test_label_map_look_from_the_voxels(tmp_path):
+    from heartmodel.cohort import looks_like_label_map
+
+    write(frame(), tmp_path / "ct.nii.gz")                                     # float, many values
+    write(sitk.Cast(frame(), sitk.sitkInt16), tmp_path / "ct_int.nii.gz")      # integer, many values
+    write(label_of(frame()), tmp_path / "seg.nii.gz")
+    write(sitk.Cast(label_of(frame()), sitk.sitkFloat32) * 500, tmp_path / "seg_float.nii.gz")
+    assert not looks_like_label_map(tmp_path / "ct.nii.gz")
+    assert not looks_like_label_map(tmp_path / "ct_int.nii.gz")
+    assert looks_like_label_map(tmp_path / "seg.nii.gz")
+    assert looks_like_label_map(tmp_path / "seg_float.nii.gz")

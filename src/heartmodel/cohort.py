@@ -4,8 +4,12 @@ Each sub-folder of the cohort folder is a case. A case holds one of: a single 3D
 3D images (time frames, natural sort order); one 4D NIfTI (4th axis = time); sub-folders that are
 DICOM series (one per frame); or one DICOM series (a 3D volume, or every phase of the cycle:
 slice positions repeated, phases told apart by their temporal tags). Image files whose name
-matches the label pattern are label maps to import instead of predicting. An optional samples
-sheet (TSV) defines the cases and beats auto-discovery. Problems are collected per case, never
+matches the label pattern are label maps to import instead of predicting; the pattern is matched
+on what tells a file from its case's other files (the name without the case name and without the
+prefix all the case's image files share), and where that and the whole name disagree, or no image
+would be left, the voxels decide (`looks_like_label_map`). An optional samples sheet (TSV)
+defines the cases and beats auto-discovery; its `label_map` column names a case's label maps
+outright. Problems are collected per case, never
 raised, so one bad case does not stop the others.
 """
 
@@ -13,17 +17,24 @@ from __future__ import annotations
 
 import csv
 import fnmatch
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+import SimpleITK as sitk
+
 from . import dicomio
 from .errors import InputError
-from .imageio import dicom_modality, dicom_series_ids, image_frame_count, is_image_file, nifti_time_points
+from .imageio import (dicom_modality, dicom_series_ids, image_frame_count, is_image_file, nifti_time_points,
+                      read_image)
 
 CASE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 MODALITIES = ("CT", "MR")
 SHEET_COLUMNS = ("case", "modality", "reference_frame", "label_map", "cycle_duration_s", "path")
+LABEL_MAX_VALUES = 64           # a label map holds whole numbers, at most this many distinct ones
+LABEL_SAMPLE_VOXELS = 1_000_000  # voxels looked at to tell a label map from an image
 
 
 @dataclass(frozen=True)
@@ -69,7 +80,7 @@ class CohortProblem:
     message: str
 
     def __str__(self) -> str:
-        return f"case '{self.case}' ({self.path}): {self.message}"
+        return f"case '{self.case}' stage 'discovery' ({self.path}): {self.message}"
 
 
 def frame_id(index: int) -> str:
@@ -137,10 +148,9 @@ def discover_case(name: str, folder: Path, row: dict[str, str], label_pattern: s
         raise InputError("illegal case name: use letters, digits, '_', '-' or '.', starting with a letter or digit")
     if not folder.is_dir():
         raise InputError("case folder does not exist")
-    images, labels = _find_frames(folder, label_pattern, cache_dir)
-    if row.get("label_map"):
-        labels = _label_sources([Path(p) if Path(p).is_absolute() else folder / p
-                                 for p in row["label_map"].split(",")])
+    sheet_labels = ([Path(p.strip()) if Path(p.strip()).is_absolute() else folder / p.strip()
+                     for p in row["label_map"].split(",") if p.strip()] if row.get("label_map") else None)
+    images, labels = _find_frames(folder, label_pattern, cache_dir, case=name, sheet_labels=sheet_labels)
     if labels and len(labels) not in (len(images),):
         raise InputError(f"{len(labels)} label map frame(s) for {len(images)} image frame(s); "
                          "give one label map per frame")
@@ -161,14 +171,22 @@ def discover_case(name: str, folder: Path, row: dict[str, str], label_pattern: s
                 reference_frame=reference, cycle_duration_s=duration, overrides=overrides)
 
 
-def _find_frames(folder: Path, label_pattern: str,
-                 cache_dir: str | Path | None = None) -> tuple[list[FrameSource], list[FrameSource]]:
+def _find_frames(folder: Path, label_pattern: str, cache_dir: str | Path | None = None, case: str | None = None,
+                 sheet_labels: list[Path] | None = None) -> tuple[list[FrameSource], list[FrameSource]]:
+    """The case's image frames and label maps. `sheet_labels`: the label maps the samples sheet
+    names (then every other image file is an image and the label pattern is not used)."""
     entries = [p for p in natural_sorted(folder.iterdir(), key=lambda p: p.name) if not p.name.startswith(".")]
     files = [p for p in entries if p.is_file() and is_image_file(p)]
-    label_files = [p for p in files if fnmatch.fnmatch(p.name.lower(), label_pattern.lower())]
-    image_files = [p for p in files if p not in label_files]
     series_ids = {p: dicom_series_ids(p) for p in entries if p.is_dir()}    # a GDCM scan each
     series_dirs = [p for p, ids in series_ids.items() if ids]
+    if sheet_labels is not None:
+        named = {p.resolve() for p in sheet_labels}
+        label_files = sheet_labels
+        image_files = [p for p in files if p.resolve() not in named]
+    else:
+        label_files = split_label_maps(files, label_pattern, names=(case or folder.name, folder.name),
+                                       other_images=lambda: bool(series_dirs) or bool(dicom_series_ids(folder)))
+        image_files = [p for p in files if p not in label_files]
     if image_files and series_dirs:
         raise InputError("holds both image files and DICOM series folders; keep one kind per case")
     if image_files:
@@ -186,6 +204,76 @@ def _find_frames(folder: Path, label_pattern: str,
     else:
         raise InputError("no readable image (.nii, .nii.gz, .mha, .mhd, .nrrd or DICOM series) found")
     return images, _label_sources(label_files)
+
+
+def split_label_maps(files: list[Path], label_pattern: str, names: tuple[str, ...] = (),
+                     other_images=lambda: False) -> list[Path]:
+    """Which of a case folder's image `files` are label maps. The pattern (shell, case-insensitive)
+    is matched on the whole file name and on its own part: the name without the case name(s)
+    `names` (whole words) and without the prefix every file's name shares (cut at a word
+    boundary), so that a case called `oddlabels` or `unlabelled_07` keeps its images. Where the
+    two disagree, or every file would be a label map while `other_images()` (DICOM series) says
+    there are no other images, the voxels decide (`looks_like_label_map`). Raises InputError when
+    even that leaves no image, naming the files and how to tell which is which."""
+    pattern = label_pattern.lower()
+    whole = {p: fnmatch.fnmatch(p.name.lower(), pattern) for p in files}
+    if not any(whole.values()):
+        return []
+    own_names = distinguishing_names([p.name for p in files], names)
+    own = {p: fnmatch.fnmatch(n, pattern) for p, n in zip(files, own_names)}
+    checked: dict[Path, bool] = {}
+
+    def by_content(p: Path) -> bool:
+        if p not in checked:
+            checked[p] = looks_like_label_map(p)
+        return checked[p]
+
+    labels = [p for p in files if (by_content(p) if whole[p] != own[p] else whole[p])]
+    if labels and len(labels) == len(files) and not other_images():
+        labels = [p for p in labels if by_content(p)]
+        if len(labels) == len(files):
+            listed = ", ".join(p.name for p in files)
+            raise InputError(
+                f"cannot tell the label maps from the images: every image file ({listed}) is a label map "
+                f"by its name (label_pattern '{label_pattern}') and its voxels (few whole-number values), "
+                "so no image is left; name the label map(s) in the samples sheet's label_map column (the "
+                "case's other files are then its images), or rename the files so that only the label maps' "
+                "names match label_pattern outside the case name")
+    return labels
+
+
+def distinguishing_names(file_names: list[str], names: tuple[str, ...] = ()) -> list[str]:
+    """Lower-case file names without the case name(s) (as whole words) and without the prefix
+    they all share (cut back to a word boundary; only with several files), leading '_', '-' or
+    spaces left out."""
+    out = [n.lower() for n in file_names]
+    for name in sorted({n.lower() for n in names if n}, key=len, reverse=True):
+        word = re.compile(rf"(?<![a-z0-9]){re.escape(name)}(?![a-z0-9])")
+        out = [word.sub("", n).lstrip("_- ") for n in out]
+    if len(out) > 1:
+        prefix = len(os.path.commonprefix(out))
+        while prefix and out[0][prefix - 1].isalnum() and any(prefix < len(n) and n[prefix].isalnum() for n in out):
+            prefix -= 1
+        out = [n[prefix:].lstrip("_- ") for n in out]
+    return out
+
+
+def looks_like_label_map(path: str | Path) -> bool:
+    """Whether an image file's voxels look like a label map: one component, whole numbers, at
+    most LABEL_MAX_VALUES distinct values (judged on an even sample of the voxels)."""
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(str(path))
+    try:
+        reader.ReadImageInformation()
+    except RuntimeError:
+        return False        # unreadable: left to the image reader to report
+    if reader.GetNumberOfComponents() != 1:
+        return False
+    array = sitk.GetArrayViewFromImage(read_image(path)).ravel()
+    sample = array[::max(1, array.size // LABEL_SAMPLE_VOXELS)]
+    if sample.dtype.kind == "f" and not (np.isfinite(sample).all() and np.all(sample == np.round(sample))):
+        return False
+    return len(np.unique(sample)) <= LABEL_MAX_VALUES
 
 
 def _image_sources(files: list[Path]) -> list[FrameSource]:
