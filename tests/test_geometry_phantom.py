@@ -11,7 +11,8 @@ from heartmodel.geometry import GeometryParams  # noqa: E402
 from heartmodel.geometry.cleanup import cleanup_label_map  # noqa: E402
 from heartmodel.geometry.meshqc import mesh_quality_record  # noqa: E402
 from heartmodel.geometry.meshutil import AORTIC, MITRAL, WALL, TriMesh  # noqa: E402
-from heartmodel.geometry.quality import cap_planarity, is_closed_manifold  # noqa: E402
+from heartmodel.geometry.planes import cap_planarity  # noqa: E402
+from heartmodel.geometry.quality import is_closed_manifold  # noqa: E402
 from heartmodel.geometry.remesh import remesh_model  # noqa: E402
 from heartmodel.geometry.surface import mask_surface  # noqa: E402
 from heartmodel.geometry.trim import trim_and_cap  # noqa: E402

@@ -140,7 +140,8 @@ def capped_cylinder(radius=6.0, length=14.0, edge=1.0) -> TriMesh:
 def test_pytetwild_route_keeps_tags_and_planar_caps():
     """The fallback mesher moves the boundary: tags are transferred, caps re-projected, deviation measured."""
     model = capped_cylinder()
-    from heartmodel.geometry.quality import cap_planarity, is_closed_manifold
+    from heartmodel.geometry.planes import cap_planarity
+    from heartmodel.geometry.quality import is_closed_manifold
     assert is_closed_manifold(model.points, model.triangles)[0]
     tm = tetrahedralize(model, TetmeshParams(edge_mm=1.5, backend="pytetwild"))
     assert set(np.unique(tm.face_ids)) == {WALL, MITRAL, AORTIC}

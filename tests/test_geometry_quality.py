@@ -3,9 +3,8 @@
 import numpy as np
 import pytest
 
-from heartmodel.geometry.quality import (cap_planarity, dihedral_angles, fit_plane, is_closed_manifold,
-                                         mesh_volume_ml, radius_ratio, signed_tet_volumes, surface_checks,
-                                         tet_quality)
+from heartmodel.geometry.quality import (dihedral_angles, is_closed_manifold, mesh_volume_ml, radius_ratio,
+                                         signed_tet_volumes, surface_checks, tet_quality)
 
 REGULAR = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float)
 CORNER = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
@@ -50,19 +49,3 @@ def test_cube_surface_and_tets_volume():
     vols = signed_tet_volumes(CUBE_POINTS, tets)
     tets[vols < 0] = tets[vols < 0][:, [0, 2, 1, 3]]
     assert mesh_volume_ml(CUBE_POINTS, tets) == pytest.approx(1.0)
-
-
-def test_cap_planarity_and_plane_fit():
-    rng = np.random.default_rng(0)
-    uv = rng.uniform(-10, 10, (200, 2))
-    normal = np.array([1.0, 2.0, 2.0]) / 3.0
-    u = np.cross(normal, [1, 0, 0])
-    u /= np.linalg.norm(u)
-    v = np.cross(normal, u)
-    pts = np.array([5.0, -3.0, 7.0]) + uv[:, :1] * u + uv[:, 1:] * v
-    assert cap_planarity(pts) < 1e-10
-    origin, n = fit_plane(pts)
-    assert abs(abs(n @ normal) - 1) < 1e-10
-    bumped = pts.copy()
-    bumped[0] += 0.05 * normal
-    assert cap_planarity(bumped) == pytest.approx(0.05, rel=0.05)

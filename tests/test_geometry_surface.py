@@ -8,7 +8,8 @@ from heartmodel.errors import StageError
 from heartmodel.geometry.cleanup import cleanup_label_map
 from heartmodel.geometry.meshutil import AORTIC, MITRAL, WALL
 from heartmodel.geometry.planes import aortic_plane, mitral_plane
-from heartmodel.geometry.quality import cap_planarity, is_closed_manifold, triangle_normals
+from heartmodel.geometry.planes import cap_planarity
+from heartmodel.geometry.quality import is_closed_manifold, triangle_normals
 from heartmodel.geometry.surface import mask_surface
 from heartmodel.geometry.synthetic import rotation_matrix, synthetic_label_map, voxel_centres
 from heartmodel.geometry.trim import TrimParams, trim_and_cap, vertex_labels

@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from heartmodel.cohort import natural_sorted
-from heartmodel.geometry import quality
+from heartmodel.geometry import planes, quality
 from heartmodel.motion import meshops
 from heartmodel.motion.interpolate import Trajectory
 
@@ -32,16 +32,16 @@ def test_plane_fit_recovers_plane_and_projection_makes_it_flat(origin, normal, s
     coords = rng.uniform(-20, 20, size=(n, 2))
     coords[:3] = [[-20, -20], [20, -20], [0, 20]]         # never degenerate (collinear)
     points = origin + coords[:, :1] * u + coords[:, 1:] * v + rng.normal(0, noise, (n, 1)) * normal
-    for fit in (quality.fit_plane, meshops.fit_plane):
+    for fit in (planes.fit_plane, meshops.fit_plane):
         centre, fitted = fit(points)
         assert abs(abs(fitted @ normal) - 1) < 1e-3 + 0.05 * noise
         assert abs((centre - origin) @ normal) <= 3 * noise + 1e-9
-        flat = quality.project_to_plane(points, centre, fitted)
-        assert quality.cap_planarity(flat) < 1e-8
+        flat = planes.project_to_plane(points, centre, fitted)
+        assert planes.cap_planarity(flat) < 1e-8
         # projection moves each point only along the normal, by its distance to the plane
         moved = points - flat
         assert np.allclose(np.cross(moved, fitted), 0, atol=1e-8)
-    assert np.isclose(quality.cap_planarity(points), meshops.planarity_mm(points), atol=1e-9)
+    assert np.isclose(planes.cap_planarity(points), meshops.planarity_mm(points), atol=1e-9)
 
 
 @settings(max_examples=60, deadline=None)

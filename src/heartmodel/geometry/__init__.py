@@ -8,7 +8,8 @@ In-memory API (no Snakemake needed):
 
 Stage functions: cleanup.cleanup_label_map, surface.mask_surface, trim.trim_and_cap,
 remesh.remesh_model, tetmesh.tetrahedralize, meshcomplete.write_mesh_complete,
-meshqc.mesh_quality_record. Reusable measures live in `quality`.
+meshqc.mesh_quality_record. Reusable measures live in `quality`; plane fitting and the valve
+planes in `planes`.
 """
 
 from .pipeline import GeometryParams, ModelResult, build_model

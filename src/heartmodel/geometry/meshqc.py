@@ -7,7 +7,8 @@ import SimpleITK as sitk
 
 from ..labels import AO, LA, LV
 from .meshutil import FACE_NAMES, WALL, TriMesh, compact
-from .quality import cap_planarity, fit_plane, tet_quality, triangle_areas, triangle_normals
+from .planes import cap_planarity, fit_plane
+from .quality import tet_quality, triangle_areas, triangle_normals
 from .tetmesh import TetModel, point_to_surface_distance
 
 DEFAULT_LIMITS = {"min_dihedral_deg": 5.0, "cap_planarity_mm": 0.01, "surface_to_label_mean_mm": 0.7}

@@ -1,4 +1,5 @@
-"""Valve planes: least-squares planes through the contact of the LV with the LA or the Ao."""
+"""Planes: least-squares plane fitting and projection (pure numpy), and the valve planes through
+the contact of the LV with the LA or the Ao."""
 
 from __future__ import annotations
 
@@ -9,8 +10,30 @@ import SimpleITK as sitk
 
 from ..errors import StageError
 from ..labels import AO, LA, LV, LABEL_NAMES
-from .quality import fit_plane
 from .surface import index_to_physical
+
+
+def fit_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares plane (centroid, unit normal) through points; normal sign is arbitrary."""
+    p = np.asarray(points, dtype=np.float64)
+    origin = p.mean(axis=0)
+    _, _, vt = np.linalg.svd(p - origin, full_matrices=False)
+    return origin, vt[-1] / np.linalg.norm(vt[-1])
+
+
+def cap_planarity(points: np.ndarray) -> float:
+    """Max distance (mm) of the points from their least-squares plane."""
+    p = np.asarray(points, dtype=np.float64)
+    if len(p) < 4:
+        return 0.0
+    origin, normal = fit_plane(p)
+    return float(np.abs((p - origin) @ normal).max())
+
+
+def project_to_plane(points: np.ndarray, origin: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    n = np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
+    p = np.asarray(points, dtype=np.float64)
+    return p - ((p - origin) @ n)[:, None] * n
 
 
 @dataclass

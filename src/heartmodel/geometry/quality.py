@@ -97,29 +97,6 @@ def tet_quality(mesh, tets: np.ndarray | None = None) -> dict:
     }
 
 
-def fit_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares plane (centroid, unit normal) through points; normal sign is arbitrary."""
-    p = np.asarray(points, dtype=np.float64)
-    origin = p.mean(axis=0)
-    _, _, vt = np.linalg.svd(p - origin, full_matrices=False)
-    return origin, vt[-1] / np.linalg.norm(vt[-1])
-
-
-def cap_planarity(points: np.ndarray) -> float:
-    """Max distance (mm) of the points from their least-squares plane."""
-    p = np.asarray(points, dtype=np.float64)
-    if len(p) < 4:
-        return 0.0
-    origin, normal = fit_plane(p)
-    return float(np.abs((p - origin) @ normal).max())
-
-
-def project_to_plane(points: np.ndarray, origin: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    n = np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
-    p = np.asarray(points, dtype=np.float64)
-    return p - ((p - origin) @ n)[:, None] * n
-
-
 def triangle_areas(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     p = np.asarray(points, dtype=np.float64)[np.asarray(triangles)]
     return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)

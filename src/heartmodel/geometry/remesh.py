@@ -16,8 +16,8 @@ import numpy as np
 from ..errors import StageError
 from .caps import triangulate_cap
 from .meshutil import WALL, TriMesh, boundary_loops, compact
-from .planes import Plane
-from .quality import fit_plane, is_closed_manifold
+from .planes import Plane, fit_plane
+from .quality import is_closed_manifold
 
 
 @dataclass
