@@ -17,6 +17,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -33,9 +34,12 @@ from make_cohort import LAYOUT, make_cohort  # noqa: E402
 SCRIPT = ROOT / "tests" / "cluster" / "run_slurm_test.sh"
 SLURM_TOOLS = ("sbatch", "squeue", "scontrol", "sinfo", "slurmctld", "slurmd", "munged", "mungekey")
 SYSTEM_CONF = Path("/etc/slurm/slurm.conf")
-# Install (~20 s on a fresh machine) + start + local run (~1.5 min) + Slurm run (~2-4 min);
-# the limit only guards against a hang.
-SLURM_TEST_TIMEOUT_S = 1500
+# Normal run ~5 min on 2 cores: install (~20 s on a fresh machine) + start + the Slurm run (~3-5 min,
+# the local run beside it). The limits are safety nets against a hang, far above that (CI allows
+# 90 min for the whole suite), not timed assertions: the time taken is printed, and speed is
+# measured by the script's timings (--summary: timings_s), not by these limits.
+SLURM_TEST_TIMEOUT_S = 40 * 60
+SNAKEMAKE_RUN_TIMEOUT_S = 30 * 60   # each Snakemake run inside the script (its --timeout)
 # Every rule that runs code, from images to solver input and QC: each must go through sbatch.
 PIPELINE_RULES = {"preprocess_frame", "network_input", "segment", "import_labels", "cleanup", "reference_frame",
                   "surface", "trim", "remesh", "tetmesh", "export_mesh", "mesh_quality", "register_frame",
@@ -231,7 +235,8 @@ def run_script(args: list[str], timeout: float) -> tuple[int, str]:
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             out, _ = proc.communicate()
-        pytest.fail(f"the Slurm test ran past {timeout} s and was stopped:\n{out[-6000:]}")
+        pytest.fail(f"the Slurm test ran past {timeout} s (a hang: it normally takes ~5 min) and was stopped:\n"
+                    f"{out[-6000:]}")
 
 
 def running_daemon(pid: int) -> str | None:
@@ -244,15 +249,20 @@ def running_daemon(pid: int) -> str | None:
 
 @pytest.mark.slurm
 @pytest.mark.skipif(slurm_unavailable_reason() is not None, reason=str(slurm_unavailable_reason()))
-def test_workflow_on_slurm_submits_every_job_and_matches_local_run(tmp_path):
+def test_workflow_on_slurm_submits_every_job_and_matches_local_run(tmp_path, capsys):
     conf_before = SYSTEM_CONF.read_bytes() if SYSTEM_CONF.exists() else None
     summary_path = tmp_path / "summary.json"
-    rc, out = run_script(["--pipeline", "--summary", str(summary_path), "--timeout", "900"], SLURM_TEST_TIMEOUT_S)
+    start = time.monotonic()
+    rc, out = run_script(["--pipeline", "--summary", str(summary_path), "--timeout", str(SNAKEMAKE_RUN_TIMEOUT_S)],
+                         SLURM_TEST_TIMEOUT_S)
+    took = f"the Slurm test took {time.monotonic() - start:.0f} s (limit {SLURM_TEST_TIMEOUT_S} s)"
     if rc == 77:
         pytest.skip(next((line for line in out.splitlines() if line.startswith("SKIP:")), out[-500:]))
-    assert rc == 0, out[-8000:]
+    assert rc == 0, f"{took}\n{out[-8000:]}"
 
     summary = json.loads(summary_path.read_text(encoding="utf-8"))
+    with capsys.disabled():
+        print(f"\n{took}; timings (s): {summary['timings_s']}")
     run = summary["runs"]["slurm"]
     submissions, comparison = run["submissions"], run["comparison"]
     expected = submissions["expected_cluster_jobs"]

@@ -33,7 +33,8 @@
 #                  Slurm with `--forcerun R`, and check those submissions and results too
 #   --cohort DIR   run this cohort instead of the generated one (the default target of the
 #                  full pipeline needs real-looking cases, e.g. ones with label maps)
-#   --timeout S    limit for each Snakemake run in seconds (default 300)
+#   --timeout S    limit for each Snakemake run in seconds (default 1800: a safety net against a
+#                  hang, far above the few minutes a run takes; timings are printed at the end)
 #   --summary F    write a JSON summary (checks, comparison, timings, daemon PIDs) to F
 #   --keep         keep the temporary folder (results, logs, Slurm logs) for inspection
 #   --no-install   do not install missing packages (skip instead)
@@ -53,7 +54,7 @@ EXTRA_ARGS=()
 FORCERUN=()
 COHORT=""
 PIPELINE=0
-RUN_TIMEOUT=300
+RUN_TIMEOUT=1800
 SUMMARY=""
 KEEP=0
 INSTALL=1
@@ -410,6 +411,7 @@ for rule in ${FORCERUN[@]+"${FORCERUN[@]}"}; do
     RUNS+=("forcerun-$rule")
 done
 
+TIMINGS+=("total_s=$(since "$T0")")
 if [[ -n $SUMMARY ]]; then
     "$PYTHON" - "$SUMMARY" "$TMP" "$RC" "runs=${RUNS[*]}" "${TIMINGS[@]}" \
         "pids=$MUNGED_PID,$SLURMCTLD_PID,$SLURMD_PID" "targets=${TARGETS[*]:-}" << 'EOF'

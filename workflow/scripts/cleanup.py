@@ -1,7 +1,5 @@
 """Cleanup of one frame's label map: LV/LA/Ao, largest components, morphology, isotropic grid."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 from heartmodel.geometry.cleanup import CleanupParams, cleanup_label_map
 from heartmodel.imageio import read_image, write_image
 from heartmodel.stage import run_stage

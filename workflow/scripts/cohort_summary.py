@@ -1,7 +1,5 @@
 """results/cohort_summary.csv and the self-contained results/report.html for the whole cohort."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 from pathlib import Path
 
 from heartmodel.qc.params import QCParams

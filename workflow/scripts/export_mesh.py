@@ -1,7 +1,5 @@
 """svMultiPhysics mesh-complete export of the tet mesh and its faces."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 from pathlib import Path
 
 from heartmodel.geometry.meshcomplete import write_mesh_complete

@@ -1,7 +1,5 @@
 """Import a given label map: label table -> MM-WHS values, resampled onto the frame's grid."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 import numpy as np
 import SimpleITK as sitk
 

@@ -1,7 +1,5 @@
 """Stage 9: periodic interpolation over the cycle, checks of every state, LV volume curve and EF."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 import json
 
 import numpy as np

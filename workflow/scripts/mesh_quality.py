@@ -1,7 +1,5 @@
 """Mesh quality record qc/mesh.json from the exported mesh, the reference mask and the trim record."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 import json
 from pathlib import Path
 

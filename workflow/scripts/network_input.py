@@ -1,7 +1,5 @@
 """Normalise a frame's intensities and resample it onto the isotropic network grid."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 import SimpleITK as sitk
 
 from heartmodel.imageio import write_image

@@ -1,7 +1,5 @@
 """Read one frame (any supported format), validate it, write it as NIfTI in ITK physical space."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 from heartmodel.imageio import write_image
 from heartmodel.preprocess import PreprocessParams, check_same_grid, load_frame
 from heartmodel.stage import run_stage

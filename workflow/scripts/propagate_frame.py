@@ -1,7 +1,5 @@
 """Stage 8b: the reference tet mesh moved into one frame (caps planar, no collapsed tet)."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 from heartmodel.atomic import write_json
 from heartmodel.imageio import read_image
 from heartmodel.motion.model import load_mesh_model, moved_grid

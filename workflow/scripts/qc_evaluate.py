@@ -1,7 +1,5 @@
 """Segmentation, model volume and EF of one case against its truth label maps."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 from pathlib import Path
 
 from heartmodel.errors import StageError

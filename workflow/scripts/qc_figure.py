@@ -1,7 +1,5 @@
 """One QC picture of a case (which one: params.kind): overlay, model, volume curve, tet quality."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 from pathlib import Path
 
 from heartmodel.qc import figures

@@ -1,7 +1,5 @@
 """QC metrics of one case -> results/{case}/qc/metrics.json."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 from pathlib import Path
 
 from heartmodel.qc.metrics import write_case_metrics

@@ -1,7 +1,5 @@
 """Choose the reference frame (configured, else largest LV volume) and copy its cleaned mask."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 from heartmodel.atomic import write_json
 from heartmodel.geometry.reference import choose_reference, lv_volumes_ml
 from heartmodel.imageio import read_image, write_image

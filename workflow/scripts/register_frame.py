@@ -1,7 +1,5 @@
 """Stage 8a: displacement field from the reference frame to one frame (identity for the reference)."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 import json
 
 from vtk.util.numpy_support import vtk_to_numpy

@@ -1,7 +1,5 @@
 """Isotropic remeshing of the trimmed model; sharp rims, planar caps, tags kept."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 from heartmodel.geometry.meshutil import from_polydata, to_polydata
 from heartmodel.geometry.remesh import RemeshParams, remesh_model
 from heartmodel.stage import run_stage
