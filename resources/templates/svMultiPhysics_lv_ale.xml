@@ -66,11 +66,17 @@
     <Backflow_stabilization_coefficient> {{ backflow_stabilization }} </Backflow_stabilization_coefficient>
   </Domain>
 
-  <LS type="GMRES" >
-    <Preconditioner> FSILS </Preconditioner>
-    <Tolerance> {{ ls_tolerance }} </Tolerance>
+  <LS type="NS" >
+    <Linear_algebra type="fsils" >
+      <Preconditioner> fsils </Preconditioner>
+    </Linear_algebra>
     <Max_iterations> {{ ls_max_iterations }} </Max_iterations>
-    <Krylov_space_dimension> 50 </Krylov_space_dimension>
+    <NS_GM_max_iterations> {{ ls_ns_gm_max_iterations }} </NS_GM_max_iterations>
+    <NS_CG_max_iterations> {{ ls_ns_cg_max_iterations }} </NS_CG_max_iterations>
+    <Tolerance> {{ ls_tolerance }} </Tolerance>
+    <NS_GM_tolerance> {{ ls_ns_gm_tolerance }} </NS_GM_tolerance>
+    <NS_CG_tolerance> {{ ls_ns_cg_tolerance }} </NS_CG_tolerance>
+    <Krylov_space_dimension> {{ ls_krylov_dimension }} </Krylov_space_dimension>
   </LS>
 
   <Output type="Spatial" >
@@ -112,8 +118,11 @@
   <Poisson_ratio> {{ mesh_poisson_ratio }} </Poisson_ratio>
 
   <LS type="CG" >
-    <Preconditioner> FSILS </Preconditioner>
-    <Tolerance> {{ mesh_tolerance }} </Tolerance>
+    <Linear_algebra type="fsils" >
+      <Preconditioner> fsils </Preconditioner>
+    </Linear_algebra>
+    <Tolerance> {{ mesh_ls_tolerance }} </Tolerance>
+    <Max_iterations> {{ mesh_ls_max_iterations }} </Max_iterations>
   </LS>
 
   <Output type="Spatial" >

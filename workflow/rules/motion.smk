@@ -103,6 +103,7 @@ rule simulation_input:
     input:
         trajectory=rules.interpolate_motion.output.trajectory,
         template="resources/templates/svMultiPhysics_lv_ale.xml",
+        run_script="resources/templates/run_svmultiphysics.sh",
         exterior=f"{RESULTS}/{{case}}/mesh-complete/mesh-complete.exterior.vtp",
         walls=f"{RESULTS}/{{case}}/mesh-complete/walls_combined.vtp",
         mesh=f"{RESULTS}/{{case}}/mesh-complete/mesh-complete.mesh.vtu",

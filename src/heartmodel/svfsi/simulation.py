@@ -22,9 +22,10 @@ Units: the mesh is in mm, time in s; with mass in g, pressure comes out in Pa. B
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -33,11 +34,13 @@ from ..atomic import write_json, write_text
 from ..errors import StageError
 from ..vtkio import read_mesh
 from .displacement import check_times, write_displacement_file
-from .solver_xml import TEMPLATE, check_solver_xml, render
+from .solver_xml import RUN_SCRIPT_TEMPLATE, TEMPLATE, check_solver_xml, render
 
 FACES = ("wall", "mitral", "aortic")
 SYSTOLE, DIASTOLE = "systole", "diastole"
 OPEN_IN = {SYSTOLE: "aortic", DIASTOLE: "mitral"}
+RESTART_NAME = "stFile"                  # the solver writes results/<name>_last.bin
+MESH_FILE = "mesh-complete/mesh-complete.mesh.vtu"
 
 
 @dataclass
@@ -52,15 +55,24 @@ class SimulationParams:
     fsi_min_iterations: int = 1
     fsi_max_iterations: int = 10
     fsi_tolerance: float = 1.0e-4
-    ls_tolerance: float = 1.0e-4
-    ls_max_iterations: int = 100
+    ls_tolerance: float = 1.0e-3
+    ls_max_iterations: int = 15
+    ls_ns_gm_max_iterations: int = 10
+    ls_ns_gm_tolerance: float = 1.0e-3
+    ls_ns_cg_max_iterations: int = 300
+    ls_ns_cg_tolerance: float = 1.0e-3
+    ls_krylov_dimension: int = 250
     mesh_poisson_ratio: float = 0.3
     mesh_max_iterations: int = 5
     mesh_tolerance: float = 1.0e-4
+    mesh_ls_tolerance: float = 1.0e-4
+    mesh_ls_max_iterations: int = 1000
     vtk_increment: int = 20             # save results every this many steps
     restart_increment: int = 100        # write the restart file every this many steps
     decimals: int = 5                   # displacement digits after the point (mm)
     executable: str = "svmultiphysics"  # default solver command in run_svmultiphysics.sh
+    cost_ms_per_step_per_1k_nodes: float = 100.0  # measured solver cost, for the estimate
+    cost_ranks: int = 2                 # MPI ranks that cost was measured on
 
     @classmethod
     def from_config(cls, cfg: dict | None) -> "SimulationParams":
@@ -135,7 +147,8 @@ def face_global_ids(face_path: str | os.PathLike) -> np.ndarray:
 
 
 def build_simulation(out_dir: str | os.PathLike, mesh_complete_dir: str | os.PathLike, trajectory: dict,
-                     params: SimulationParams, case: str, template: str | os.PathLike = TEMPLATE) -> dict:
+                     params: SimulationParams, case: str, template: str | os.PathLike = TEMPLATE,
+                     run_script_template: str | os.PathLike = RUN_SCRIPT_TEMPLATE) -> dict:
     """Write the simulation folder; returns the description written to simulation.json."""
     out, src = Path(out_dir), Path(mesh_complete_dir)
     taus = np.asarray(trajectory["taus"], float)
@@ -161,9 +174,18 @@ def build_simulation(out_dir: str | os.PathLike, mesh_complete_dir: str | os.Pat
         write_displacement_file(out / motion_file, taus, ids, disp[:, rows], params.decimals)
         faces.append({"name": name, "face_file": face_file.as_posix(), "motion_file": motion_file,
                       "n_nodes": int(len(ids))})
-    segments = phase_segments(period, len(taus) - 1, params, float(trajectory["ed_tau"]),
-                              float(trajectory["es_tau"]))
-    reference_frame = str(np.asarray(trajectory.get("reference_frame", "")))
+    timing = {"period_s": period, "motion_times": int(len(taus)), "ed_time_s": float(trajectory["ed_tau"]),
+              "es_time_s": float(trajectory["es_tau"]),
+              "reference_frame": str(np.asarray(trajectory.get("reference_frame", "")))}
+    return write_solver_inputs(out, case, faces, timing, params, template, run_script_template)
+
+
+def write_solver_inputs(out: Path, case: str, faces: list[dict], timing: dict, params: SimulationParams,
+                        template: str | os.PathLike = TEMPLATE,
+                        run_script_template: str | os.PathLike = RUN_SCRIPT_TEMPLATE) -> dict:
+    """The XML of every segment, the run script and simulation.json, for motion files already written."""
+    period = timing["period_s"]
+    segments = phase_segments(period, timing["motion_times"] - 1, params, timing["ed_time_s"], timing["es_time_s"])
     for seg in segments:
         open_cap = OPEN_IN[seg.phase]
         closed_cap = "mitral" if open_cap == "aortic" else "aortic"
@@ -179,29 +201,27 @@ def build_simulation(out_dir: str | os.PathLike, mesh_complete_dir: str | os.Pat
             seg_faces.append(entry)
         text = render(template, case=case, segment=seg, n_segments=len(segments), open_cap=open_cap,
                       closed_cap=closed_cap, faces=seg_faces, dt=seg.dt, period=period,
-                      reference_frame=reference_frame, mesh_name="lv",
-                      mesh_file="mesh-complete/mesh-complete.mesh.vtu", results_folder="results",
-                      restart_name="stFile", density=params.density, viscosity=params.viscosity,
-                      density_g_cm3=params.density_g_cm3, viscosity_pa_s=params.viscosity_pa_s,
-                      open_pressure=params.open_cap_pressure_pa,
-                      **{k: getattr(params, k) for k in (
-                          "spectral_radius", "vtk_increment", "restart_increment", "fsi_min_iterations",
-                          "fsi_max_iterations", "fsi_tolerance", "backflow_stabilization", "ls_tolerance",
-                          "ls_max_iterations", "mesh_max_iterations", "mesh_tolerance", "mesh_poisson_ratio")})
+                      reference_frame=timing["reference_frame"], mesh_name="lv", mesh_file=MESH_FILE,
+                      results_folder="results", restart_name=RESTART_NAME, density=params.density,
+                      viscosity=params.viscosity, open_pressure=params.open_cap_pressure_pa,
+                      **{f.name: getattr(params, f.name) for f in fields(params)})
         check_solver_xml(text, out)
         write_text(out / seg.xml_name, text)
-    write_text(out / "run_svmultiphysics.sh", _run_script(segments, params))
+    write_text(out / "run_svmultiphysics.sh", render(run_script_template, case=case, segments=segments,
+                                                      executable=params.executable, restart_name=RESTART_NAME))
+    n_nodes = read_mesh(out / MESH_FILE).GetNumberOfPoints()
     description = {
         "case": case, "units": {"length": "mm", "time": "s", "mass": "g", "pressure": "Pa",
                                 "density": "g/mm^3", "viscosity": "g/(mm s) = Pa s"},
         "density_g_mm3": params.density, "viscosity_g_mm_s": params.viscosity,
-        "period_s": period, "n_cycles": params.n_cycles, "time_step_s": segments[0].dt,
-        "n_time_steps": segments[-1].last_step, "motion_times": int(len(taus)),
-        "ed_time_s": float(trajectory["ed_tau"]), "es_time_s": float(trajectory["es_tau"]),
+        **timing, "n_cycles": params.n_cycles, "time_step_s": segments[0].dt,
+        "n_time_steps": segments[-1].last_step, "n_nodes": int(n_nodes),
         "faces": faces,
         "segments": [{"xml": s.xml_name, "phase": s.phase, "open": OPEN_IN[s.phase],
                       "first_step": s.first_step, "last_step": s.last_step,
                       "start_time_s": s.start_time, "end_time_s": s.end_time} for s in segments],
+        "estimated_cost": estimated_cost(n_nodes, segments[-1].last_step, params),
+        "settings": asdict(params),
     }
     write_json(out / "simulation.json", description)
     for path in out.iterdir():            # temp-file writes are private (0600); share like the mesh
@@ -210,14 +230,29 @@ def build_simulation(out_dir: str | os.PathLike, mesh_complete_dir: str | os.Pat
     return description
 
 
-def _run_script(segments: list[Segment], params: SimulationParams) -> str:
-    lines = ["#!/usr/bin/env bash",
-             "# Run the phase segments in order; each continues from the previous restart file.",
-             "# SVMP: solver command (default %s); NPROC: MPI ranks (default 1)." % params.executable,
-             "set -euo pipefail", 'cd "$(dirname "$0")"',
-             f'SVMP="${{SVMP:-{params.executable}}}"', 'NPROC="${NPROC:-1}"', ""]
-    for seg in segments:
-        lines.append(f'echo "segment {seg.index}/{len(segments)}: {seg.phase}, steps '
-                     f'{seg.first_step}-{seg.last_step}"')
-        lines.append(f'mpiexec -n "$NPROC" "$SVMP" {seg.xml_name}')
-    return "\n".join(lines) + "\n"
+def estimated_cost(n_nodes: int, n_steps: int, params: SimulationParams) -> dict:
+    """Wall time of the whole run from the measured cost per step and mesh node (linear in both)."""
+    per_step = params.cost_ms_per_step_per_1k_nodes * n_nodes / 1e6
+    return {"seconds_per_step": round(per_step, 3), "n_time_steps": int(n_steps),
+            "hours": round(per_step * n_steps / 3600, 2),
+            "hours_per_cycle": round(per_step * n_steps / params.n_cycles / 3600, 2), "mpi_ranks": params.cost_ranks,
+            "basis": (f"{params.cost_ms_per_step_per_1k_nodes:g} ms per time step per 1000 mesh nodes on "
+                      f"{params.cost_ranks} MPI ranks (simulation.cost_ms_per_step_per_1k_nodes, measured with "
+                      "benchmarks/bench_solver.py)")}
+
+
+def rebuild_xmls(folder: str | os.PathLike, changes: dict, template: str | os.PathLike = TEMPLATE,
+                 run_script_template: str | os.PathLike = RUN_SCRIPT_TEMPLATE) -> dict:
+    """Rewrite a simulation folder's XMLs, run script and simulation.json with changed settings.
+
+    Settings that change the motion files themselves (`decimals`) need the simulation_input rule.
+    """
+    folder = Path(folder)
+    old = json.loads((folder / "simulation.json").read_text(encoding="utf-8"))
+    if "decimals" in changes:
+        raise StageError("simulation.decimals changes the motion files: rerun the simulation_input rule")
+    params = SimulationParams.from_config({**old["settings"], **changes})
+    for seg in old["segments"]:
+        (folder / seg["xml"]).unlink(missing_ok=True)
+    timing = {k: old[k] for k in ("period_s", "motion_times", "ed_time_s", "es_time_s", "reference_frame")}
+    return write_solver_inputs(folder, old["case"], old["faces"], timing, params, template, run_script_template)

@@ -10,7 +10,9 @@ import jinja2
 
 from ..errors import StageError
 
-TEMPLATE = Path(__file__).resolve().parents[3] / "resources" / "templates" / "svMultiPhysics_lv_ale.xml"
+TEMPLATES = Path(__file__).resolve().parents[3] / "resources" / "templates"
+TEMPLATE = TEMPLATES / "svMultiPhysics_lv_ale.xml"
+RUN_SCRIPT_TEMPLATE = TEMPLATES / "run_svmultiphysics.sh"
 PATH_TAGS = ("Mesh_file_path", "Face_file_path", "Temporal_and_spatial_values_file_path")
 
 
