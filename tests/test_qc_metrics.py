@@ -1,6 +1,7 @@
 """QC metrics: tolerant readers of the stage outputs, tet measures, metrics.json of a case."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -8,9 +9,10 @@ import vtk
 from vtk.util.numpy_support import vtk_to_numpy
 
 from heartmodel.qc import meshstats, synthetic
-from heartmodel.qc.metrics import case_metrics, write_case_metrics
+from heartmodel.qc.metrics import STATUS_FIELDS, case_metrics, update_case_metrics, write_case_metrics
 from heartmodel.qc.params import QCParams
 from heartmodel.qc.sources import CasePaths, log_warnings, read_benchmarks, read_failures, read_volume_curve
+from heartmodel.qc.status import case_status
 from heartmodel.vtkio import read_mesh, write_mesh
 
 
@@ -116,3 +118,97 @@ def test_light_metrics_of_a_failed_case(tmp_path):
     metrics = case_metrics(tmp_path / "results", "bad", tmp_path / "logs", light=True)
     assert metrics["failures"][0]["stage"] == "segment" and "LV label missing" in metrics["failures"][0]["reason"]
     assert metrics["lv_volume_ml"] == {} and metrics["wall_time_s_total"] == pytest.approx(1.5)
+
+
+def late_failure(tmp_path, results):
+    """The 4-frame case failed while moving frame 02: model, caps and the other frames are there."""
+    import shutil
+
+    shutil.copytree(results / "results" / "ts", tmp_path / "results" / "late")
+    paths = CasePaths(tmp_path / "results", "late")
+    paths.motion("02").unlink()
+    paths.volume_curve.unlink()
+    paths.status.mkdir(exist_ok=True)
+    (paths.status / "propagate_frame_frame02.failed").write_text(
+        "case 'late' stage 'propagate_frame' frame 02: 3 inverted tets at the mitral rim\n")
+    return paths
+
+
+def test_a_failed_case_gets_a_record_with_its_failure_and_what_it_completed(results, tmp_path):
+    paths = late_failure(tmp_path, results)
+    returned = update_case_metrics(paths.results, "late", case_status(paths), tmp_path / "logs")
+    record = json.loads(paths.metrics_json.read_text(encoding="utf-8"))
+    assert record == returned
+    assert list(record)[:6] == ["case", "status", "failed_stage", "failed_frame", "reason", "qc_failures"]
+    assert (record["case"], record["status"], record["failed_stage"], record["failed_frame"]) == (
+        "late", "failed", "propagate_frame", "02")
+    assert record["reason"] == "3 inverted tets at the mitral rim" and record["qc_failures"] == []
+    assert [(f["stage"], f["frame"]) for f in record["failures"]] == [("propagate_frame", "02")]
+    # every stage before the failure is measured: the mesh and caps, the frames that did move
+    assert record["mesh"]["n_tets"] == 480 and record["caps"]["mitral"]["area_mm2"] == pytest.approx(160.0)
+    assert record["surface"]["n_triangles"] > 0 and record["trimming"]["trim"]["aortic_distance_mm"] == 30.0
+    assert sorted(record["motion"]) == ["00", "01", "03"]
+    assert record["lv_volume_source"] == "reference.json" and len(record["lv_volume_ml"]) == 4
+    assert record["reference_frame"] == "00" and record["ef"] > 0.3
+    assert record["wall_time_s_per_rule"]["tetmesh"] == pytest.approx(12.25)
+    # nothing changed: not measured or written again
+    mtime = paths.metrics_json.stat().st_mtime_ns
+    assert update_case_metrics(paths.results, "late", case_status(paths), tmp_path / "logs") == record
+    assert paths.metrics_json.stat().st_mtime_ns == mtime
+
+
+def test_a_failed_case_is_measured_again_when_its_results_change(results, tmp_path):
+    paths = late_failure(tmp_path, results)
+    update_case_metrics(paths.results, "late", case_status(paths), tmp_path / "logs")
+    old = paths.metrics_json.stat().st_mtime_ns
+    paths.motion("03").unlink()                                         # rerun: frame 03 failed too
+    (paths.status / "propagate_frame_frame03.failed").write_text("case 'late' stage 'propagate_frame' frame 03: x\n")
+    os.utime(paths.status / "propagate_frame_frame03.failed", ns=(old + 10**9, old + 10**9))
+    record = update_case_metrics(paths.results, "late", case_status(paths), tmp_path / "logs")
+    assert sorted(record["motion"]) == ["00", "01"] and record["reason"].endswith("(+1 more failure(s))")
+
+
+def test_an_ok_case_keeps_the_file_qc_metrics_wrote(results, tmp_path):
+    import shutil
+
+    shutil.copytree(results / "results" / "ts", tmp_path / "results" / "ts")
+    paths = CasePaths(tmp_path / "results", "ts")
+    written = write_case_metrics(paths.results, "ts", paths.metrics_json, tmp_path / "logs")
+    assert written["status"] == "ok" and written["failed_stage"] == written["reason"] == ""
+    before = paths.metrics_json.read_bytes()
+    assert update_case_metrics(paths.results, "ts", case_status(paths), tmp_path / "logs") == written
+    assert paths.metrics_json.read_bytes() == before
+    # a file from before the status fields: they are added, the metrics and the time stamp kept
+    legacy = {k: v for k, v in written.items() if k not in STATUS_FIELDS}
+    paths.metrics_json.write_text(json.dumps(legacy))
+    os.utime(paths.metrics_json, ns=(10**18, 10**18))
+    assert update_case_metrics(paths.results, "ts", case_status(paths), tmp_path / "logs") == written
+    assert json.loads(paths.metrics_json.read_text()) == written and paths.metrics_json.stat().st_mtime_ns == 10**18
+    # a later stage failed after qc_metrics had run: the case's record says so
+    paths.status.mkdir(exist_ok=True)
+    (paths.status / "simulation_input.failed").write_text("case 'ts' stage 'simulation_input': no template\n")
+    record = update_case_metrics(paths.results, "ts", case_status(paths), tmp_path / "logs")
+    assert (record["status"], record["failed_stage"], record["reason"]) == ("failed", "simulation_input", "no template")
+    assert record["mesh"] == written["mesh"] and json.loads(paths.metrics_json.read_text()) == record
+
+
+def test_a_record_written_after_qc_metrics_failed_leaves_that_rule_to_run_again(results, tmp_path):
+    import shutil
+
+    shutil.copytree(results / "results" / "ts", tmp_path / "results" / "ts")
+    paths = CasePaths(tmp_path / "results", "ts")
+    paths.metrics_json.unlink(missing_ok=True)                           # the failed job left none
+    paths.status.mkdir(exist_ok=True)
+    (paths.status / "qc_metrics.failed").write_text("case 'ts' stage 'qc_metrics': MemoryError\n")
+    record = update_case_metrics(paths.results, "ts", case_status(paths), tmp_path / "logs")
+    assert record["status"] == "ok" and record["qc_failures"] == ["qc_metrics: MemoryError"]
+    assert record["mesh"]["n_tets"] == 480
+    # Snakemake reruns a rule whose output is older than an input; the next summary keeps it so
+    inputs = (paths.volume_mesh, paths.surface, paths.mesh_json, paths.reference_json, paths.volume_curve)
+    stamp = paths.metrics_json.stat().st_mtime_ns
+    assert stamp < max(p.stat().st_mtime_ns for p in inputs)
+    update_case_metrics(paths.results, "ts", case_status(paths), tmp_path / "logs")
+    assert paths.metrics_json.stat().st_mtime_ns == stamp
+    # and the rule's own record leaves out its earlier failure (removed when the job succeeds)
+    rewritten = write_case_metrics(paths.results, "ts", paths.metrics_json, tmp_path / "logs")
+    assert rewritten["qc_failures"] == [] and not [f for f in rewritten["failures"] if f["stage"] == "qc_metrics"]

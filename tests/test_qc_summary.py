@@ -1,5 +1,6 @@
 """Cohort summary and report: every case appears, failed ones with their stage and reason."""
 
+import json
 import re
 import shutil
 from pathlib import Path
@@ -9,7 +10,7 @@ import pytest
 
 from heartmodel.cohort import CohortProblem
 from heartmodel.qc import evaluation, figures, synthetic
-from heartmodel.qc.metrics import write_case_metrics
+from heartmodel.qc.metrics import case_record, write_case_metrics
 from heartmodel.qc.params import QCParams
 from heartmodel.qc.sources import CasePaths, read_volume_curve
 from heartmodel.qc.summary import write_cohort_summary
@@ -70,6 +71,25 @@ def test_summary_has_one_row_per_case_with_status_stage_and_reason(cohort):
     assert (root / "results" / "evaluation.csv").exists()
 
 
+def test_every_case_of_the_cohort_gets_a_metrics_json_with_its_status(cohort):
+    root, _ = cohort
+    results = root / "results"
+    records = {case: json.loads((results / case / "qc" / "metrics.json").read_text(encoding="utf-8"))
+               for case in ("ok_cycle", "ok_single", "bad_seg", "halfway")}
+    assert {c: r["status"] for c, r in records.items()} == {
+        "ok_cycle": "ok", "ok_single": "ok", "bad_seg": "failed", "halfway": "incomplete"}
+    bad = records["bad_seg"]
+    assert (bad["failed_stage"], bad["failed_frame"], bad["reason"]) == ("segment", "00", "no LV found in frame 00")
+    assert bad["frames"] == ["00"] and bad["wall_time_s_total"] == pytest.approx(1.5)   # what it did complete
+    halfway = records["halfway"]                                  # killed while meshing: everything before it
+    assert "mesh-complete" in halfway["reason"] and halfway["failed_stage"] == ""
+    assert halfway["reference_frame"] == "00" and halfway["surface"]["n_triangles"] > 0 and "mesh" not in halfway
+    # an ok case keeps the file the qc_metrics rule wrote
+    assert records["ok_cycle"] == case_record(results, "ok_cycle", root / "logs", FAST)
+    assert records["ok_cycle"]["mesh"]["n_tets"] == 480 and records["ok_cycle"]["reason"] == ""
+    assert not (results / "broken dicom").exists()               # refused by discovery: no results folder
+
+
 def test_report_is_one_file_with_embedded_figures_and_every_case(cohort):
     root, _ = cohort
     page = (root / "results" / "report.html").read_text(encoding="utf-8")
@@ -91,6 +111,8 @@ def test_summary_survives_broken_inputs_and_qc_failures(cohort, tmp_path):
     rows = write_cohort_summary(tmp_path / "results", None, [], logs_dir=root / "logs", params=FAST)
     by_case = {r["case"]: r for r in rows}
     assert by_case["ok_single"]["status"] == "ok"                      # recomputed from the stage outputs
+    record = json.loads((tmp_path / "results" / "ok_single" / "qc" / "metrics.json").read_text(encoding="utf-8"))
+    assert record["status"] == "ok" and record["mesh"]["n_tets"] == 480   # ... and written again
     assert by_case["ok_cycle"]["status"] == "ok" and "QC failed (qc_overlay" in by_case["ok_cycle"]["flags"]
     assert by_case["bad_seg"]["status"] == "failed"
     assert (tmp_path / "results" / "report.html").stat().st_size > 1000

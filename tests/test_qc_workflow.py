@@ -103,10 +103,12 @@ onerror:
 
 @pytest.mark.slow
 def test_onerror_handler_writes_the_summary_when_a_case_fails(tmp_path):
-    """The handler snippet given to the lead: after a failed run the summary names the stage."""
+    """The handler snippet given to the lead: after a failed run the summary names the stage,
+    and every case has its qc/metrics.json, the failed one written by the handler."""
     cohort = tmp_path / "cohort"
-    write_image(sitk.Cast(synthetic.frame_grid(), sitk.sitkInt16), cohort / "broken" / "image.nii.gz")
-    synthetic.write_case(tmp_path / "results", tmp_path / "logs", "broken", n_frames=1)
+    for case in ("broken", "fine"):
+        write_image(sitk.Cast(synthetic.frame_grid(), sitk.sitkInt16), cohort / case / "image.nii.gz")
+        synthetic.write_case(tmp_path / "results", tmp_path / "logs", case, n_frames=1)
     (tmp_path / "results" / "broken" / "mesh-complete" / "mesh-complete.mesh.vtu").unlink()
     snakefile = tmp_path / "Snakefile"
     snakefile.write_text(
@@ -114,7 +116,8 @@ def test_onerror_handler_writes_the_summary_when_a_case_fails(tmp_path):
         f'include: "{ROOT}/workflow/rules/common.smk"\n'
         f'include: "{ROOT}/workflow/rules/qc.smk"\n'
         + HANDLER +
-        "\nrule all:\n    input:\n        f\"{RESULTS}/broken/mesh-complete/mesh-complete.mesh.vtu\",\n\n"
+        "\nrule all:\n    input:\n        f\"{RESULTS}/broken/mesh-complete/mesh-complete.mesh.vtu\",\n"
+        "        f\"{RESULTS}/fine/qc/metrics.json\",\n\n"
         "rule fail_tetmesh:\n    output:\n        f\"{RESULTS}/{{case}}/mesh-complete/mesh-complete.mesh.vtu\",\n"
         "    run:\n"
         "        from heartmodel.atomic import write_text\n"
@@ -131,3 +134,15 @@ def test_onerror_handler_writes_the_summary_when_a_case_fails(tmp_path):
     assert summary.loc["broken", "status"] == "failed" and summary.loc["broken", "failed_stage"] == "tetmesh"
     assert summary.loc["broken", "reason"] == "fTetWild gave no tets"
     assert "fTetWild gave no tets" in (tmp_path / "results" / "report.html").read_text(encoding="utf-8")
+    records = {case: json.loads((tmp_path / "results" / case / "qc" / "metrics.json").read_text(encoding="utf-8"))
+               for case in ("broken", "fine")}
+    broken, fine = records["broken"], records["fine"]
+    assert (broken["status"], broken["failed_stage"]) == ("failed", "tetmesh")
+    assert broken["reason"] == "fTetWild gave no tets"
+    # the stages before tetmesh completed: their metrics are there, the tet mesh's are not
+    assert broken["reference_frame"] == "00" and broken["lv_volume_source"] == "reference.json"
+    assert broken["edv_ml"] > 0 and broken["surface"]["n_triangles"] > 0 and "mesh" not in broken
+    assert broken["trimming"]["trim"]["aortic_distance_mm"] == 30.0
+    assert (fine["status"], fine["failed_stage"], fine["reason"], fine["qc_failures"]) == ("ok", "", "", [])
+    assert fine["mesh"]["n_tets"] == 480 and (tmp_path / "logs" / "fine" / "qc_metrics.log").exists()  # the rule's
+    assert summary.loc["fine", "status"] == "ok"

@@ -3,10 +3,16 @@
 Everything optional is optional: a single-frame case has no motion, a failed case may have
 only benchmarks and logs. `case_metrics(..., light=True)` skips reading meshes and images,
 so the cohort summary can describe failed cases quickly.
+
+Every case gets a metrics.json, failed or not: the `qc_metrics` rule writes it for a case
+whose model is finished, and the cohort summary (`update_case_metrics`, after every run)
+for the others, which Snakemake never runs `qc_metrics` for. Fields: docs/ARCHITECTURE.md.
 """
 
 from __future__ import annotations
 
+import logging
+import os
 from pathlib import Path
 
 import numpy as np
@@ -18,8 +24,13 @@ from .params import QCParams
 from .sources import (CasePaths, VolumeCurve, find_key, finite, log_warnings, read_benchmarks,
                       read_failures, read_json, read_volume_curve, reference_frame, reference_volumes,
                       stage_of)
+from .status import case_status
+
+log = logging.getLogger(__name__)
 
 FACES = ("wall", "mitral", "aortic")
+# where the case stands (heartmodel.qc.status), written right after "case"
+STATUS_FIELDS = ("status", "failed_stage", "failed_frame", "reason", "qc_failures")
 
 
 def volume_stats(frames: dict[str, float], curve: VolumeCurve | None = None) -> dict:
@@ -206,8 +217,91 @@ def case_metrics(results: str | Path, case: str, logs_dir: str | Path = "logs",
     return metrics
 
 
+def with_status(metrics: dict, status: dict) -> dict:
+    """The metrics.json record: `case`, the status fields, then the metrics (older status fields replaced)."""
+    fields = {k: status.get(k, [] if k == "qc_failures" else "") for k in STATUS_FIELDS}
+    rest = {k: v for k, v in metrics.items() if k not in ("case", *STATUS_FIELDS)}
+    return {"case": metrics.get("case"), **fields, **rest}
+
+
+def case_record(results: str | Path, case: str, logs_dir: str | Path = "logs", params: QCParams | None = None,
+                status: dict | None = None, case_info=None, light: bool = False) -> dict:
+    """metrics.json of a case in any state: its status (`heartmodel.qc.status.case_status` unless
+    given) and every metric of the stages whose outputs are there."""
+    if status is None:
+        status = case_status(CasePaths(Path(results), case), case_info)
+    return with_status(case_metrics(results, case, logs_dir, params, light=light), status)
+
+
 def write_case_metrics(results: str | Path, case: str, out_json: str | Path, logs_dir: str | Path = "logs",
-                       params: QCParams | None = None) -> dict:
-    metrics = case_metrics(results, case, logs_dir, params)
+                       params: QCParams | None = None, case_info=None) -> dict:
+    """The `qc_metrics` rule's record. A marker of an earlier failed `qc_metrics` is left out:
+    `run_stage` removes it once this job succeeds."""
+    metrics = case_record(results, case, logs_dir, params, case_info=case_info)
+    metrics["qc_failures"] = [q for q in metrics["qc_failures"] if not q.startswith("qc_metrics: ")]
+    metrics["failures"] = [f for f in metrics["failures"] if f["stage"] != "qc_metrics"]
     write_json(out_json, metrics)
     return metrics
+
+
+def update_case_metrics(results: str | Path, case: str, status: dict, logs_dir: str | Path = "logs",
+                        params: QCParams | None = None) -> dict:
+    """Make `qc/metrics.json` of a case say where the case stands now (`status`), and return it.
+
+    The cohort summary calls this for every case after each run. An ok case keeps the file
+    `qc_metrics` wrote (Snakemake keeps its metrics current); only its status fields and
+    failure records are brought up to date, and its time stamp is kept so Snakemake's view of
+    it does not change. A case that is not ok (or whose file is missing or unreadable) is
+    measured from whatever stage outputs it has, again whenever its status changed or a file
+    of its results folder is newer than its metrics.json.
+    """
+    paths = CasePaths(Path(results), case)
+    path = paths.metrics_json
+    record = read_json(path)
+    failures = [f.__dict__ for f in read_failures(paths)]
+    if record is not None and status["status"] == "ok":
+        updated = with_status({**record, "failures": failures}, status)
+        if updated != record:
+            _write(path, updated, keep_mtime=True)
+        return updated
+    if record is not None and with_status(record, status) == record and not _newer_files(paths.root, path):
+        return record
+    try:
+        metrics = case_metrics(results, case, logs_dir, params)
+    except Exception as exc:  # an odd stage output must not cost the case its record
+        log.exception("metrics of case %s", case)
+        metrics = case_metrics(results, case, logs_dir, params, light=True)
+        metrics["metrics_error"] = f"{type(exc).__name__}: {exc}"
+    record = with_status(metrics, status)
+    _write(path, record)
+    if any(f["stage"] == "qc_metrics" for f in failures):
+        _older_than_inputs(paths)
+    return record
+
+
+def _write(path: Path, record: dict, keep_mtime: bool = False) -> None:
+    try:
+        stat = path.stat() if keep_mtime else None
+        write_json(path, record)
+        if stat is not None:
+            os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    except OSError as exc:  # a read-only results folder: the summary still shows the record
+        log.warning("could not write %s: %s", path, exc)
+
+
+def _newer_files(root: Path, than: Path) -> bool:
+    """Whether a file under `root` (temporary files aside) changed after `than` was written."""
+    mtime = than.stat().st_mtime_ns
+    return any(p != than and not p.name.startswith(".") and p.is_file() and p.stat().st_mtime_ns > mtime
+               for p in root.rglob("*"))
+
+
+def _older_than_inputs(paths: CasePaths) -> None:
+    """After `qc_metrics` failed, a record written here must not look to Snakemake like that
+    rule's up-to-date output (it would never run again): date it before the newest of the
+    rule's inputs."""
+    inputs = [paths.volume_mesh, paths.surface, paths.mesh_json, paths.reference_json, paths.volume_curve]
+    times = [p.stat().st_mtime_ns for p in inputs if p.exists()]
+    if times and paths.metrics_json.exists():
+        stamp = max(times) - 1_000_000_000
+        os.utime(paths.metrics_json, ns=(stamp, stamp))

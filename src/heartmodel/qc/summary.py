@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 from ..atomic import atomic_path, write_text
-from .metrics import case_metrics
+from .metrics import case_record, update_case_metrics
 from .params import QCParams
-from .sources import CasePaths, finite, read_failures, read_json
+from .sources import CasePaths, finite, read_json
+from .status import STATUSES, case_status, default_final_outputs, info  # noqa: F401  (also imported from here)
 
 log = logging.getLogger(__name__)
 
@@ -24,50 +25,6 @@ SUMMARY_COLUMNS = ["case", "status", "failed_stage", "failed_frame", "reason", "
                    "min_dihedral_deg", "max_radius_ratio", "min_tet_volume_mm3", "mitral_planarity_mm",
                    "aortic_planarity_mm", "wall_time_s", "peak_rss_mb", "n_warnings", "flags",
                    "lv_dice", "lv_assd_mm", "ef_error_points"]
-STATUSES = ("ok", "failed", "incomplete")
-
-
-def info(obj, key: str, default=None):
-    """A field of a Case / CohortProblem object or of the plain dict a rule passes instead."""
-    if isinstance(obj, Mapping):
-        return obj.get(key, default)
-    return getattr(obj, key, default)
-
-
-def default_final_outputs(paths: CasePaths, case_info) -> list[Path]:
-    """What a finished case has: the svMultiPhysics mesh and, for a time series, the volume curve."""
-    outputs = [paths.volume_mesh]
-    n_frames = len(info(case_info, "frames") or paths.frames())
-    if n_frames > 1:
-        outputs.append(paths.volume_curve)
-    return outputs
-
-
-def case_status(paths: CasePaths, case_info=None,
-                final_outputs: Callable[[CasePaths, object], list[Path]] = default_final_outputs) -> dict:
-    """ok / failed (first failure: stage, frame, reason) / incomplete (nothing failed, not finished)."""
-    recorded = sorted(read_failures(paths), key=lambda f: Path(f.marker).stat().st_mtime)
-    # a failed QC picture does not make the model fail: it becomes a flag
-    qc_failures = [f"{f.stage}: {f.reason}" for f in recorded if f.stage.startswith(("qc_", "cohort_"))]
-    failures = [f for f in recorded if not f.stage.startswith(("qc_", "cohort_"))]
-    status = _model_status(paths, case_info, final_outputs, failures)
-    status["qc_failures"] = qc_failures
-    return status
-
-
-def _model_status(paths: CasePaths, case_info, final_outputs, failures) -> dict:
-    if failures:
-        first = failures[0]
-        more = f" (+{len(failures) - 1} more failure(s))" if len(failures) > 1 else ""
-        return {"status": "failed", "failed_stage": first.stage, "failed_frame": first.frame or "",
-                "reason": first.reason + more, "failures": [f.__dict__ for f in failures]}
-    missing = [p for p in final_outputs(paths, case_info) if not Path(p).exists()]
-    if missing:
-        return {"status": "incomplete", "failed_stage": "", "failed_frame": "",
-                "reason": "not finished, no failure recorded (not run yet, interrupted, or waiting); missing "
-                          + ", ".join(str(Path(p).relative_to(paths.root)) for p in missing[:3]),
-                "failures": []}
-    return {"status": "ok", "failed_stage": "", "failed_frame": "", "reason": "", "failures": []}
 
 
 def summary_row(case: str, status: dict, metrics: dict, evaluation: dict | None, case_info=None) -> dict:
@@ -102,8 +59,13 @@ def _case_names(results_dir: Path, cases) -> list[str]:
 
 
 def collect_cases(results_dir: str | Path, cases=None, problems: Iterable = (), logs_dir: str | Path = "logs",
-                  params: QCParams | None = None, final_outputs=default_final_outputs) -> list[dict]:
-    """Everything the summary and the report show, one dict per case (problems first)."""
+                  params: QCParams | None = None, final_outputs=default_final_outputs,
+                  write_metrics: bool = True) -> list[dict]:
+    """Everything the summary and the report show, one dict per case (problems first).
+
+    With `write_metrics` every case's `qc/metrics.json` is brought up to date on the way
+    (`heartmodel.qc.metrics.update_case_metrics`): failed and unfinished cases get one too.
+    """
     params = params or QCParams()
     results_dir = Path(results_dir)
     entries = []
@@ -118,7 +80,9 @@ def collect_cases(results_dir: str | Path, cases=None, problems: Iterable = (), 
         paths = CasePaths(results_dir, case)
         try:
             status = case_status(paths, info_of, final_outputs)
-            metrics = read_json(paths.metrics_json) or case_metrics(results_dir, case, logs_dir, params, light=True)
+            metrics = (update_case_metrics(results_dir, case, status, logs_dir, params) if write_metrics
+                       else read_json(paths.metrics_json) or case_record(results_dir, case, logs_dir, params,
+                                                                          status, light=True))
             evaluation = read_json(paths.qc / "evaluation.json")
             row = summary_row(case, status, metrics, evaluation, info_of)
             extra = [f"QC failed ({q})" for q in status["qc_failures"]]
@@ -172,19 +136,22 @@ def write_cohort_summary(results_dir: str | Path, cases=None, problems: Iterable
                          out_csv: str | Path | None = None, out_html: str | Path | None = None,
                          logs_dir: str | Path = "logs", params: QCParams | None = None,
                          out_evaluation: str | Path | None = None, title: str = "heartmodel cohort report",
-                         final_outputs=default_final_outputs) -> list[dict]:
+                         final_outputs=default_final_outputs, write_metrics: bool = True) -> list[dict]:
     """Write `cohort_summary.csv` and the self-contained `report.html`; returns the summary rows.
 
     `cases`: the cohort's cases (dict name -> heartmodel.cohort.Case, or names; None = every
     case folder under results_dir); `problems`: heartmodel.cohort.CohortProblem list (cases
-    that never got a job). Never raises for a single broken case.
+    that never got a job: they have no results folder and no metrics.json). First every case's
+    `qc/metrics.json` is brought up to date (`write_metrics`), so a failed case has one as well,
+    with its status, failure and the metrics of the stages it completed. Never raises for a
+    single broken case.
     """
     from .report import render_report
 
     results_dir = Path(results_dir)
     out_csv = Path(out_csv) if out_csv else results_dir / "cohort_summary.csv"
     out_html = Path(out_html) if out_html else results_dir / "report.html"
-    entries = collect_cases(results_dir, cases, problems, logs_dir, params, final_outputs)
+    entries = collect_cases(results_dir, cases, problems, logs_dir, params, final_outputs, write_metrics)
     rows = [e["row"] for e in entries]
     write_summary_csv(rows, out_csv)
     if out_evaluation is not None:
