@@ -2,10 +2,17 @@
 import sys
 from pathlib import Path
 
-# The package in src/ imports without installation (scripts do the same via _srcpath.py).
-sys.path.insert(0, str(Path(workflow.basedir) / "src"))
+from snakemake.exceptions import WorkflowError
 
-from heartmodel.cohort import discover_cohort
+# The heartmodel package is installed into the environment Snakemake and its jobs run in
+# (`pip install -e .`, README; the rules' conda env installs it too).
+try:
+    from heartmodel.cohort import discover_cohort
+except ModuleNotFoundError as error:
+    if error.name != "heartmodel":
+        raise
+    raise WorkflowError(f"the heartmodel package is not installed in {sys.executable}: run "
+                        "`pip install -r requirements.txt -e .` in the repository (README.md)") from error
 
 RESULTS = config["results"]
 LOGS = config.get("logs", "logs")

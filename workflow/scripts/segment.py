@@ -1,7 +1,5 @@
 """Segment one frame with the three-view U-Net ensemble; labels on the frame's own grid."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 from heartmodel.segmentation.infer import InferParams, segment_files
 from heartmodel.stage import run_stage
 

@@ -1,7 +1,5 @@
 """Marching cubes + windowed-sinc smoothing of the reference mask, in physical space."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 from heartmodel.geometry.meshutil import to_polydata
 from heartmodel.geometry.quality import surface_checks
 from heartmodel.geometry.surface import SurfaceParams, mask_surface

@@ -1,7 +1,5 @@
 """Tetrahedralisation of the remeshed model; the tagged boundary travels in the .vtu field data."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 from heartmodel.atomic import write_json
 from heartmodel.geometry.meshutil import from_polydata
 from heartmodel.geometry.tetmesh import TetmeshParams, tetrahedralize, to_vtu

@@ -1,7 +1,5 @@
 """Train the three view networks (phantoms + optional label-map folders); resumable."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 import json
 
 from heartmodel.segmentation.train import main as train_main

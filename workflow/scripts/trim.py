@@ -1,7 +1,5 @@
 """Valve planes, LA/Ao cuts inside isolating trimmers, planar caps; ModelFaceID tags."""
 
-import _srcpath  # noqa: F401  (makes src/ importable)
-
 from heartmodel.atomic import write_json
 from heartmodel.geometry.meshutil import from_polydata, to_polydata
 from heartmodel.geometry.trim import TrimParams, trim_and_cap
