@@ -169,3 +169,24 @@ def test_gmsh_mesh_does_not_depend_on_the_thread_count():
     model = capped_cylinder(radius=9.0, length=24.0)
     one, two = (tetrahedralize(model, TetmeshParams(edge_mm=1.2, backend="gmsh"), threads=t) for t in (1, 2))
     assert np.array_equal(one.points, two.points) and np.array_equal(one.tets, two.tets)
+
+
+def test_tet_mesh_keeps_the_trimmed_models_extent(built):
+    """register_frame crops its field to the trimmed model's bounding box (upstream of remesh and
+    tetmesh, so their settings do not re-register the frames): that is the tet mesh's box too."""
+    from heartmodel.motion.registration import crop_to_heart
+
+    _, _, res = built
+    lo, hi = res.trimmed.points.min(axis=0), res.trimmed.points.max(axis=0)
+    np.testing.assert_allclose(res.tets.points.min(axis=0), lo, atol=0.5)
+    np.testing.assert_allclose(res.tets.points.max(axis=0), hi, atol=0.5)
+    grid = res.cleaned
+
+    def index_box(points):
+        (crop,) = crop_to_heart([grid], [grid], 15.0, points)
+        first = np.asarray(grid.TransformPhysicalPointToIndex(crop.GetOrigin()))
+        return first, first + np.asarray(crop.GetSize())
+
+    (mesh_lo, mesh_hi), (model_lo, model_hi) = index_box(res.tets.points), index_box(res.trimmed.points)
+    # the same crop as by the mesh nodes, to a voxel (the margin covers the mesh many times over)
+    assert np.abs(model_lo - mesh_lo).max() <= 1 and np.abs(model_hi - mesh_hi).max() <= 1

@@ -9,7 +9,9 @@ rule register_frame:
         reference=f"{RESULTS}/{{case}}/reference.json",
         reference_mask=f"{RESULTS}/{{case}}/model/reference_mask.nii.gz",
         frame_mask=f"{RESULTS}/{{case}}/cleanup/frame{{frame}}.nii.gz",
-        mesh=f"{RESULTS}/{{case}}/mesh-complete/mesh-complete.mesh.vtu",  # field needed around it only
+        # the field is needed around the model only: the trimmed model has the mesh's extent and
+        # lies upstream of remesh/tetmesh, so their settings do not re-register every frame
+        model=f"{RESULTS}/{{case}}/model/trimmed.vtp",
         images=lambda wc: [f"{RESULTS}/{wc.case}/images/frame{f}.nii.gz" for f in case_frames(wc)]
         if config["registration"].get("source", "segmentation") == "image" else [],
     output:

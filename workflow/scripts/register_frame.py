@@ -20,13 +20,14 @@ def main(ctx):
         ctx.logger.info("frame %s is the reference frame: identity", ctx.frame)
     else:
         frame_labels = read_image(snakemake.input.frame_mask)
-        nodes = vtk_to_numpy(read_mesh(snakemake.input.mesh).GetPoints().GetData())
+        # the trimmed model's points: the bounding box of the mesh built from it (crop region)
+        model_points = vtk_to_numpy(read_mesh(snakemake.input.model).GetPoints().GetData())
         if params.source == "segmentation":
-            result = register_frame(reference_labels, frame_labels, params, crop_points=nodes)
+            result = register_frame(reference_labels, frame_labels, params, crop_points=model_points)
         else:
             images = dict(zip(snakemake.params.frames, snakemake.input.images))
             result = register_frame(read_image(images[reference]), read_image(images[ctx.frame]), params,
-                                    crop_masks=[reference_labels, frame_labels], crop_points=nodes)
+                                    crop_masks=[reference_labels, frame_labels], crop_points=model_points)
         field, info = result.field, result.info
         ctx.logger.info("registered frame %s to reference %s: %s", ctx.frame, reference, info)
         if info["min_jacobian"] <= 0:

@@ -147,8 +147,9 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
 
     Segmentation mode: `reference` and `frame` are label maps (they also define the crop).
     Image mode: they are intensity images; `crop_masks` (label maps, any grid) define the crop.
-    `crop_points` (e.g. the mesh nodes) narrow the crop further to their bounding box + margin:
-    the field is only needed where the mesh is.
+    `crop_points` (the mesh nodes, or the points of the trimmed model it is built from: the same
+    bounding box) narrow the crop further to their bounding box + margin: the field is only
+    needed where the mesh is.
     """
     start = time.perf_counter()
     is_label = params.source == "segmentation"
