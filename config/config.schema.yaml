@@ -15,7 +15,19 @@ properties:
     default: logs
   default_modality:
     type: string
-    enum: [CT, MR]
+    enum: [auto, CT, MR]
+    description: auto = from frame 00's intensities (modality_detection); CT/MR forces it
+  modality_detection:
+    type: object
+    properties:
+      air_hu: {type: number}
+      air_fraction: {type: number, exclusiveMinimum: 0, maximum: 1}
+      negative_hu: {type: number, maximum: 0}
+      negative_relative: {type: number, minimum: 0}
+      negative_fraction: {type: number, exclusiveMinimum: 0, maximum: 1}
+      sample_voxels: {type: integer, minimum: 1000}
+      fallback: {type: string, enum: [CT, MR]}
+    additionalProperties: false
   label_pattern:
     type: string
   cycle_duration_s:

@@ -6,7 +6,15 @@
 cohort: resources/demo_cohort      # folder with one sub-folder per case
 samples: ""                        # optional TSV sheet (case, modality, reference_frame, label_map, ...)
 results: results                   # where results/{case}/... are written
-default_modality: CT               # CT or MR, when neither the sheet nor DICOM says
+default_modality: auto             # auto (from frame 00's intensities) | CT | MR, when neither the sheet nor DICOM says
+modality_detection:                # default_modality auto: CT or MR from frame 00's intensities (heartmodel.modality)
+  air_hu: -500                     # voxels at or below this are air, lung or padding (Hounsfield units)
+  air_fraction: 0.01               # CT when at least this fraction of the voxels is air
+  negative_hu: -50                 # "clearly negative": at or below this (fat is about -100 HU) ...
+  negative_relative: 0.1           # both levels lowered to -this x the 99th percentile (MR interpolation dips stay above)
+  negative_fraction: 0.01          # CT when at least this fraction is clearly negative (a crop with little air)
+  sample_voxels: 2000000           # statistics from a regular subsample of at most this many voxels
+  fallback: CT                     # when the intensities tell nothing (constant, or unreadable at discovery)
 label_pattern: "*label*"           # files in a case folder matching this are label maps (import)
 cycle_duration_s: 1.0              # cardiac cycle length when the sheet/DICOM does not give it
 

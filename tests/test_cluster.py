@@ -46,7 +46,7 @@ PIPELINE_RULES = {"preprocess_frame", "network_input", "segment", "import_labels
                   "propagate_frame", "interpolate_motion", "simulation_input", "qc_overlay", "qc_model_figure",
                   "qc_tet_quality", "qc_volume_curve", "qc_metrics"}
 # Rules Snakemake runs in the main process (localrules: no script, or a few lines of Python).
-LOCAL_RULES = {"all", "select_segmentation", "cohort_summary"}
+LOCAL_RULES = {"all", "select_segmentation", "cohort_summary", "modality"}
 
 
 # --- profiles ------------------------------------------------------------------------------

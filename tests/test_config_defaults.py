@@ -27,6 +27,7 @@ CONFIG = yaml.safe_load((ROOT / "config" / "config.yaml").read_text(encoding="ut
 # config section (key path) -> dataclass built from it (see workflow/rules/*.smk `params:` and
 # the `from_config` call of the rule's script)
 SECTIONS = {
+    ("modality_detection",): "heartmodel.modality:ModalityParams",
     ("preprocess",): "heartmodel.preprocess:PreprocessParams",
     ("segmentation",): "heartmodel.segmentation.infer:InferParams",
     ("segmentation", "import"): "heartmodel.segmentation.labelmap_import:ImportParams",

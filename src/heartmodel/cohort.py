@@ -29,9 +29,9 @@ from . import dicomio
 from .errors import InputError
 from .imageio import (dicom_modality, dicom_series_ids, image_frame_count, is_image_file, nifti_time_points,
                       read_image)
+from .modality import MODALITIES, ModalityParams, choose_modality  # noqa: F401  (MODALITIES re-exported)
 
 CASE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
-MODALITIES = ("CT", "MR")
 SHEET_COLUMNS = ("case", "modality", "reference_frame", "label_map", "cycle_duration_s", "path")
 LABEL_MAX_VALUES = 64           # a label map holds whole numbers, at most this many distinct ones
 LABEL_SAMPLE_VOXELS = 1_000_000  # voxels looked at to tell a label map from an image
@@ -59,6 +59,7 @@ class Case:
     reference_frame: str | None = None
     cycle_duration_s: float = 1.0
     overrides: dict[str, str] = field(default_factory=dict)
+    modality_decision: dict = field(default_factory=dict)   # how `modality` was chosen: source, reason, stats
 
     @property
     def frames(self) -> list[str]:
@@ -97,11 +98,17 @@ def natural_sorted(items, key=lambda x: x):
 
 
 def discover_cohort(cohort_dir: str | Path, samples: str | Path | None = None,
-                    label_pattern: str = "*label*", default_modality: str = "CT",
+                    label_pattern: str = "*label*", default_modality: str = "auto",
                     cycle_duration_s: float = 1.0, cache_dir: str | Path | None = None,
+                    modality_detection: dict | ModalityParams | None = None,
+                    modality_cache_dir: str | Path | None = None,
                     ) -> tuple[dict[str, Case], list[CohortProblem]]:
     """Return the valid cases (by name) and the problems found with the others. `cache_dir`:
-    where to remember the phase counts of DICOM series (see `dicomio.phase_count`)."""
+    where to remember the phase counts of DICOM series (see `dicomio.phase_count`);
+    `default_modality` `auto`: detected from frame 00 (`heartmodel.modality`) with the
+    `modality_detection` settings, remembered in `modality_cache_dir`."""
+    if not isinstance(modality_detection, ModalityParams):
+        modality_detection = ModalityParams.from_config(modality_detection)
     cohort_dir = Path(cohort_dir)
     cases: dict[str, Case] = {}
     problems: list[CohortProblem] = []
@@ -116,7 +123,7 @@ def discover_cohort(cohort_dir: str | Path, samples: str | Path | None = None,
     for name, folder, row in entries:
         try:
             cases[name] = discover_case(name, folder, row, label_pattern, default_modality, cycle_duration_s,
-                                        cache_dir)
+                                        cache_dir, modality_detection, modality_cache_dir)
         except InputError as exc:
             problems.append(CohortProblem(name, str(folder), exc.reason))
         except Exception as exc:    # a malformed file must not stop the other cases
@@ -143,7 +150,9 @@ def read_samples_sheet(path: str | Path) -> list[dict[str, str]]:
 
 
 def discover_case(name: str, folder: Path, row: dict[str, str], label_pattern: str,
-                  default_modality: str, cycle_duration_s: float, cache_dir: str | Path | None = None) -> Case:
+                  default_modality: str, cycle_duration_s: float, cache_dir: str | Path | None = None,
+                  modality_detection: ModalityParams = ModalityParams(),
+                  modality_cache_dir: str | Path | None = None) -> Case:
     if not CASE_NAME.match(name):
         raise InputError("illegal case name: use letters, digits, '_', '-' or '.', starting with a letter or digit")
     if not folder.is_dir():
@@ -154,9 +163,9 @@ def discover_case(name: str, folder: Path, row: dict[str, str], label_pattern: s
     if labels and len(labels) not in (len(images),):
         raise InputError(f"{len(labels)} label map frame(s) for {len(images)} image frame(s); "
                          "give one label map per frame")
-    modality = (row.get("modality") or _dicom_modality_of(images) or default_modality).upper()
-    if modality not in MODALITIES:
-        raise InputError(f"modality '{modality}' is not one of {', '.join(MODALITIES)}")
+    sheet_modality = row.get("modality")
+    decision = choose_modality(sheet_modality, None if sheet_modality else _dicom_modality_of(images),
+                               default_modality, images[0], modality_detection, modality_cache_dir)
     reference = row.get("reference_frame") or None
     if reference is not None:
         if not reference.isdigit() or int(reference) >= len(images):
@@ -167,7 +176,8 @@ def discover_case(name: str, folder: Path, row: dict[str, str], label_pattern: s
     if not duration > 0:
         raise InputError(f"cycle_duration_s must be positive, got {duration}")
     overrides = {k: v for k, v in row.items() if k not in SHEET_COLUMNS and v}
-    return Case(name=name, folder=str(folder), modality=modality, images=images, label_maps=labels,
+    return Case(name=name, folder=str(folder), modality=decision.modality, images=images, label_maps=labels,
+                modality_decision={k: v for k, v in decision.to_dict().items() if k != "modality"},
                 reference_frame=reference, cycle_duration_s=duration, overrides=overrides)
 
 

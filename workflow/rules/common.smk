@@ -37,6 +37,8 @@ CASES, COHORT_PROBLEMS = discover_cohort(
     default_modality=config["default_modality"],
     cycle_duration_s=config["cycle_duration_s"],
     cache_dir=f"{RESULTS}/.cache/dicom_phases",   # each cluster job discovers the cohort again
+    modality_detection=config.get("modality_detection"),
+    modality_cache_dir=f"{RESULTS}/.cache/modality",   # default_modality auto: frame 00 read once
 )
 for _problem in COHORT_PROBLEMS:
     print(f"WARNING: skipping {_problem}", file=sys.stderr)

@@ -48,3 +48,21 @@ rule network_input:
         runtime=lambda wc, attempt: 10 * attempt,
     script:
         "../scripts/network_input.py"
+
+
+rule modality:
+    output:
+        record=f"{RESULTS}/{{case}}/modality.json",
+    params:
+        decision=lambda wc: {"modality": CASES[wc.case].modality, **CASES[wc.case].modality_decision},
+    log:
+        case_log("modality"),
+    threads: 1
+    localrule: True
+    conda:
+        "../envs/heartmodel.yaml"
+    resources:
+        mem_mb=lambda wc, attempt: 500 * attempt,
+        runtime=lambda wc, attempt: 5 * attempt,
+    script:
+        "../scripts/modality.py"

@@ -4,8 +4,10 @@ from heartmodel.qc.summary import write_cohort_summary
 
 
 def case_outputs(case):
-    """Static model + QC for every case; motion and solver input for time series."""
+    """Static model + QC for every case (and how its modality was chosen); motion and solver
+    input for time series."""
     outputs = [
+        f"{RESULTS}/{case}/modality.json",
         f"{RESULTS}/{case}/mesh-complete/mesh-complete.mesh.vtu",
         f"{RESULTS}/{case}/qc/mesh.json",
     ]
