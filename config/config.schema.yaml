@@ -138,6 +138,26 @@ properties:
       opening_diameter_mm: {type: number, minimum: 0}
       separation_mm: {type: number, minimum: 0}
       crevice_fill_diameter_mm: {type: number, minimum: 0}
+      heart:
+        type: object
+        properties:
+          min_lv_ml: {type: number, minimum: 0}
+          max_lv_ml: {type: number, exclusiveMinimum: 0}
+          min_lv_diameter_mm: {type: number, minimum: 0}
+          max_lv_elongation: {type: number, minimum: 1}
+          min_myocardium_cover: {type: number, minimum: 0, maximum: 1}
+          max_vessel_distance_mm: {type: number, exclusiveMinimum: 0}
+        additionalProperties: false
+      root_recovery:
+        type: object
+        properties:
+          enabled: {type: boolean}
+          max_gap_mm: {type: number, exclusiveMinimum: 0}
+          path_tolerance_mm: {type: number, minimum: 0}
+          blood_sigmas: {type: number, minimum: 0}
+          wall_mm: {type: number, exclusiveMinimum: 0}
+          min_width_fraction: {type: number, minimum: 0}
+        additionalProperties: false
     additionalProperties: false
   surface:
     type: object

@@ -109,6 +109,20 @@ cleanup:
   opening_diameter_mm: 5.0        # ball diameter of the extrusion-removing opening
   separation_mm: 2.4              # LA and Ao are eroded where they touch until this far apart
   crevice_fill_diameter_mm: 4.0   # LV+LA / LV+Ao closings fill junction slits narrower than this (no slivers); 0 = off
+  heart:                          # a plausible LV first, else the frame fails with "no heart found: <what is wrong>"
+    min_lv_ml: 10.0               # LV blood pool (its largest component) at least this volume (mL) ...
+    max_lv_ml: 500.0              # ... and at most this
+    min_lv_diameter_mm: 15.0      # the widest ball inside the LV blood pool (no sheet or thread)
+    max_lv_elongation: 4.0        # longest / shortest principal axis of the LV blood pool (no tube)
+    min_myocardium_cover: 0.3     # fraction of the LV surface bordering LV myocardium (when any is labelled)
+    max_vessel_distance_mm: 30.0  # the LA or the Ao lies within this of the LV
+  root_recovery:                  # an Ao ending short of the LV: its root bridged from the image's blood pool
+    enabled: true
+    max_gap_mm: 25.0              # longest blood-pool path from the Ao to the LV that is bridged
+    path_tolerance_mm: 5.0        # voxels on Ao->LV paths at most this much longer than the shortest join the bridge
+    blood_sigmas: 3.0             # blood-like: brighter than the LV blood pool median - this x its robust spread
+    wall_mm: 4.0                  # shell outside the LV whose median intensity is the tissue's
+    min_width_fraction: 0.4       # the bridge's mean cross-section at least this fraction of the Ao's (no seam)
 surface:
   smoothing_iterations: 30        # windowed-sinc iterations
   pass_band: 0.05                 # windowed-sinc pass band (smaller = smoother)

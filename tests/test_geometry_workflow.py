@@ -31,6 +31,9 @@ def test_geometry_rules_from_label_map(tmp_path):
     segmentation = tmp_path / "results" / "syn" / "segmentation" / "frame00.nii.gz"
     segmentation.parent.mkdir(parents=True)
     sitk.WriteImage(sitk.ReadImage(str(cohort / "syn" / "image_label.nii.gz")), str(segmentation))
+    image = tmp_path / "results" / "syn" / "images" / "frame00.nii.gz"  # and preprocess's frame (cleanup reads it)
+    image.parent.mkdir(parents=True)
+    sitk.WriteImage(sitk.Cast(sitk.ReadImage(str(cohort / "syn" / "image.nii.gz")), sitk.sitkFloat32), str(image))
     overrides = tmp_path / "small.yaml"  # a small, coarse model keeps the run short
     overrides.write_text(yaml.safe_dump({
         "trim": {"la_distance_mm": 22 * SCALE, "ao_distance_mm": 45 * SCALE},
@@ -50,6 +53,8 @@ def test_geometry_rules_from_label_map(tmp_path):
     assert reference["frame"] == "00" and reference["lv_volume_ml"]["00"] > 10
     cleaned = sitk.ReadImage(str(results / "cleanup" / "frame00.nii.gz"))
     assert np.allclose(cleaned.GetSpacing(), 1.2)
+    cleanup = json.loads((results / "cleanup" / "frame00.json").read_text(encoding="utf-8"))
+    assert cleanup["root_recovery"] is None and cleanup["heart"]["lv_ml"] > 10  # the Ao touched the LV
     trim = json.loads((results / "model" / "trim.json").read_text(encoding="utf-8"))
     assert trim["cuts"]["mitral"]["distance_mm"] == 22 * SCALE
     for rel in ("mesh-complete.mesh.vtu", "mesh-complete.exterior.vtp", "walls_combined.vtp",

@@ -4,8 +4,10 @@
 rule cleanup:
     input:
         labels=f"{RESULTS}/{{case}}/segmentation/frame{{frame}}.nii.gz",
+        image=f"{RESULTS}/{{case}}/images/frame{{frame}}.nii.gz",  # blood pool for a lost aortic root
     output:
         cleaned=f"{RESULTS}/{{case}}/cleanup/frame{{frame}}.nii.gz",
+        record=f"{RESULTS}/{{case}}/cleanup/frame{{frame}}.json",
     params:
         cleanup=config["cleanup"],
     log:

@@ -8,11 +8,16 @@ binary mask when slices are thick); closing then opening with a Euclidean ball g
 component again. Where LA and Ao touch or nearly touch, both are eroded at the shared boundary so
 that they stay separate after surface extraction. The isotropic grid keeps the input's
 direction and physical extent.
+
+Anatomy first and last: before anything, the label map must hold a plausible LV
+(`heart_check`: else "no heart found: ..."); at the end the LV must meet the LA (mitral opening)
+and the Ao (aortic opening). An Ao that ends short of the LV is bridged from the image's blood
+pool when the image is given (`root_recovery`), and the cleanup runs again on the repaired map.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import SimpleITK as sitk
@@ -20,6 +25,8 @@ from scipy import ndimage as ndi
 
 from ..errors import StageError
 from ..labels import AO, LA, LV
+from .heart_check import HeartCheckParams, check_heart
+from .root_recovery import RootRecoveryParams, describe, recover_aortic_root
 
 STRUCTURES = {"LV": LV, "LA": LA, "Ao": AO}
 _OUTSIDE = 1.0e4  # signed distance given to grid points outside a structure's region of interest
@@ -32,6 +39,8 @@ class CleanupParams:
     opening_diameter_mm: float = 5.0     # ball diameter of the extrusion-removing opening
     separation_mm: float = 2.4           # minimum LA-Ao gap left where they touched
     crevice_fill_diameter_mm: float = 4.0  # LV+LA and LV+Ao closings fill junction slits narrower than this
+    heart: HeartCheckParams = field(default_factory=HeartCheckParams)          # plausible LV, else no heart
+    root_recovery: RootRecoveryParams = field(default_factory=RootRecoveryParams)  # Ao short of the LV
 
     @classmethod
     def from_config(cls, cfg: dict | None) -> "CleanupParams":
@@ -40,7 +49,9 @@ class CleanupParams:
         unknown = set(cfg) - known
         if unknown:
             raise ValueError(f"unknown cleanup keys: {sorted(unknown)}")
-        return cls(**{k: float(v) for k, v in cfg.items()})
+        nested = {"heart": HeartCheckParams.from_dict(cfg.pop("heart", None)),
+                  "root_recovery": RootRecoveryParams.from_dict(cfg.pop("root_recovery", None))}
+        return cls(**{k: float(v) for k, v in cfg.items()}, **nested)
 
 
 def isotropic_grid(image: sitk.Image, spacing_mm: float) -> sitk.Image:
@@ -228,13 +239,9 @@ def touches(a: np.ndarray, b: np.ndarray) -> bool:
     return False
 
 
-def cleanup_label_map(label_map: sitk.Image, params: CleanupParams | None = None, log=None) -> sitk.Image:
-    """MM-WHS label map (any grid) -> label map with LV 500 / LA 420 / Ao 820 on the isotropic grid."""
-    params = params or CleanupParams()
-    if label_map.GetDimension() != 3:
-        raise StageError(f"the label map is {label_map.GetDimension()}D; 3D is needed")
-    labels = sitk.GetArrayViewFromImage(label_map)
-    grid = isotropic_grid(label_map, params.spacing_mm)
+def _clean_structures(labels: np.ndarray, label_map: sitk.Image, grid: sitk.Image, params: CleanupParams,
+                      log) -> dict[str, np.ndarray]:
+    """Native label array -> LV / LA / Ao masks on the isotropic grid (components, morphology, separation)."""
     sdfs, masks = {}, {}
     lv_native = None
     for name, value in STRUCTURES.items():  # LV first: LA and Ao keep their part touching it
@@ -250,8 +257,7 @@ def cleanup_label_map(label_map: sitk.Image, params: CleanupParams | None = None
         if not masks[name].any():
             raise StageError(f"the {name} vanished in cleanup (thinner than the "
                              f"{params.opening_diameter_mm} mm opening or smaller than a voxel)")
-        if log:
-            log(f"{name}: {native.sum()} native voxels -> {masks[name].sum()} voxels of {params.spacing_mm} mm")
+        log(f"{name}: {native.sum()} native voxels -> {masks[name].sum()} voxels of {params.spacing_mm} mm")
     # a voxel claimed by several structures goes to the one it lies deepest inside
     names = list(STRUCTURES)
     depth = np.stack([np.where(masks[n], sdfs[n], np.inf) for n in names])
@@ -264,15 +270,70 @@ def cleanup_label_map(label_map: sitk.Image, params: CleanupParams | None = None
         final[name] = largest_component(final[name], None if name == "LV" else final["LV"])
         if not final[name].any():
             raise StageError(f"the {name} vanished in cleanup")
-    for other in ("LA", "Ao"):
-        if not touches(final["LV"], final[other]):
-            raise StageError(f"the {other} does not touch the LV after cleanup: no valve plane can be found")
+    return final
+
+
+def _image_on_grid(image: sitk.Image, label_map: sitk.Image) -> np.ndarray:
+    """The image's intensities on the label map's grid (resampled, linear, where the grids differ)."""
+    same = (image.GetSize() == label_map.GetSize()
+            and np.allclose(image.GetSpacing(), label_map.GetSpacing())
+            and np.allclose(image.GetOrigin(), label_map.GetOrigin(), atol=1e-4)
+            and np.allclose(image.GetDirection(), label_map.GetDirection(), atol=1e-6))
+    if not same:
+        image = sitk.Resample(image, label_map, sitk.Transform(), sitk.sitkLinear, 0.0, sitk.sitkFloat32)
+    return sitk.GetArrayFromImage(image).astype(np.float32)
+
+
+def cleanup_with_record(label_map: sitk.Image, params: CleanupParams | None = None, log=None,
+                        image: sitk.Image | None = None, warn=None) -> tuple[sitk.Image, dict]:
+    """MM-WHS label map (any grid) -> (label map with LV 500 / LA 420 / Ao 820 on the isotropic grid,
+    record of what was measured and done: `heart` measures, `root_recovery` or None, `warnings`).
+
+    `image` (the frame the labels were drawn on, physical space) lets a lost aortic root be
+    recovered from its blood pool; `warn` receives messages worth surfacing in QC (default `log`).
+    """
+    params = params or CleanupParams()
+    log = log or (lambda message: None)
+    warn = warn or log
+    if label_map.GetDimension() != 3:
+        raise StageError(f"the label map is {label_map.GetDimension()}D; 3D is needed")
+    labels = sitk.GetArrayViewFromImage(label_map)
+    sampling = np.asarray(label_map.GetSpacing(), dtype=float)[::-1]
+    record: dict = {"heart": check_heart(labels, sampling, params.heart), "root_recovery": None, "warnings": []}
+    grid = isotropic_grid(label_map, params.spacing_mm)
+    final = _clean_structures(labels, label_map, grid, params, log)
+    if not touches(final["LV"], final["Ao"]):
+        if image is None or not params.root_recovery.enabled:
+            why = "no image given" if image is None else "cleanup.root_recovery.enabled is false"
+            raise StageError(f"the Ao does not touch the LV after cleanup and its root was not looked for in the "
+                             f"image ({why}): no aortic valve plane can be found")
+        repaired, info = recover_aortic_root(labels, _image_on_grid(image, label_map), sampling,
+                                             params.root_recovery)
+        message = describe(info)
+        warn(message)
+        record["root_recovery"] = info
+        record["warnings"].append(message)
+        final = _clean_structures(repaired, label_map, grid, params, log)
+        if not touches(final["LV"], final["Ao"]):
+            raise StageError(f"the Ao does not touch the LV after cleanup, even with its root recovered from the "
+                             f"image ({info['voxels']} voxels across {info['gap_mm']:.1f} mm, lost again in the "
+                             f"morphology): no aortic valve plane can be found")
+    if not touches(final["LV"], final["LA"]):
+        raise StageError("the LA does not touch the LV after cleanup: no mitral valve plane can be found")
     out = np.zeros(final["LV"].shape, dtype=np.uint16)
     for name, value in STRUCTURES.items():
         out[final[name]] = value
-    image = sitk.GetImageFromArray(out)
-    image.CopyInformation(grid)
-    return image
+    cleaned = sitk.GetImageFromArray(out)
+    cleaned.CopyInformation(grid)
+    voxel_ml = params.spacing_mm ** 3 / 1000.0
+    record["volumes_ml"] = {name: float(final[name].sum() * voxel_ml) for name in STRUCTURES}
+    return cleaned, record
+
+
+def cleanup_label_map(label_map: sitk.Image, params: CleanupParams | None = None, log=None,
+                      image: sitk.Image | None = None) -> sitk.Image:
+    """MM-WHS label map (any grid) -> label map with LV 500 / LA 420 / Ao 820 on the isotropic grid."""
+    return cleanup_with_record(label_map, params, log, image)[0]
 
 
 def structure_volume_ml(label_map: sitk.Image, value: int = LV) -> float:

@@ -129,6 +129,11 @@ def timing_metrics(paths: CasePaths) -> dict:
             "peak_rss_mb": max(rss) if rss else None, "jobs": runs}
 
 
+def cleanup_records(paths: CasePaths) -> dict:
+    """`cleanup/frameNN.json` per frame that has one (heart check measures, root recovery)."""
+    return {f: r for f in paths.frames() if (r := read_json(paths.cleanup_record(f))) is not None}
+
+
 def mesh_record_warnings(record: dict) -> list[str]:
     found = find_key(record, "warnings", "warning")
     if isinstance(found, str):
@@ -176,6 +181,13 @@ def flags_for(metrics: dict, params: QCParams) -> list[str]:
         flags.append(f"EF {v:.0%} outside {f.ef_range[0]:.0%}-{f.ef_range[1]:.0%}")
     if (metrics.get("mesh_record") or {}).get("valid") is False:
         flags.append("geometry stage marked the mesh not valid")
+    recovered = {f: r["root_recovery"] for f, r in (metrics.get("cleanup") or {}).items()
+                 if isinstance(r, dict) and isinstance(r.get("root_recovery"), dict)}
+    if recovered:
+        widest = max(recovered.values(), key=lambda r: finite(r.get("gap_mm")) or 0.0)
+        flags.append(f"aortic root recovered from the image in {len(recovered)} frame(s) ({', '.join(sorted(recovered))}; "
+                     f"widest gap {finite(widest.get('gap_mm')) or 0.0:.1f} mm, "
+                     f"{finite(widest.get('volume_ml')) or 0.0:.1f} mL relabelled Ao)")
     if metrics.get("warnings"):
         flags.append(f"{len(metrics['warnings'])} warning(s)")
     return flags
@@ -194,6 +206,7 @@ def case_metrics(results: str | Path, case: str, logs_dir: str | Path = "logs",
     if curve and curve.ef is not None:
         metrics["ef"] = curve.ef
     metrics["trimming"] = trimming(record)
+    metrics["cleanup"] = cleanup_records(paths)
     if not light:
         grid = read_grid(paths.volume_mesh)
         if grid is not None:

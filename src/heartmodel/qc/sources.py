@@ -36,6 +36,9 @@ class CasePaths:
     def cleanup(self, frame: str) -> Path:
         return self.root / "cleanup" / f"frame{frame}.nii.gz"
 
+    def cleanup_record(self, frame: str) -> Path:
+        return self.root / "cleanup" / f"frame{frame}.json"
+
     def motion(self, frame: str) -> Path:
         return self.root / "motion" / f"frame{frame}.vtu"
 

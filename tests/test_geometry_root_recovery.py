@@ -1,0 +1,196 @@
+"""Anatomy-aware cleanup: a lost aortic root is recovered from the image's blood pool (or the frame
+fails saying what is missing), and a scan without a plausible LV fails as "no heart found"."""
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+
+from heartmodel.errors import StageError
+from heartmodel.geometry.cleanup import CleanupParams, cleanup_label_map, cleanup_with_record, touches
+from heartmodel.geometry.heart_check import HeartCheckParams, check_heart
+from heartmodel.geometry.planes import aortic_plane, mitral_plane
+from heartmodel.geometry.synthetic import synthetic_label_map, voxel_centres
+from heartmodel.labels import AO, LA, LV, LV_MYO, RV
+from heartmodel.qc.metrics import flags_for
+from heartmodel.qc.params import QCParams
+
+GRIDS = {"oblique": dict(spacing=(1.1, 1.4, 2.2), rotation_deg=30.0),
+         "thick_slices": dict(spacing=(0.8, 0.8, 3.0), rotation_deg=50.0)}
+
+
+def contrast_ct(labels: sitk.Image, heart, walls_mm: float = 2.0, seed: int = 0) -> sitk.Image:
+    """A contrast-CT-like image of the synthetic heart (HU): blood 350, myocardium 100, tissue 40,
+    RV 330, the atrial and aortic walls (100) where LA and Ao meet, noise 15 HU."""
+    arr = sitk.GetArrayViewFromImage(labels)
+    pts = voxel_centres(labels)
+    lv, la, ao = heart.lv(pts), heart.la(pts), heart.ao(pts)
+    hu = np.where(heart.union(pts) < 0, 350.0, np.where(arr == LV_MYO, 100.0, 40.0))
+    hu[arr == RV] = 330.0
+    hu[(lv > 0) & (np.abs(la - ao) < walls_mm) & (np.minimum(la, ao) < 0)] = 100.0
+    hu += np.random.default_rng(seed).normal(0.0, 15.0, hu.shape)
+    image = sitk.GetImageFromArray(hu.astype(np.float32))
+    image.CopyInformation(labels)
+    return image
+
+
+def lost_root(grid="oblique", relabel=0, dark=False, gap_mm=8.0, walls_mm=2.0):
+    """The synthetic heart with the Ao's first `gap_mm` above the LV labelled `relabel` (as the
+    networks did on a real CT); `dark`: the image shows tissue there instead of blood."""
+    labels, heart = synthetic_label_map(**GRIDS[grid])
+    image = contrast_ct(labels, heart, walls_mm)
+    arr = sitk.GetArrayFromImage(labels)
+    gap = (arr == AO) & (heart.lv(voxel_centres(labels)) < gap_mm)
+    arr[gap] = relabel
+    if dark:
+        pixels = sitk.GetArrayFromImage(image)
+        pixels[gap] = 100.0 + np.random.default_rng(1).normal(0.0, 15.0, int(gap.sum()))
+        image = sitk.GetImageFromArray(pixels)
+        image.CopyInformation(labels)
+    broken = sitk.GetImageFromArray(arr)
+    broken.CopyInformation(labels)
+    return broken, image, labels, heart
+
+
+def angle_deg(a, b) -> float:
+    return float(np.degrees(np.arccos(np.clip(abs(np.dot(a, b)), 0.0, 1.0))))
+
+
+@pytest.mark.parametrize("grid, relabel", [("oblique", 0), ("thick_slices", LA)])
+def test_lost_root_is_recovered_from_the_blood_pool(grid, relabel):
+    broken, image, intact, _ = lost_root(grid, relabel)
+    with pytest.raises(StageError, match="Ao does not touch the LV.*no image"):
+        cleanup_label_map(broken)                      # without the image: the old failure, with its reason
+    warnings = []
+    cleaned, record = cleanup_with_record(broken, image=image, warn=warnings.append)
+    info = record["root_recovery"]
+    assert info["voxels"] > 0 and 3.0 < info["volume_ml"] < 8.0        # the 8 mm of a 22 mm wide tube
+    assert 8.0 <= info["gap_mm"] <= 13.0 and info["path_mm"] <= info["gap_mm"] + 3.0
+    name = "background" if relabel == 0 else "LA"
+    assert info["relabelled"].get(name, 0) >= 0.9 * info["voxels"]
+    assert warnings == record["warnings"] and "aortic root recovered from the image" in warnings[0]
+    arr = sitk.GetArrayViewFromImage(cleaned)
+    assert touches(arr == LV, arr == AO) and touches(arr == LV, arr == LA)
+    # the valve planes are where the intact label map puts them (physical mm, oblique grid)
+    reference = cleanup_label_map(intact)
+    for fit in (aortic_plane, mitral_plane):
+        got, want = fit(cleaned), fit(reference)
+        assert np.linalg.norm(got.origin - want.origin) < 1.5
+        assert angle_deg(got.normal, want.normal) < 5.0
+
+
+@pytest.mark.parametrize("relabel", [0, LA])
+def test_no_blood_pool_path_fails_naming_the_missing_connection(relabel):
+    broken, image, _, _ = lost_root("oblique", relabel, dark=True)
+    with pytest.raises(StageError, match=r"Ao does not reach the LV \(it ends [\d.]+ mm from it\) and the image "
+                                         r"shows no blood-pool path between them"):
+        cleanup_with_record(broken, image=image)
+
+
+def test_a_seam_of_la_blood_is_no_root():
+    # no wall between LA and Ao in the image: LA blood meets the Ao's side and the LV, but is no root
+    broken, image, _, _ = lost_root("thick_slices", LA, dark=True, walls_mm=0.0)
+    with pytest.raises(StageError, match="seam"):
+        cleanup_with_record(broken, image=image)
+
+
+def test_far_ao_and_disabled_recovery_fail_with_reasons():
+    broken, image, _, _ = lost_root("oblique", 0)
+    params = CleanupParams.from_config({"root_recovery": {"max_gap_mm": 4.0}})
+    with pytest.raises(StageError, match=r"Ao does not reach the LV: the Ao ends [\d.]+ mm from it, farther"):
+        cleanup_with_record(broken, params, image=image)
+    params = CleanupParams.from_config({"root_recovery": {"enabled": False}})
+    with pytest.raises(StageError, match="root_recovery.enabled is false"):
+        cleanup_with_record(broken, params, image=image)
+
+
+def test_recovery_never_runs_when_the_ao_touches_the_lv():
+    labels, heart = synthetic_label_map(**GRIDS["oblique"])
+    image = contrast_ct(labels, heart)
+    cleaned, record = cleanup_with_record(labels, image=image)
+    assert record["root_recovery"] is None and record["warnings"] == []
+    assert np.array_equal(sitk.GetArrayViewFromImage(cleaned), sitk.GetArrayViewFromImage(cleanup_label_map(labels)))
+    assert record["heart"]["lv_ml"] == pytest.approx(4 / 3 * np.pi * 24 * 22 * 40 / 1000, rel=0.05)
+
+
+def test_image_on_another_grid_is_resampled():
+    broken, image, _, _ = lost_root("oblique", 0)
+    coarse = sitk.Resample(image, [s // 2 for s in image.GetSize()], sitk.Transform(), sitk.sitkLinear,
+                           image.GetOrigin(), [2 * s for s in image.GetSpacing()], image.GetDirection())
+    _, record = cleanup_with_record(broken, image=coarse)
+    assert record["root_recovery"]["voxels"] > 0
+
+
+def _relabelled(change):
+    labels, heart = synthetic_label_map(**GRIDS["oblique"])
+    arr = sitk.GetArrayFromImage(labels)
+    change(arr, heart, voxel_centres(labels))
+    out = sitk.GetImageFromArray(arr)
+    out.CopyInformation(labels)
+    return out
+
+
+def _no_lv(arr, heart, pts):
+    arr[arr == LV] = 0
+
+
+def _tiny_lv(arr, heart, pts):
+    arr[(arr == LV) & (np.linalg.norm(pts - np.asarray(heart.centre), axis=-1) > 8.0)] = LV_MYO
+
+
+def _sheet_lv(arr, heart, pts):  # the myocardium called LV: a thin shell
+    lv = arr == LV
+    arr[arr == LV_MYO] = LV
+    arr[lv] = 0
+
+
+def _no_myocardium_around(arr, heart, pts):  # myocardium labelled, but elsewhere (the RV)
+    arr[arr == LV_MYO] = 0
+    arr[arr == RV] = LV_MYO
+
+
+def _no_vessels(arr, heart, pts):
+    arr[np.isin(arr, (LA, AO))] = 0
+
+
+@pytest.mark.parametrize("change, reason", [
+    (_no_lv, "has no LV blood pool"),
+    (_tiny_lv, r"LV blood pool is [\d.]+ mL, outside the plausible 10-500 mL"),
+    (_sheet_lv, r"only [\d.]+ mm thick"),
+    (_no_myocardium_around, "borders LV myocardium"),
+    (_no_vessels, "neither an LA nor an Ao"),
+])
+def test_no_plausible_lv_is_no_heart_found(change, reason):
+    with pytest.raises(StageError, match=f"^no heart found: .*{reason}"):
+        cleanup_label_map(_relabelled(change))
+
+
+def test_a_tube_is_no_ventricle():
+    labels, heart = synthetic_label_map(**GRIDS["oblique"], ao_length_mm=120.0)
+    arr = sitk.GetArrayFromImage(labels)
+    tube = heart.ao(voxel_centres(labels)) < 0
+    arr[arr == LV] = 0
+    arr[tube] = LV                                    # a vessel called LV: plausible volume and width
+    with pytest.raises(StageError, match=r"^no heart found: .*times longer than wide"):
+        check_heart(arr, np.asarray(labels.GetSpacing())[::-1])
+
+
+def test_heart_check_measures_and_config():
+    labels, _ = synthetic_label_map(**GRIDS["thick_slices"])
+    m = check_heart(sitk.GetArrayViewFromImage(labels), np.asarray(labels.GetSpacing())[::-1])
+    assert 40.0 < m["lv_diameter_mm"] < 50.0        # the ellipsoid's 2 x 22 mm minor axis
+    assert 1.5 < m["lv_elongation"] < 2.1            # 40 / 22
+    assert m["myocardium_cover"] > 0.6 and m["la_distance_mm"] < 3.5 and m["ao_distance_mm"] < 3.5
+    params = CleanupParams.from_config({"heart": {"min_lv_ml": 300}, "root_recovery": {"max_gap_mm": 10}})
+    assert params.heart == HeartCheckParams(min_lv_ml=300.0) and params.root_recovery.max_gap_mm == 10.0
+    with pytest.raises(StageError, match="no heart found"):
+        cleanup_label_map(labels, params)
+    with pytest.raises(ValueError, match="unknown cleanup.root_recovery keys"):
+        CleanupParams.from_config({"root_recovery": {"gap": 1}})
+
+
+def test_recovered_root_is_a_report_flag():
+    info = {"voxels": 1466, "volume_ml": 4.97, "gap_mm": 10.7, "path_mm": 11.3}
+    flags = flags_for({"cleanup": {"00": {"root_recovery": info}, "01": {"root_recovery": None}}}, QCParams())
+    assert flags == ["aortic root recovered from the image in 1 frame(s) "
+                     "(00; widest gap 10.7 mm, 5.0 mL relabelled Ao)"]
+    assert flags_for({"cleanup": {"00": {"root_recovery": None}}}, QCParams()) == []
