@@ -1,5 +1,7 @@
 """Propagation (stage 8b): the reference mesh moved by a field, caps planar, no collapsed tet."""
 
+import re
+
 import numpy as np
 import pytest
 import SimpleITK as sitk
@@ -109,7 +111,7 @@ def test_bent_cap_is_planarised_without_crushing_its_rim(case):
     the wall nodes below it; fading the correction over a few node rings does not."""
     _, model, grid, _ = case
     field = field_from(grid, cap_dome(model, depth_mm=9.0, falloff_mm=10.0))
-    with pytest.raises(StageError, match="fold"):    # the rim tets cannot be repaired
+    with pytest.raises(StageError, match="fold.*at the mitral cap rim"):    # the rim tets cannot be repaired
         propagate_mesh(model, field, PropagationParams(cap_blend_rings=0))
     blended = propagate_mesh(model, field, PropagationParams())
     assert blended.info["collapsed_tets_initial"] == 0
@@ -137,8 +139,11 @@ def test_folding_boundary_fails_clearly(case):
     noise = rng.normal(0, 6.0, size=tuple(grid.GetSize()[::-1]) + (3,)).astype(np.float32)
     field = sitk.GetImageFromArray(noise, isVector=True)
     field.CopyInformation(grid)
-    with pytest.raises(StageError, match="fold|collapsed"):
+    with pytest.raises(StageError, match="fold|collapsed") as failure:
         propagate_mesh(model, field, PropagationParams(), what="frame 03")
+    message = str(failure.value)
+    assert message.startswith("frame 03") and "min Jacobian" in message and "LPS (" in message
+    assert re.search(r"collapses \d+ tets .*\((\d+ (wall|interior|(mitral|aortic) cap( rim)?)(, )?)+\)", message)
 
 
 def test_nodes_outside_the_field_fail(case):

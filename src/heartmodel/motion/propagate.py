@@ -133,12 +133,46 @@ def propagate_mesh(model: MeshModel, field: sitk.Image, params: PropagationParam
     if outside:
         raise StageError(f"{what}: {outside} mesh nodes lie outside the registration field; "
                          f"increase registration.crop_margin_mm")
-    points, _ = planarise_caps(model, model.points + disp, params.cap_blend_rings)
-    points, info = repair(model, points, params, what)
+    planar, _ = planarise_caps(model, model.points + disp, params.cap_blend_rings)
+    try:
+        points, info = repair(model, planar, params, what)
+    except StageError as error:
+        raise StageError(f"{error}; {describe_fold(model, planar, params.min_volume_ratio)}") from None
     _, planarity = project_caps(model, points)
     info.update({"max_displacement_mm": float(np.linalg.norm(points - model.points, axis=1).max()),
                  "cap_planarity_mm": planarity})
     return PropagationResult(points=points, info=info)
+
+
+def describe_fold(model: MeshModel, points: np.ndarray, min_ratio: float) -> str:
+    """Where the moved mesh (field + cap planarisation, before repair) collapses tets: at the wall,
+    a cap rim or inside.
+
+    A tet's volume ratio is the Jacobian determinant of the piecewise-linear map the field gives
+    the mesh; a tet counts where a boundary face's node is one of its nodes.
+    """
+    ratio = model.volumes(points) / model.volumes()
+    bad = np.nonzero(ratio < min_ratio)[0]
+    worst = int(np.argmin(ratio))
+    where_of = {name: np.zeros(model.n_points, bool) for name in ("wall", *CAP_NAMES) if name in model.faces}
+    for name, mask in where_of.items():
+        mask[model.faces[name]] = True
+
+    def place(tet: int) -> str:
+        nodes = model.tets[tet]
+        caps = [name for name in CAP_NAMES if name in where_of and where_of[name][nodes].any()]
+        if caps:
+            return f"{caps[0]} cap rim" if "wall" in where_of and where_of["wall"][nodes].any() else f"{caps[0]} cap"
+        return "wall" if "wall" in where_of and where_of["wall"][nodes].any() else "interior"
+
+    places: dict[str, int] = {}
+    for tet in bad.tolist():
+        places[place(tet)] = places.get(place(tet), 0) + 1
+    centre = points[model.tets[worst]].mean(axis=0)
+    counted = ", ".join(f"{n} {p}" for p, n in sorted(places.items(), key=lambda kv: -kv[1])) or "none"
+    return (f"the registration field collapses {len(bad)} tets below {min_ratio} of their volume ({counted}); "
+            f"min Jacobian {ratio[worst]:.3f} at the {place(worst)}, "
+            f"LPS ({centre[0]:.1f}, {centre[1]:.1f}, {centre[2]:.1f}) mm")
 
 
 def repair(model: MeshModel, points: np.ndarray, params: PropagationParams,
