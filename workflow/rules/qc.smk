@@ -110,6 +110,7 @@ rule qc_metrics:
         record=f"{RESULTS}/{{case}}/qc/mesh.json",
         reference=f"{RESULTS}/{{case}}/reference.json",
         motion=lambda wc: qc_targets.motion_inputs(RESULTS, wc.case, CASES[wc.case].frames),
+        simulation=lambda wc: qc_targets.simulation_inputs(RESULTS, wc.case, CASES[wc.case].frames),
     output:
         metrics=f"{RESULTS}/{{case}}/qc/metrics.json",
     params:

@@ -119,6 +119,18 @@ def motion_metrics(paths: CasePaths) -> dict:
     return frames
 
 
+def simulation_metrics(paths: CasePaths) -> dict:
+    """The solver run the simulation folder sets up, and its estimated cost."""
+    sim = read_json(paths.simulation_json)
+    if not sim:
+        return {}
+    cost = sim.get("estimated_cost") or {}
+    return {"n_time_steps": sim.get("n_time_steps"), "time_step_s": sim.get("time_step_s"),
+            "n_cycles": sim.get("n_cycles"), "n_segments": len(sim.get("segments") or []),
+            "n_nodes": sim.get("n_nodes"), "estimated_hours_per_cycle": cost.get("hours_per_cycle"),
+            "estimated_seconds_per_step": cost.get("seconds_per_step"), "estimated_cost_basis": cost.get("basis")}
+
+
 def timing_metrics(paths: CasePaths) -> dict:
     runs = read_benchmarks(paths)
     per_stage: dict[str, float] = {}
@@ -222,6 +234,7 @@ def case_metrics(results: str | Path, case: str, logs_dir: str | Path = "logs",
         if not model and "mesh" in metrics:
             model[metrics["reference_frame"] or "00"] = metrics["mesh"]["volume_ml"]
         metrics["model_volume_ml"] = model
+    metrics["simulation"] = simulation_metrics(paths)
     metrics.update(timing_metrics(paths))
     metrics["warnings"] = merge_warnings(mesh_record_warnings(record), log_warnings(logs_dir, case))
     metrics["failures"] = [f.__dict__ for f in read_failures(paths)]

@@ -108,6 +108,12 @@ def key_values(metrics: dict, row: dict) -> str:
                       f"{fmt(cap.get('planarity_mm'))} / {fmt(cap.get('area_mm2'))}"))
     if metrics.get("trimming"):
         items.append(("trimming", _compact(metrics["trimming"])))
+    sim = metrics.get("simulation") or {}
+    if sim.get("n_time_steps"):
+        items.append(("solver run", f"{sim['n_time_steps']} steps of {fmt(sim.get('time_step_s'))} s in "
+                                    f"{sim.get('n_segments')} segments, {fmt(sim.get('n_nodes'))} nodes"))
+        items.append(("estimated solver time per cycle (h)",
+                      f"{fmt(sim.get('estimated_hours_per_cycle'))} ({sim.get('estimated_cost_basis')})"))
     items += [("wall time total (s)", row.get("wall_time_s")), ("peak memory (MB)", row.get("peak_rss_mb"))]
     per_rule = metrics.get("wall_time_s_per_rule") or {}
     if per_rule:

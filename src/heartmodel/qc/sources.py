@@ -62,6 +62,10 @@ class CasePaths:
         return self.root / "motion" / "volume_curve.csv"
 
     @property
+    def simulation_json(self) -> Path:
+        return self.root / "simulation" / "simulation.json"
+
+    @property
     def qc(self) -> Path:
         return self.root / "qc"
 

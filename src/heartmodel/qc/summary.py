@@ -23,8 +23,8 @@ log = logging.getLogger(__name__)
 SUMMARY_COLUMNS = ["case", "status", "failed_stage", "failed_frame", "reason", "modality", "n_frames",
                    "reference_frame", "edv_ml", "esv_ml", "stroke_volume_ml", "ef", "n_nodes", "n_tets",
                    "min_dihedral_deg", "max_radius_ratio", "min_tet_volume_mm3", "mitral_planarity_mm",
-                   "aortic_planarity_mm", "wall_time_s", "peak_rss_mb", "n_warnings", "flags",
-                   "lv_dice", "lv_assd_mm", "ef_error_points"]
+                   "aortic_planarity_mm", "wall_time_s", "peak_rss_mb", "solver_hours_per_cycle", "n_warnings",
+                   "flags", "lv_dice", "lv_assd_mm", "ef_error_points"]
 
 
 def summary_row(case: str, status: dict, metrics: dict, evaluation: dict | None, case_info=None) -> dict:
@@ -43,6 +43,7 @@ def summary_row(case: str, status: dict, metrics: dict, evaluation: dict | None,
            "mitral_planarity_mm": finite((caps.get("mitral") or {}).get("planarity_mm")),
            "aortic_planarity_mm": finite((caps.get("aortic") or {}).get("planarity_mm")),
            "wall_time_s": finite(metrics.get("wall_time_s_total")), "peak_rss_mb": finite(metrics.get("peak_rss_mb")),
+           "solver_hours_per_cycle": finite((metrics.get("simulation") or {}).get("estimated_hours_per_cycle")),
            "n_warnings": len(metrics.get("warnings") or []),
            "flags": "; ".join(metrics.get("flags") or []),
            "lv_dice": finite((evaluation.get("mean_dice") or {}).get("LV")),

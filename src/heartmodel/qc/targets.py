@@ -33,6 +33,11 @@ def motion_inputs(results: str, case: str, frames: list[str]) -> list[str]:
     return frame_paths(results, case, frames, "motion/frame{frame}.vtu") + [f"{results}/{case}/motion/volume_curve.csv"]
 
 
+def simulation_inputs(results: str, case: str, frames: list[str]) -> list[str]:
+    """The solver input folder of a time series (its cost goes into the metrics)."""
+    return [f"{results}/{case}/simulation"] if len(frames) > 1 else []
+
+
 def qc_outputs(results: str, case: str, frames: list[str], with_truth: bool) -> list[str]:
     outputs = [f"{results}/{case}/qc/{name}" for name in QC_FILES]
     if len(frames) > 1:
