@@ -279,7 +279,8 @@ def looks_like_label_map(path: str | Path) -> bool:
         return False        # unreadable: left to the image reader to report
     if reader.GetNumberOfComponents() != 1:
         return False
-    array = sitk.GetArrayViewFromImage(read_image(path)).ravel()
+    image = read_image(path)       # kept: the view below does not keep the image alive
+    array = sitk.GetArrayViewFromImage(image).ravel()
     sample = array[::max(1, array.size // LABEL_SAMPLE_VOXELS)]
     if sample.dtype.kind == "f" and not (np.isfinite(sample).all() and np.all(sample == np.round(sample))):
         return False
