@@ -24,6 +24,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import StageError
 from ..labels import AO, LA, LV, LV_MYO
+from .masks import bounding_box, largest_component
 
 _MAX_PCA_POINTS = 200_000  # principal axes from a regular subsample of at most this many voxels
 
@@ -48,23 +49,6 @@ class HeartCheckParams:
 
 def no_heart(reason: str) -> StageError:
     return StageError(f"no heart found: {reason}")
-
-
-def _largest(mask: np.ndarray) -> np.ndarray:
-    labels, n = ndi.label(mask)
-    if n <= 1:
-        return mask.copy()
-    sizes = np.bincount(labels.ravel())
-    sizes[0] = 0
-    return labels == sizes.argmax()
-
-
-def _box(mask: np.ndarray, margin) -> tuple[slice, ...]:
-    margin = np.broadcast_to(np.asarray(margin, dtype=int), (mask.ndim,))
-    idx = np.argwhere(mask)
-    lo = np.maximum(idx.min(axis=0) - margin, 0)
-    hi = np.minimum(idx.max(axis=0) + 1 + margin, mask.shape)
-    return tuple(slice(int(a), int(b)) for a, b in zip(lo, hi))
 
 
 def _surface_points(mask: np.ndarray, sampling: np.ndarray) -> np.ndarray:
@@ -94,8 +78,8 @@ def check_heart(labels: np.ndarray, sampling, params: HeartCheckParams | None = 
     lv_all = labels == LV
     if not lv_all.any():
         raise no_heart(f"the segmentation has no LV blood pool (label {LV})")
-    box = _box(lv_all, 1)
-    lv = _largest(lv_all[box])
+    box = bounding_box(lv_all, 1)
+    lv = largest_component(lv_all[box])
     lv_ml = float(lv.sum() * np.prod(sampling) / 1000.0)
     measures = {"lv_ml": lv_ml}
     if not params.min_lv_ml <= lv_ml <= params.max_lv_ml:
@@ -121,7 +105,7 @@ def check_heart(labels: np.ndarray, sampling, params: HeartCheckParams | None = 
                            f"(at least {params.min_myocardium_cover:.0%} expected)")
     # the vessels: nearest surface voxels, searched in the LV's box grown by the distance allowed
     reach = params.max_vessel_distance_mm
-    near_box = _box(lv_all, np.ceil(reach / sampling) + 1)
+    near_box = bounding_box(lv_all, np.ceil(reach / sampling) + 1)
     offset = np.array([s.start for s in near_box]) * sampling
     lv_full = np.zeros(labels[near_box].shape, bool)
     lv_full[tuple(slice(b.start - n.start, b.stop - n.start) for b, n in zip(box, near_box))] = lv

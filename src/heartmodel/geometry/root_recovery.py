@@ -36,6 +36,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from ..errors import StageError
 from ..labels import AO, LABEL_NAMES, LV, LV_MYO, PA, RA, RV
+from .masks import bounding_box, largest_component
 
 BLOCKED = (RA, RV, PA)  # other blood pools: a root path never runs through them
 _MAD_TO_SIGMA = 1.4826
@@ -57,25 +58,6 @@ class RootRecoveryParams:
         if unknown:
             raise ValueError(f"unknown cleanup.root_recovery keys: {sorted(unknown)}")
         return cls(**{k: (bool(v) if k == "enabled" else float(v)) for k, v in cfg.items()})
-
-
-def _box(mask: np.ndarray, margin) -> tuple[slice, ...] | None:
-    idx = np.argwhere(mask)
-    if not len(idx):
-        return None
-    margin = np.broadcast_to(np.asarray(margin, dtype=int), (mask.ndim,))
-    lo = np.maximum(idx.min(axis=0) - margin, 0)
-    hi = np.minimum(idx.max(axis=0) + 1 + margin, mask.shape)
-    return tuple(slice(int(a), int(b)) for a, b in zip(lo, hi))
-
-
-def _largest(mask: np.ndarray) -> np.ndarray:
-    labels, n = ndi.label(mask)
-    if n <= 1:
-        return mask.copy()
-    sizes = np.bincount(labels.ravel())
-    sizes[0] = 0
-    return labels == sizes.argmax()
 
 
 def path_lengths(nodes: np.ndarray, seeds: np.ndarray, open_: np.ndarray, sampling) -> np.ndarray:
@@ -144,17 +126,17 @@ def recover_aortic_root(labels: np.ndarray, image: np.ndarray, sampling,
     reach = params.max_gap_mm + params.path_tolerance_mm
     margin = np.ceil(max(reach, params.wall_mm) / sampling).astype(int) + 1
     # work in a box: the Ao near the LV, grown by the reach, inside the LV's box grown by it
-    lv_box = _box(lv_all, margin)
+    lv_box = bounding_box(lv_all, margin)
     ao_near = np.zeros(labels.shape, bool)
     ao_near[lv_box] = ao_all[lv_box]
-    ao_box = _box(ao_near, margin)
+    ao_box = bounding_box(ao_near, margin)
     if ao_box is None:
         raise StageError(f"{lead}: the Ao ends more than {reach:g} mm from the LV (cleanup.root_recovery."
                          f"max_gap_mm {params.max_gap_mm:g}): no aortic valve plane can be found")
     box = tuple(slice(max(a.start, b.start), min(a.stop, b.stop)) for a, b in zip(lv_box, ao_box))
     lab, img = labels[box], np.asarray(image[box], dtype=float)
     # the LV's main component, labelled in its own box only (the whole image can be large)
-    lv = _largest(lv_all[lv_box])[tuple(slice(b.start - a.start, b.stop - a.start) for a, b in zip(lv_box, box))]
+    lv = largest_component(lv_all[lv_box])[tuple(slice(b.start - a.start, b.stop - a.start) for a, b in zip(lv_box, box))]
     ao = ao_all[box]
     if not lv.any():
         raise StageError(f"{lead}: the Ao ends more than {reach:g} mm from the LV's main part: no aortic valve "
