@@ -1,6 +1,7 @@
 """Broken inputs fail their own case with a clear reason; the good cases beside them complete."""
 
 import gzip
+import json
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,10 @@ def write(image, path):
 def build_bad_cohort(root: Path) -> None:
     good = oblique_image(size=(12, 10, 9))
     write(good, root / "good" / "scan.nii.gz")
+    # a good case whose name holds the label pattern: its image is no label map
+    write(good, root / "oddlabels" / "oddlabels_phase0.nii.gz")
+    labels = sitk.Cast(sitk.BinaryThreshold(good, 0, 2000, 3, 0), sitk.sitkUInt8)
+    write(labels, root / "oddlabels" / "oddlabels_label.nii.gz")
     # truncated gzip: header readable, voxel data cut off
     write(oblique_image(size=(30, 30, 30)), root / "truncated" / "scan.nii.gz")
     data = (root / "truncated" / "scan.nii.gz").read_bytes()
@@ -52,7 +57,9 @@ def test_bad_cases_fail_alone_with_clear_reasons(tmp_path):
     proc = snakemake("--keep-going", "--until", "preprocess_frame", tmp=tmp_path,
                      config={"cohort": str(root)}, check=False)
     results = tmp_path / "results"
-    assert (results / "good" / "images" / "frame00.nii.gz").exists(), proc.stderr[-3000:]
+    for good in ("good", "oddlabels"):
+        assert (results / good / "images" / "frame00.nii.gz").exists(), proc.stderr[-3000:]
+        assert json.loads((results / good / "qc" / "metrics.json").read_text(encoding="utf-8"))["status"] != "failed"
     expected = {
         "truncated": "unreadable or truncated",
         "flat2d": "2D",
@@ -68,6 +75,9 @@ def test_bad_cases_fail_alone_with_clear_reasons(tmp_path):
         reason = markers[0].read_text(encoding="utf-8")
         assert f"case '{case}'" in reason and "stage 'preprocess'" in reason and words in reason, reason
         assert not list((results / case / "images").glob("*.nii.gz")) or case == "mixed_grid"
+        metrics = json.loads((results / case / "qc" / "metrics.json").read_text(encoding="utf-8"))
+        assert metrics["status"] == "failed" and metrics["failed_stage"] == "preprocess", metrics
+        assert words in metrics["reason"]
     # problems found while discovering the cohort are reported before any job runs
     assert "four_d_one" in proc.stderr and "single time frame" in proc.stderr
     assert "two_series" in proc.stderr and "2 DICOM series cover the same slice positions" in proc.stderr

@@ -104,8 +104,9 @@ def test_kill_and_resume_gives_the_same_model(tmp_path):
     os.killpg(proc.pid, signal.SIGKILL)       # snakemake and the running job die at once
     proc.wait()
     assert not Path(target("b")).exists(), "the run finished before it could be interrupted"
+    cache = run_b / "results" / ".cache"          # discovery's caches (documented), not a temporary file
     for path in (run_b / "results").rglob("*"):
-        assert not path.name.startswith("."), f"temporary file left behind: {path}"
+        assert path == cache or not path.name.startswith("."), f"temporary file left behind: {path}"
 
     snakemake("--unlock", tmp=run_b, config={"cohort": str(cohort)})
     snakemake(target("b"), *coarse, tmp=run_b, config={"cohort": str(cohort)})

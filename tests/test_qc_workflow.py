@@ -76,7 +76,11 @@ def test_run_writes_every_qc_output_and_the_report(workflow):
     assert set(evaluation["frame"]) == {"00", "01"} and evaluation["dice"].gt(0.5).all()
     page = (results / "report.html").read_text(encoding="utf-8")
     assert page.count('<tr class="case-row"') == 2 and page.count("data:image/png;base64,") == 4
-    assert json.loads((results / "cycle" / "qc" / "metrics.json").read_text(encoding="utf-8"))["status"] == "ok"
+    metrics = json.loads((results / "cycle" / "qc" / "metrics.json").read_text(encoding="utf-8"))
+    assert metrics["status"] == "ok"
+    hours = metrics["simulation"]["estimated_hours_per_cycle"]        # the solver's cost, stated
+    assert hours > 0 and summary.loc["cycle", "solver_hours_per_cycle"] == pytest.approx(hours)
+    assert "estimated solver time per cycle (h)" in page
     # the summary's pass over every case's metrics.json leaves Snakemake nothing to rerun
     dry = run(workflow, "-n")
     assert "Nothing to be done" in dry.stdout + dry.stderr, dry.stdout[-3000:]

@@ -17,6 +17,7 @@ from vtk.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
 from ..atomic import write_json, write_text
 from ..imageio import write_image
 from ..labels import AO, LA, LV, LV_MYO
+from ..svfsi.simulation import SimulationParams, estimated_cost
 from ..vtkio import write_mesh
 
 GRID_SIZE = (40, 36, 26)
@@ -215,6 +216,12 @@ def write_case(results: str | Path, logs: str | Path, case: str, n_frames: int =
             write_mesh(unstructured(moved, tets), root / "motion" / f"frame{f:02d}.vtu")
             rows.append(f"{f},{f / n_frames:.4f},{volumes[f'{f:02d}']:.4f}")
         write_text(root / "motion" / "volume_curve.csv", "\n".join(rows) + "\n")
+        params = SimulationParams()
+        steps = 200 * params.steps_per_interval
+        write_json(root / "simulation" / "simulation.json",
+                   {"case": case, "n_time_steps": steps, "time_step_s": 1.0 / steps, "n_cycles": 1,
+                    "n_nodes": int(len(points)), "segments": [{"phase": "systole"}, {"phase": "diastole"}],
+                    "estimated_cost": estimated_cost(len(points), steps, params)})
     return root
 
 
