@@ -287,13 +287,22 @@ properties:
       fsi_tolerance: {type: number, exclusiveMinimum: 0}
       ls_tolerance: {type: number, exclusiveMinimum: 0}
       ls_max_iterations: {type: integer, minimum: 1}
+      ls_ns_gm_max_iterations: {type: integer, minimum: 1}
+      ls_ns_gm_tolerance: {type: number, exclusiveMinimum: 0}
+      ls_ns_cg_max_iterations: {type: integer, minimum: 1}
+      ls_ns_cg_tolerance: {type: number, exclusiveMinimum: 0}
+      ls_krylov_dimension: {type: integer, minimum: 1}
       mesh_poisson_ratio: {type: number, minimum: 0, exclusiveMaximum: 0.5}
       mesh_max_iterations: {type: integer, minimum: 1}
       mesh_tolerance: {type: number, exclusiveMinimum: 0}
+      mesh_ls_tolerance: {type: number, exclusiveMinimum: 0}
+      mesh_ls_max_iterations: {type: integer, minimum: 1}
       vtk_increment: {type: integer, minimum: 1}
       restart_increment: {type: integer, minimum: 1}
       decimals: {type: integer, minimum: 1, maximum: 12}
       executable: {type: string}
+      cost_ms_per_step_per_1k_nodes: {type: number, exclusiveMinimum: 0}
+      cost_ranks: {type: integer, minimum: 1}
     additionalProperties: false
   qc:
     type: object

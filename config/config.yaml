@@ -202,24 +202,33 @@ interpolation:
   ed_tolerance_percent: 1.0       # reference frame stays end diastole within this of max volume
 simulation:
   n_cycles: 1                     # cardiac cycles simulated
-  steps_per_interval: 10          # solver steps per motion-file interval (201 times -> 2000 steps)
+  steps_per_interval: 10          # solver steps per motion-file interval (201 times -> 2000 steps of 0.5 ms for a 1 s cycle)
   density_g_cm3: 1.06             # blood density (written as g/mm^3)
   viscosity_pa_s: 4.0e-3          # blood viscosity (written as g/(mm s), numerically equal)
   open_cap_pressure_pa: 0.0       # Neumann pressure on the open opening
   backflow_stabilization: 0.2
   spectral_radius: 0.5            # generalised-alpha rho_infinity
-  fsi_min_iterations: 1
+  fsi_min_iterations: 1             # nonlinear (Newton) iterations of the fluid per time step ...
   fsi_max_iterations: 10
-  fsi_tolerance: 1.0e-4
-  ls_tolerance: 1.0e-4
-  ls_max_iterations: 100
-  mesh_poisson_ratio: 0.3         # mesh-motion equation
-  mesh_max_iterations: 5
+  fsi_tolerance: 1.0e-3             # ... until the residual falls by this
+  ls_tolerance: 1.0e-2              # fluid linear solver: svMultiPhysics NS (GMRES on momentum + CG on the Schur complement)
+  ls_max_iterations: 15
+  ls_ns_gm_max_iterations: 10
+  ls_ns_gm_tolerance: 1.0e-2
+  ls_ns_cg_max_iterations: 300
+  ls_ns_cg_tolerance: 1.0e-2
+  ls_krylov_dimension: 250
+  mesh_poisson_ratio: 0.3           # mesh-motion (ALE) equation, linear solver CG
+  mesh_max_iterations: 10
   mesh_tolerance: 1.0e-4
+  mesh_ls_tolerance: 1.0e-4
+  mesh_ls_max_iterations: 1000
   vtk_increment: 20               # save results every this many steps
   restart_increment: 100          # write the restart file every this many steps
   decimals: 5                     # digits after the point in the motion files (mm)
   executable: svmultiphysics      # solver command used by run_svmultiphysics.sh (SVMP overrides)
+  cost_ms_per_step_per_1k_nodes: 200.0  # solver cost measured by benchmarks/bench_solver.py (demo, 2 cores), for the estimate
+  cost_ranks: 2                   # MPI ranks that cost was measured on
 
 # --- quality control: figures, metrics, cohort report, truth evaluation ---------
 qc:

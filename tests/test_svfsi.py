@@ -151,3 +151,26 @@ def test_bad_simulation_config():
         SimulationParams.from_config({"n_cycles": 0})
     with pytest.raises(StageError):
         SimulationParams.from_config({"unknown": 1})
+
+
+def test_cost_estimate_and_rebuild(simulation, tmp_path):
+    import shutil
+
+    from heartmodel.svfsi.simulation import rebuild_xmls
+
+    folder, model, description, params = simulation
+    cost = description["estimated_cost"]
+    assert description["n_nodes"] == len(model.points)
+    expected = params.cost_ms_per_step_per_1k_nodes * len(model.points) / 1e6
+    assert cost["seconds_per_step"] == pytest.approx(expected, rel=0.01)
+    assert cost["hours_per_cycle"] == pytest.approx(expected * (N_TIMES - 1) * 4 / 3600, rel=0.01)
+    copy = tmp_path / "copy"
+    shutil.copytree(folder, copy)
+    again = rebuild_xmls(copy, {"steps_per_interval": 2, "fsi_tolerance": 1e-3})
+    assert again["n_time_steps"] == (N_TIMES - 1) * 2 and again["settings"]["fsi_tolerance"] == 1e-3
+    root = ET.fromstring((copy / again["segments"][0]["xml"]).read_text(encoding="utf-8").encode())
+    assert float(root.find("GeneralSimulationParameters/Time_step_size").text) == pytest.approx(PERIOD / 60)
+    assert float(root.find("Add_equation[@type='FSI']/Tolerance").text) == pytest.approx(1e-3)
+    assert (copy / "wall_displacement.dat").read_bytes() == (folder / "wall_displacement.dat").read_bytes()
+    with pytest.raises(StageError, match="motion files"):
+        rebuild_xmls(copy, {"decimals": 3})

@@ -6,9 +6,12 @@ motion files. Formats, as svMultiPhysics b5fbed03 writes them:
 
 - `histor.dat`: one line per nonlinear iteration of each equation,
   `FS 12-3s 4.1e+01 [-80 9.1e-05 9.1e-05 5.1e-04] [3 -18 52]` = equation (FS fluid/FSI, MS mesh),
-  time step-iteration (`s`: the equation met its tolerance), wall-clock seconds since the run
-  started, then [residual drop in dB, Ri/R1, Ri/R0, R/Ri] and [linear iterations, linear residual
-  drop in dB, % of time in the preconditioner].
+  time step-iteration (`s`: results were saved at this step), wall-clock seconds since the run
+  started, then [residual drop in dB from the step's first iteration, Ri/R1, Ri/R0, R/Ri] and
+  [linear iterations, linear residual drop in dB, % of the time in the linear solver]; a bracket
+  written `!` instead marks a residual that grew by over 20 dB (first) or a linear solve that did
+  not converge (second). An equation is done when Ri/R1 or Ri/R0 is at most its tolerance, or at
+  its iteration limit (svMultiPhysics Integrator::corrector).
 - `result_NNN.vtu`: the mesh-complete points in their GlobalNodeID order with point arrays
   Velocity, Pressure, Displacement (from the reference mesh), ...
 """
@@ -27,9 +30,9 @@ from ..vtkio import read_mesh
 from .displacement import DisplacementFile, read_displacement_file
 
 _HISTORY_LINE = re.compile(
-    r"^\s*(?P<eq>[A-Z]{2})\s+(?P<step>\d+)-(?P<it>\d+)(?P<ok>s?)\s+(?P<t>\S+)\s+"
-    r"\[\s*(?P<db>-?\d+)\s+(?P<r1>\S+)\s+(?P<r0>\S+)\s+(?P<rr>\S+)\s*\]\s+"
-    r"\[\s*(?P<lsit>-?\d+)\s+(?P<lsdb>-?\d+)\s+(?P<pc>-?\d+)\s*\]")
+    r"^\s*(?P<eq>[A-Z]{2})\s+(?P<step>\d+)-(?P<it>\d+)s?\s+(?P<t>\S+)\s+"
+    r"[\[!]\s*(?P<db>-?\d+)\s+(?P<r1>\S+)\s+(?P<r0>\S+)\s+(?P<rr>\S+)\s*[\]!]\s+"
+    r"(?P<lsopen>[\[!])\s*(?P<lsit>-?\d+)\s+(?P<lsdb>-?\d+)\s+(?P<pc>-?\d+)\s*[\]!]")
 
 
 @dataclass(frozen=True)
@@ -37,11 +40,15 @@ class Iteration:
     equation: str           # "FS" (fluid/FSI) or "MS" (mesh)
     step: int               # absolute time-step index
     iteration: int          # nonlinear iteration within the step, from 1
-    converged: bool         # the equation met its tolerance at this iteration
     elapsed_s: float        # wall-clock seconds since the run started
     residual_db: int        # residual relative to the step's first iteration, in dB
-    relative_residual: float  # Ri/R1
+    relative_residual: float  # Ri/R1: to the step's first iteration
+    initial_relative_residual: float  # Ri/R0: to the run's first iteration
     linear_iterations: int
+    linear_converged: bool
+
+    def meets(self, tolerance: float) -> bool:
+        return min(self.relative_residual, self.initial_relative_residual) <= tolerance
 
 
 def read_history(path: str | os.PathLike) -> list[Iteration]:
@@ -53,8 +60,8 @@ def read_history(path: str | os.PathLike) -> list[Iteration]:
     for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
         m = _HISTORY_LINE.match(line)
         if m:
-            rows.append(Iteration(m["eq"], int(m["step"]), int(m["it"]), m["ok"] == "s", float(m["t"]),
-                                  int(m["db"]), float(m["r1"]), int(m["lsit"])))
+            rows.append(Iteration(m["eq"], int(m["step"]), int(m["it"]), float(m["t"]), int(m["db"]),
+                                  float(m["r1"]), float(m["r0"]), int(m["lsit"]), m["lsopen"] == "["))
     return rows
 
 
@@ -62,14 +69,15 @@ def read_history(path: str | os.PathLike) -> list[Iteration]:
 class StepSummary:
     step: int
     nonlinear_iterations: int   # of the fluid (FS) equation
-    converged: bool             # the fluid equation met its tolerance within its iteration limit
+    converged: bool             # its last fluid iteration met the tolerance (else: stopped at the limit)
     residual_db: int            # the fluid residual drop over the step's iterations
     linear_iterations: int      # all linear iterations of the step, both equations
+    linear_failures: int        # linear solves that did not converge
     seconds: float              # wall-clock time of the step
 
 
-def step_summaries(history: list[Iteration]) -> list[StepSummary]:
-    """One summary per time step, in the order the steps ran."""
+def step_summaries(history: list[Iteration], fluid_tolerance: float) -> list[StepSummary]:
+    """One summary per time step, in the order the steps ran (`fluid_tolerance`: the FSI equation's)."""
     by_step: dict[int, list[Iteration]] = {}
     for row in history:
         by_step.setdefault(row.step, []).append(row)
@@ -79,9 +87,10 @@ def step_summaries(history: list[Iteration]) -> list[StepSummary]:
         end = max(r.elapsed_s for r in rows)
         # the first step of a run (segment) counts from the start of its time loop
         seconds = end - previous_end if previous_end is not None and end >= previous_end else end
-        summaries.append(StepSummary(step, len(fluid), any(r.converged for r in fluid),
+        summaries.append(StepSummary(step, len(fluid), fluid[-1].meets(fluid_tolerance),
                                      min(r.residual_db for r in fluid),
-                                     sum(max(r.linear_iterations, 0) for r in rows), seconds))
+                                     sum(max(r.linear_iterations, 0) for r in rows),
+                                     sum(not r.linear_converged for r in rows), seconds))
         previous_end = end
     return summaries
 

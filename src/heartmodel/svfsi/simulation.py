@@ -54,16 +54,16 @@ class SimulationParams:
     spectral_radius: float = 0.5        # generalised-alpha rho_infinity
     fsi_min_iterations: int = 1
     fsi_max_iterations: int = 10
-    fsi_tolerance: float = 1.0e-4
-    ls_tolerance: float = 1.0e-3
+    fsi_tolerance: float = 1.0e-3
+    ls_tolerance: float = 1.0e-2
     ls_max_iterations: int = 15
     ls_ns_gm_max_iterations: int = 10
-    ls_ns_gm_tolerance: float = 1.0e-3
+    ls_ns_gm_tolerance: float = 1.0e-2
     ls_ns_cg_max_iterations: int = 300
-    ls_ns_cg_tolerance: float = 1.0e-3
+    ls_ns_cg_tolerance: float = 1.0e-2
     ls_krylov_dimension: int = 250
     mesh_poisson_ratio: float = 0.3
-    mesh_max_iterations: int = 5
+    mesh_max_iterations: int = 10
     mesh_tolerance: float = 1.0e-4
     mesh_ls_tolerance: float = 1.0e-4
     mesh_ls_max_iterations: int = 1000
@@ -71,7 +71,7 @@ class SimulationParams:
     restart_increment: int = 100        # write the restart file every this many steps
     decimals: int = 5                   # displacement digits after the point (mm)
     executable: str = "svmultiphysics"  # default solver command in run_svmultiphysics.sh
-    cost_ms_per_step_per_1k_nodes: float = 100.0  # measured solver cost, for the estimate
+    cost_ms_per_step_per_1k_nodes: float = 200.0  # measured solver cost, for the estimate
     cost_ranks: int = 2                 # MPI ranks that cost was measured on
 
     @classmethod
@@ -233,9 +233,10 @@ def write_solver_inputs(out: Path, case: str, faces: list[dict], timing: dict, p
 def estimated_cost(n_nodes: int, n_steps: int, params: SimulationParams) -> dict:
     """Wall time of the whole run from the measured cost per step and mesh node (linear in both)."""
     per_step = params.cost_ms_per_step_per_1k_nodes * n_nodes / 1e6
-    return {"seconds_per_step": round(per_step, 3), "n_time_steps": int(n_steps),
-            "hours": round(per_step * n_steps / 3600, 2),
-            "hours_per_cycle": round(per_step * n_steps / params.n_cycles / 3600, 2), "mpi_ranks": params.cost_ranks,
+    hours = per_step * n_steps / 3600
+    return {"seconds_per_step": float(f"{per_step:.3g}"), "n_time_steps": int(n_steps),
+            "hours": float(f"{hours:.3g}"), "hours_per_cycle": float(f"{hours / params.n_cycles:.3g}"),
+            "mpi_ranks": params.cost_ranks,
             "basis": (f"{params.cost_ms_per_step_per_1k_nodes:g} ms per time step per 1000 mesh nodes on "
                       f"{params.cost_ranks} MPI ranks (simulation.cost_ms_per_step_per_1k_nodes, measured with "
                       "benchmarks/bench_solver.py)")}
