@@ -78,9 +78,12 @@ def test_bad_cases_fail_alone_with_clear_reasons(tmp_path):
         metrics = json.loads((results / case / "qc" / "metrics.json").read_text(encoding="utf-8"))
         assert metrics["status"] == "failed" and metrics["failed_stage"] == "preprocess", metrics
         assert words in metrics["reason"]
-    # problems found while discovering the cohort are reported before any job runs
+    # problems found while discovering the cohort are reported before any job runs, and recorded
     assert "four_d_one" in proc.stderr and "single time frame" in proc.stderr
     assert "two_series" in proc.stderr and "2 DICOM series cover the same slice positions" in proc.stderr
+    for case, words in (("four_d_one", "single time frame"), ("two_series", "2 DICOM series")):
+        metrics = json.loads((results / case / "qc" / "metrics.json").read_text(encoding="utf-8"))
+        assert metrics["status"] == "failed" and metrics["failed_stage"] == "discovery" and words in metrics["reason"]
     assert proc.returncode != 0     # snakemake itself reports the failed jobs
 
 

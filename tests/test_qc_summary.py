@@ -87,7 +87,7 @@ def test_every_case_of_the_cohort_gets_a_metrics_json_with_its_status(cohort):
     # an ok case keeps the file the qc_metrics rule wrote
     assert records["ok_cycle"] == case_record(results, "ok_cycle", root / "logs", FAST)
     assert records["ok_cycle"]["mesh"]["n_tets"] == 480 and records["ok_cycle"]["reason"] == ""
-    assert not (results / "broken dicom").exists()               # refused by discovery: no results folder
+    assert not (results / "broken dicom").exists()               # no plain folder name: no results folder
 
 
 def test_report_is_one_file_with_embedded_figures_and_every_case(cohort):

@@ -13,7 +13,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 from ..atomic import atomic_path, write_text
-from .metrics import case_record, update_case_metrics
+from .metrics import case_record, update_case_metrics, write_discovery_failure
 from .params import QCParams
 from .sources import CasePaths, finite, read_json
 from .status import STATUSES, case_status, default_final_outputs, info  # noqa: F401  (also imported from here)
@@ -70,13 +70,17 @@ def collect_cases(results_dir: str | Path, cases=None, problems: Iterable = (), 
     params = params or QCParams()
     results_dir = Path(results_dir)
     entries = []
+    refused = set()
     for problem in problems or ():
         reason = info(problem, "message", str(problem))
+        refused.add(info(problem, "case", "?"))
+        if write_metrics:
+            write_discovery_failure(results_dir, info(problem, "case", "?"), reason, str(info(problem, "path", "")))
         entries.append({"row": {**{c: None for c in SUMMARY_COLUMNS}, "case": info(problem, "case", "?"),
                                 "status": "failed", "failed_stage": "discovery", "failed_frame": "",
                                 "reason": reason, "n_warnings": 0, "flags": ""},
                         "path": info(problem, "path", ""), "metrics": {}, "evaluation": None, "failures": []})
-    for case in _case_names(results_dir, cases):
+    for case in (c for c in _case_names(results_dir, cases) if c not in refused):
         info_of = cases[case] if isinstance(cases, Mapping) else None
         paths = CasePaths(results_dir, case)
         try:
@@ -142,9 +146,9 @@ def write_cohort_summary(results_dir: str | Path, cases=None, problems: Iterable
 
     `cases`: the cohort's cases (dict name -> heartmodel.cohort.Case, or names; None = every
     case folder under results_dir); `problems`: heartmodel.cohort.CohortProblem list (cases
-    that never got a job: they have no results folder and no metrics.json). First every case's
-    `qc/metrics.json` is brought up to date (`write_metrics`), so a failed case has one as well,
-    with its status, failure and the metrics of the stages it completed. Never raises for a
+    that never got a job: their metrics.json says only that, with the reason). First every
+    case's `qc/metrics.json` is brought up to date (`write_metrics`), so a failed case has one as
+    well, with its status, failure and the metrics of the stages it completed. Never raises for a
     single broken case.
     """
     from .report import render_report
