@@ -7,14 +7,11 @@ import numpy as np
 import pytest
 
 from heartmodel.errors import StageError
-from heartmodel.motion import cycle
-from heartmodel.motion.interpolate import InterpolationParams
-from heartmodel.motion.propagate import PropagationParams
-from heartmodel.motion.synthetic import SyntheticHeart, mesh_complete_model
-from heartmodel.motion.volume import lv_tets
 from heartmodel.svfsi.displacement import check_times, read_displacement_file, write_displacement_file
 from heartmodel.svfsi.simulation import SimulationParams, build_simulation, face_global_ids, phase_segments
 from heartmodel.svfsi.solver_xml import TEMPLATE, referenced_paths
+
+from simulation_case import synthetic_motion
 
 PERIOD, N_TIMES = 0.9, 31
 
@@ -59,17 +56,8 @@ def test_phase_segments():
 
 @pytest.fixture(scope="module")
 def simulation(tmp_path_factory):
-    h = SyntheticHeart()
     root = tmp_path_factory.mktemp("sim")
-    model = mesh_complete_model(h, root / "mesh-complete", edge_mm=4.0)
-    frames = [f"{k:02d}" for k in range(6)]
-    frame_points = [model.points + h.displacement(model.points, k / 6) for k in range(6)]
-    lv = lv_tets(model, h.label_map(h.reference_grid(spacing=2.0), 0.0))
-    motion = cycle.interpolate_cycle(model, frame_points, frames, "00", PERIOD, lv,
-                                     InterpolationParams(n_times=N_TIMES, pvd_states=0), PropagationParams())
-    cycle.write_trajectory(root / "trajectory.npz", motion, model)
-    with np.load(root / "trajectory.npz") as data:
-        trajectory = {k: data[k] for k in data.files}
+    model, trajectory = synthetic_motion(root, PERIOD, N_TIMES)
     params = SimulationParams(steps_per_interval=4)
     description = build_simulation(root / "simulation", root / "mesh-complete", trajectory, params, "synthetic",
                                    template=TEMPLATE)

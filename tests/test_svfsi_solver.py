@@ -17,16 +17,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from heartmodel.motion import cycle
-from heartmodel.motion.interpolate import InterpolationParams
 from heartmodel.motion.model import load_mesh_complete
-from heartmodel.motion.propagate import PropagationParams
-from heartmodel.motion.synthetic import SyntheticHeart, mesh_complete_model
-from heartmodel.motion.volume import lv_tets
 from heartmodel.svfsi.results import (boundary_tracking_error, face_fluxes, outward_face_triangles, read_history,
                                       read_result, step_summaries)
 from heartmodel.svfsi.runtime import find_solver, run_simulation
 from heartmodel.svfsi.simulation import SimulationParams, build_simulation
+
+from simulation_case import synthetic_motion
 
 SHARED_INSTALL = Path(__file__).resolve().parents[2] / "shared" / "tools" / "svmultiphysics" / "install-runtime.sh"
 EXTRA_STEPS = 3             # steps of the second segment, after the restart
@@ -47,17 +44,8 @@ def solver():
 
 @pytest.fixture(scope="module")
 def solver_run(solver, tmp_path_factory):
-    heart = SyntheticHeart()
     root = tmp_path_factory.mktemp("solver")
-    model = mesh_complete_model(heart, root / "mesh-complete", edge_mm=4.0)
-    frames = [f"{k:02d}" for k in range(6)]
-    frame_points = [model.points + heart.displacement(model.points, k / 6) for k in range(6)]
-    lv = lv_tets(model, heart.label_map(heart.reference_grid(spacing=2.0), 0.0))
-    motion = cycle.interpolate_cycle(model, frame_points, frames, "00", 0.9, lv,
-                                     InterpolationParams(n_times=31, pvd_states=0), PropagationParams())
-    cycle.write_trajectory(root / "trajectory.npz", motion, model)
-    with np.load(root / "trajectory.npz") as data:
-        trajectory = {k: data[k] for k in data.files}
+    model, trajectory = synthetic_motion(root, period=0.9, n_times=31)
     params = SimulationParams(steps_per_interval=1, vtk_increment=1)
     folder = root / "simulation"
     description = build_simulation(folder, root / "mesh-complete", trajectory, params, "synthetic")
