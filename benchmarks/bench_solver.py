@@ -41,7 +41,7 @@ from heartmodel.motion.model import load_mesh_complete  # noqa: E402
 from heartmodel.svfsi.displacement import read_displacement_file  # noqa: E402
 from heartmodel.svfsi.results import (face_fluxes, outward_face_triangles, read_history, read_result,  # noqa: E402
                                       step_summaries)
-from heartmodel.svfsi.runtime import find_solver, mpi_launcher  # noqa: E402
+from heartmodel.svfsi.runtime import find_solver, solver_command  # noqa: E402
 from heartmodel.svfsi.simulation import SimulationParams, rebuild_xmls  # noqa: E402
 
 SHARED_INSTALL = Path(__file__).resolve().parents[2] / "shared" / "tools" / "svmultiphysics" / "install-runtime.sh"
@@ -70,11 +70,10 @@ def run_steps(folder: Path, solver: str, ranks: int, steps: int, save_every: int
                   f"<Increment_in_saving_VTK_files> {save_every or steps} <", text)
     xml.write_text(text, encoding="utf-8")
     shutil.rmtree(folder / "results", ignore_errors=True)
-    launcher = mpi_launcher()
-    command = ([launcher, "-n", str(ranks), "--allow-run-as-root"] if launcher else []) + [solver, xml.name]
+    command, env = solver_command(solver, xml.name, ranks)
     start, peak = time.perf_counter(), 0
     with open(folder / "bench.log", "w", encoding="utf-8") as log:
-        proc = subprocess.Popen(command, cwd=folder, stdout=log, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(command, cwd=folder, env=env, stdout=log, stderr=subprocess.STDOUT)
         parent = psutil.Process(proc.pid)
         while proc.poll() is None:
             try:

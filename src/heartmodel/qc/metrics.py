@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import logging
 import os
-import re
 from pathlib import Path
 
 import numpy as np
 
 from ..atomic import write_json
+from ..cohort import CASE_NAME
 from ..labels import LV
 from . import meshstats
 from .params import QCParams
@@ -32,7 +32,6 @@ log = logging.getLogger(__name__)
 FACES = ("wall", "mitral", "aortic")
 # where the case stands (heartmodel.qc.status), written right after "case"
 STATUS_FIELDS = ("status", "failed_stage", "failed_frame", "reason", "qc_failures")
-SAFE_CASE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")    # a case name that is one plain folder name
 
 
 def volume_stats(frames: dict[str, float], curve: VolumeCurve | None = None) -> dict:
@@ -310,9 +309,9 @@ def update_case_metrics(results: str | Path, case: str, status: dict, logs_dir: 
 def write_discovery_failure(results: str | Path, case: str, reason: str, path: str = "") -> Path | None:
     """metrics.json of a case refused before any job ran (discovery): status failed, its reason.
 
-    Written only for a case name that is a plain folder name, and only when it changes.
+    Written only for a legal case name (one plain folder name), and only when it changes.
     """
-    if not SAFE_CASE.fullmatch(case or ""):
+    if not CASE_NAME.match(case or ""):
         return None
     target = CasePaths(Path(results), case).metrics_json
     record = with_status({"case": case, "path": path},

@@ -39,6 +39,15 @@ def find_solver(install_scripts: tuple[str | os.PathLike, ...] = ()) -> tuple[st
     return None, "; ".join(tried)
 
 
+def solver_command(solver: str, xml: str, ranks: int) -> tuple[list[str], dict]:
+    """The command and environment that run one solver XML on `ranks` MPI ranks, as the run script does."""
+    launcher = mpi_launcher()
+    env = dict(os.environ)
+    if os.geteuid() == 0:       # Open MPI refuses root unless told; other MPIs ignore these
+        env.update(OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    return ([launcher, "-n", str(ranks)] if launcher else []) + [solver, xml], env
+
+
 def mpi_launcher() -> str | None:
     return shutil.which("mpiexec") or shutil.which("mpirun")
 
