@@ -1,7 +1,8 @@
 """Motion stages on a real label map moved by a known deformation: accuracy and time.
 
     python benchmarks/bench_motion_labels.py LABEL_MAP [--frames 6] [--shortening 0.12]
-        [--contraction 0.18] [--out DIR]
+        [--contraction 0.18] [--out DIR] [--segment CT|MR [--weights DIR] [--seed N]]
+        [--registration KEY=JSON ...]
 
 The phantom's motion (benchmarks/bench_motion.py) follows the phantom's own shapes; this takes
 any MM-WHS-style label map (yours, or a manual one) as end diastole and makes a cycle from it
@@ -10,11 +11,19 @@ radial contraction towards the long axis, both fading out with distance from the
 frame's label map is the reference pulled through the inverse map. The reference model is
 built with the geometry stages, each frame registered and propagated as the workflow does, and
 the moved mesh compared with the true positions of its nodes. Figures, not asserts.
+
+With `--segment CT|MR` the stages see what they see in use: every frame's label map (all seven
+structures) is rendered as a scan (`heartmodel.phantom.from_labels`: one oblique anisotropic grid
+and one set of intensities for the cycle, fresh noise per frame) and segmented by the networks
+in `--weights`; the reference model and the registrations use those predicted labels, and the
+errors are still measured against the known motion. A frame whose mesh would fold is reported
+and the next frame goes on.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -38,30 +47,59 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_motion import wall_error_split  # noqa: E402
 
 
-class AxisContraction:
-    """x -> x + w(x) * (A - I)(x - apex): A shortens the long axis by `shortening` (about the
-    apex) and shrinks distances from the axis by `contraction`; w fades from 1 within `radius_mm`
-    of the LV centre to 0 (Gaussian), so far tissue stays put."""
+class LVMotion:
+    """A smooth, invertible, known LV motion about its long axis (apex -> base), scaled by s in [0, 1].
 
-    def __init__(self, apex, base, shortening, contraction, radius_mm, fade_mm):
+    Relative to the apex, a point at height h along the axis and radial offset r moves by
+    s * w(x) * D(x): D shortens h by `shortening` (the base descends by shortening x length),
+    shrinks r by `contraction` (more towards the base or the apex with `asymmetry`, less in a
+    hypokinetic sector of `hypokinesis` severity around `sector_deg`) and twists r by
+    `twist_deg` x h / length. w fades from 1 within `radius_mm` of the LV centre to 0 (Gaussian),
+    so far tissue stays put.
+    """
+
+    def __init__(self, apex, base, shortening, contraction, radius_mm, fade_mm, twist_deg=0.0, asymmetry=0.0,
+                 hypokinesis=0.0, sector_deg=0.0, sector_width_deg=60.0):
         self.apex = np.asarray(apex, float)
-        self.axis = (np.asarray(base) - self.apex) / np.linalg.norm(np.asarray(base) - self.apex)
+        self.length = float(np.linalg.norm(np.asarray(base) - self.apex))
+        self.axis = (np.asarray(base) - self.apex) / self.length
         self.centre = (self.apex + np.asarray(base)) / 2
-        e = np.outer(self.axis, self.axis)
-        self.linear = (1 - shortening) * e + (1 - contraction) * (np.eye(3) - e) - np.eye(3)
+        helper = np.eye(3)[np.argmin(np.abs(self.axis))]
+        self.e1 = np.cross(self.axis, helper)
+        self.e1 /= np.linalg.norm(self.e1)
+        self.e2 = np.cross(self.axis, self.e1)
+        self.shortening, self.contraction = shortening, contraction
+        self.twist, self.asymmetry = np.radians(twist_deg), asymmetry
+        self.hypokinesis, self.sector = hypokinesis, np.radians(sector_deg)
+        self.sector_width = np.radians(sector_width_deg)
         self.radius, self.fade = radius_mm, fade_mm
 
     def weight(self, x):
         d = np.linalg.norm(x - self.centre, axis=-1)
         return np.exp(-0.5 * (np.maximum(d - self.radius, 0) / self.fade) ** 2)
 
-    def forward(self, x, scale=1.0):
-        return x + scale * self.weight(x)[..., None] * ((x - self.apex) @ self.linear.T)
+    def _displacement(self, x):
+        r = x - self.apex
+        h = r @ self.axis
+        radial = r - h[..., None] * self.axis
+        t = np.clip(h / self.length, 0.0, 1.2)
+        phi = np.arctan2(radial @ self.e2, radial @ self.e1)
+        sector = np.exp(-(1.0 - np.cos(phi - self.sector)) / (1.0 - np.cos(self.sector_width / 2)))
+        c = self.contraction * (1.0 + self.asymmetry * (t - 0.5)) * (1.0 - self.hypokinesis * sector)
+        angle = self.twist * t
+        twisted = np.cos(angle)[..., None] * radial + np.sin(angle)[..., None] * np.cross(self.axis, radial)
+        return -self.shortening * h[..., None] * self.axis + (1.0 - c)[..., None] * twisted - radial
 
-    def inverse(self, y, scale=1.0, iterations=30):
+    def forward(self, x, scale=1.0):
+        return x + scale * self.weight(x)[..., None] * self._displacement(x)
+
+    def inverse(self, y, scale=1.0, iterations=60):
         x = y.copy()
-        for _ in range(iterations):       # fixed point: contraction, as the map's gradient is small
-            x = y - scale * self.weight(x)[..., None] * ((x - self.apex) @ self.linear.T)
+        for _ in range(iterations):       # damped fixed point: the map's gradient stays below 1
+            x = 0.5 * x + 0.5 * (y - scale * self.weight(x)[..., None] * self._displacement(x))
+        residual = np.abs(self.forward(x, scale) - y).max()
+        if residual > 0.05:
+            raise RuntimeError(f"motion inverse did not converge ({residual:.2f} mm): motion too strong")
         return x
 
 
@@ -79,7 +117,7 @@ def lv_axis(label_map: sitk.Image):
     return apex, base
 
 
-def warp_labels(reference: sitk.Image, motion: AxisContraction, scale: float) -> sitk.Image:
+def warp_labels(reference: sitk.Image, motion: "LVMotion", scale: float) -> sitk.Image:
     """Frame label map: every voxel takes the reference label at its pulled-back position."""
     size = reference.GetSize()
     idx = np.stack(np.meshgrid(*[np.arange(n) for n in size[::-1]], indexing="ij"), axis=-1)[..., ::-1]
@@ -98,56 +136,221 @@ def warp_labels(reference: sitk.Image, motion: AxisContraction, scale: float) ->
     return image
 
 
+def heart_grid(label_map: sitk.Image, spacing_mm: float = 1.0, margin_mm: float = 40.0) -> sitk.Image:
+    """The map resampled (nearest) onto an axis-aligned grid around its heart: cheap to warp."""
+    a = sitk.GetArrayViewFromImage(label_map)
+    idx = np.argwhere(a > 0)[::20].astype(float)
+    pts = np.array([label_map.TransformContinuousIndexToPhysicalPoint(p[::-1].tolist()) for p in idx])
+    lo, hi = pts.min(axis=0) - margin_mm, pts.max(axis=0) + margin_mm
+    grid = sitk.Image(np.ceil((hi - lo) / spacing_mm).astype(int).tolist(), sitk.sitkUInt8)
+    grid.SetSpacing([spacing_mm] * 3)
+    grid.SetOrigin(lo.tolist())
+    return sitk.Resample(label_map, grid, sitk.Transform(), sitk.sitkNearestNeighbor, 0, label_map.GetPixelID())
+
+
+class Segmenter:
+    """Scan rendering (fixed grid and intensities per cycle) + the networks, as the workflow runs them."""
+
+    def __init__(self, contrast: str, weights: Path, seed: int, ed_labels: sitk.Image):
+        from heartmodel.phantom.from_labels import LabelRenderParams, random_grid
+        from heartmodel.segmentation.infer import load_models
+
+        self.contrast, self.seed = contrast, seed
+        self.params = LabelRenderParams(contrast=contrast)
+        self.grid = random_grid(ed_labels, np.random.default_rng([seed, 1]), self.params)
+        self.models = load_models(weights)
+        self.seconds = []
+
+    def __call__(self, truth: sitk.Image, frame: int) -> tuple[sitk.Image, sitk.Image, dict]:
+        from heartmodel.phantom.from_labels import render_label_map
+        from heartmodel.preprocess import PreprocessParams, network_input
+        from heartmodel.segmentation.infer import InferParams, segment_frame
+
+        image, truth_on_grid = render_label_map(truth, np.random.default_rng([self.seed, 2]), self.params,
+                                                grid=self.grid, noise_rng=np.random.default_rng([self.seed, 3, frame]))
+        t = time.perf_counter()
+        scan = sitk.Cast(image, sitk.sitkFloat32)
+        predicted = segment_frame(network_input(scan, self.contrast, PreprocessParams()), scan, self.models,
+                                  InferParams())
+        self.seconds.append(time.perf_counter() - t)
+        p, q = sitk.GetArrayViewFromImage(predicted), sitk.GetArrayViewFromImage(truth_on_grid)
+        dice = {}
+        for name in ("LV", "LA", "Ao"):
+            x, y = p == lab.MMWHS_LABELS[name], q == lab.MMWHS_LABELS[name]
+            dice[name] = 2.0 * (x & y).sum() / max(x.sum() + y.sum(), 1)
+        return predicted, scan, dice
+
+
+def cycle_scales(n_frames: int, systole: float = 0.35) -> np.ndarray:
+    """Contraction s per frame over one cycle: ED (0) -> ES (1) at `systole`, slower refilling."""
+    t = np.arange(n_frames) / n_frames
+    return np.where(t < systole, 0.5 * (1 - np.cos(np.pi * t / systole)),
+                    0.5 * (1 + np.cos(np.pi * (t - systole) / (1 - systole))))
+
+
+def read_mmwhs(path: Path) -> tuple[sitk.Image, str]:
+    raw = sitk.ReadImage(str(path))
+    table, mapping = resolve_table("auto", np.unique(sitk.GetArrayViewFromImage(raw)))
+    labels_img = sitk.GetImageFromArray(translate(sitk.GetArrayFromImage(raw), mapping).astype(np.int16))
+    labels_img.CopyInformation(raw)
+    return heart_grid(labels_img), table
+
+
+def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path, registration: dict,
+              segment: str | None = None, weights: Path | None = None, seed: int = 0, name: str = "") -> dict:
+    """Register and propagate one known cycle; per-frame lines and a summary dict."""
+    segmenter = Segmenter(segment, weights, seed, labels_img) if segment else None
+    true_reference = cleanup_label_map(labels_img)
+    apex, base = lv_axis(true_reference)
+    length = float(np.linalg.norm(base - apex))
+    motion = LVMotion(apex, base, radius_mm=0.6 * length, fade_mm=0.4 * length, **motion_args)
+    summary = {"cycle": name, "contrast": segment or "truth", "frames": frames, "completed": 0,
+               "base_descent_mm": motion_args.get("shortening", 0) * length}
+    dice = []
+
+    def frame_labels(k: int, scale: float) -> sitk.Image:
+        """The cleaned label map registration sees: truth, or the networks' on the rendered scan."""
+        if segmenter is None:
+            return cleanup_label_map(warp_labels(true_reference, motion, scale))
+        predicted, scan, d = segmenter(warp_labels(labels_img, motion, scale) if k else labels_img, k)
+        dice.append(d)
+        return cleanup_label_map(predicted, image=scan)
+
+    try:
+        reference = frame_labels(0, 0.0)
+        t = time.perf_counter()
+        write_mesh_complete(build_model(reference).tets, work / "mesh-complete")
+        model = load_mesh_complete(work / "mesh-complete")
+    except Exception as exc:  # no model at all: the cycle fails at its reference frame
+        summary["failure"] = f"reference model: {exc}"
+        print(f"{name}: NO MODEL: {exc}", flush=True)
+        return summary
+    print(f"{name}: reference model {model.n_points} nodes in {time.perf_counter() - t:.1f} s; LV long axis "
+          f"{length:.1f} mm", flush=True)
+    params = RegistrationParams.from_config(registration)
+    v0 = model.volumes(model.points).sum()
+    est, true, seconds, ratios, corrections, volume_errors, normal_errors = [v0], [v0], [], [], [], [], []
+    failures = []
+    summary["completed"] = 1
+    for k, scale in enumerate(cycle_scales(frames)[1:], start=1):
+        try:
+            frame = frame_labels(k, scale)
+            t = time.perf_counter()
+            result = register_frame(reference, frame, params, crop_points=model.points)
+            seconds.append(time.perf_counter() - t)
+            moved = propagate_mesh(model, result.field, PropagationParams(), what=f"frame {k}")
+        except Exception as exc:  # a fold the repair refuses (or a frame without a model): go on
+            failures.append(f"frame {k}: {exc}")
+            print(f"{name} frame {k} (s {scale:.2f}): NOT PROPAGATED: {exc}", flush=True)
+            continue
+        truth, _ = project_caps(model, motion.forward(model.points, scale))
+        v_true, v_est = model.volumes(truth).sum(), model.volumes(moved.points).sum()
+        normal, _ = wall_error_split(model, moved.points - truth)
+        est.append(v_est)
+        true.append(v_true)
+        ratios.append(moved.info["min_volume_ratio"])
+        corrections.append(moved.info.get("boundary_correction_mm", 0.0))
+        volume_errors.append(100 * (v_est - v_true) / v_true)
+        normal_errors.append(normal.mean())
+        summary["completed"] += 1
+        print(f"{name} frame {k} (s {scale:.2f}): registration {seconds[-1]:4.1f} s; volume "
+              f"{volume_errors[-1]:+5.2f} %; wall normal error mean {normal.mean():.2f} max {normal.max():.2f} mm;"
+              f" min tet volume ratio {ratios[-1]:.3f}; boundary correction {corrections[-1]:.2f} mm", flush=True)
+    summary.update({
+        "min_tet_ratio": min(ratios, default=float("nan")), "max_boundary_correction_mm": max(corrections, default=0.0),
+        "max_abs_volume_error_pct": max(np.abs(volume_errors), default=float("nan")),
+        "ef_pct": 100 * (1 - min(est) / v0), "true_ef_pct": 100 * (1 - min(true) / v0),
+        "wall_normal_error_mm": float(np.mean(normal_errors)) if normal_errors else float("nan"),
+        "registration_s": float(np.mean(seconds)) if seconds else float("nan"),
+        "segmentation_s": float(np.mean(segmenter.seconds)) if segmenter else float("nan"),
+        "failure": "; ".join(failures)})
+    for s in ("LV", "LA", "Ao"):
+        summary[f"dice_{s}"] = float(np.mean([d[s] for d in dice])) if dice else float("nan")
+        summary[f"dice_{s}_min"] = float(np.min([d[s] for d in dice])) if dice else float("nan")
+    return summary
+
+
+def random_cycle(rng: np.random.Generator, length_mm: float = 80.0) -> dict:
+    """Motion of one randomised cycle: EF about 0.2-0.7, base descent <= 15 mm, twist <= 15 deg,
+    asymmetric and (half of the cycles) regionally hypokinetic contraction."""
+    hypo = rng.random() < 0.5
+    return {"shortening": float(min(rng.uniform(0.04, 0.2), 15.0 / length_mm)),
+            "contraction": float(rng.uniform(0.08, 0.38)), "twist_deg": float(rng.uniform(-15, 15)),
+            "asymmetry": float(rng.uniform(-0.5, 0.5)), "hypokinesis": float(rng.uniform(0.4, 0.9) if hypo else 0.0),
+            "sector_deg": float(rng.uniform(0, 360)), "sector_width_deg": float(rng.uniform(50, 120))}
+
+
+SUMMARY_COLUMNS = ["cycle", "contrast", "frames", "completed", "min_tet_ratio", "max_boundary_correction_mm",
+                   "max_abs_volume_error_pct", "ef_pct", "true_ef_pct", "wall_normal_error_mm", "registration_s",
+                   "segmentation_s", "dice_LV", "dice_LA", "dice_Ao", "dice_LV_min", "dice_LA_min", "dice_Ao_min"]
+
+
+def print_summaries(rows: list[dict]) -> None:
+    print("| " + " | ".join(SUMMARY_COLUMNS) + " |")
+    print("|" + " --- |" * len(SUMMARY_COLUMNS))
+    for r in rows:
+        cells = [f"{r.get(c, float('nan')):.3g}" if isinstance(r.get(c), float) else str(r.get(c, ""))
+                 for c in SUMMARY_COLUMNS]
+        print("| " + " | ".join(cells) + " |")
+    done = sum(r["completed"] == r["frames"] for r in rows)
+    print(f"{done}/{len(rows)} cycles with every frame propagated")
+    for r in rows:
+        if r.get("failure"):
+            print(f"{r['cycle']}: {r['failure'][:300]}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("label_map", type=Path)
+    ap.add_argument("label_map", type=Path, nargs="+", help="label map(s); --cycles draws among them")
     ap.add_argument("--frames", type=int, default=6, help="frames over the cycle (frame 0 = the label map)")
     ap.add_argument("--shortening", type=float, default=0.12, help="long-axis shortening at end systole")
     ap.add_argument("--contraction", type=float, default=0.18, help="radial contraction at end systole")
+    ap.add_argument("--twist", type=float, default=0.0, help="twist of the base against the apex (deg)")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--segment", choices=["CT", "MR"], help="register the networks' labels of rendered scans")
+    ap.add_argument("--weights", type=Path, default=Path(__file__).resolve().parents[1] / "resources" / "models")
+    ap.add_argument("--seed", type=int, default=0, help="with --segment: the cycle's grid, contrast and noise")
+    ap.add_argument("--registration", action="append", default=[], metavar="KEY=JSON",
+                    help="change a `registration` setting, e.g. method='\"diffeomorphic_demons\"'")
+    ap.add_argument("--cycles", type=int, default=0,
+                    help="randomised family: this many cycles (maps in turn, half deformed to new anatomies, "
+                         "random motion, CT/MR alternating with --segment, seeds from --seed)")
+    ap.add_argument("--json", type=Path, help="write the cycle summaries here")
     args = ap.parse_args()
     work = args.out or Path(tempfile.mkdtemp(prefix="bench_motion_labels_"))
     work.mkdir(parents=True, exist_ok=True)
-    raw = sitk.ReadImage(str(args.label_map))
-    values = np.unique(sitk.GetArrayViewFromImage(raw))
-    table, mapping = resolve_table("auto", values)
-    array = translate(sitk.GetArrayFromImage(raw), mapping)
-    labels_img = sitk.GetImageFromArray(array)
-    labels_img.CopyInformation(raw)
-    t = time.perf_counter()
-    reference = cleanup_label_map(labels_img)
-    print(f"{args.label_map.name}: table {table}, cleaned to {reference.GetSize()} at "
-          f"{reference.GetSpacing()[0]} mm in {time.perf_counter() - t:.1f} s")
-    apex, base = lv_axis(reference)
-    length = np.linalg.norm(base - apex)
-    motion = AxisContraction(apex, base, args.shortening, args.contraction, radius_mm=0.6 * length,
-                             fade_mm=0.4 * length)
-    t = time.perf_counter()
-    model_result = build_model(reference)
-    write_mesh_complete(model_result.tets, work / "mesh-complete")
-    model = load_mesh_complete(work / "mesh-complete")
-    print(f"reference model: {model.n_points} nodes, {len(model.tets)} tets in {time.perf_counter() - t:.1f} s; "
-          f"LV long axis {length:.1f} mm")
-    edges = np.linalg.norm(model.points[model.tets[:, 0]] - model.points[model.tets[:, 1]], axis=1)
-    params = RegistrationParams()
-    # cycle: ED (scale 0) -> ES (scale 1) -> ED, as a smooth bump
-    scales = 0.5 * (1 - np.cos(2 * np.pi * np.arange(args.frames) / args.frames))
-    for k, scale in enumerate(scales[1:], start=1):
-        frame = cleanup_label_map(warp_labels(reference, motion, scale))
-        t = time.perf_counter()
-        result = register_frame(reference, frame, params, crop_points=model.points)
-        t_reg = time.perf_counter() - t
-        moved = propagate_mesh(model, result.field, PropagationParams(), what=f"frame {k}")
-        truth, _ = project_caps(model, motion.forward(model.points, scale))
-        error = moved.points - truth
-        err = np.linalg.norm(error, axis=1)
-        normal, tangential = wall_error_split(model, error)
-        v_est, v_true = model.volumes(moved.points).sum(), model.volumes(truth).sum()
-        print(f"frame {k} (scale {scale:.2f}): registration {t_reg:4.1f} s; volume {100 * (v_est - v_true) / v_true:+5.2f} %;"
-              f" node error mean {err.mean():.2f} max {err.max():.2f} mm; wall normal mean {normal.mean():.2f} "
-              f"max {normal.max():.2f}, tangential mean {tangential.mean():.2f} max {tangential.max():.2f} mm; "
-              f"min tet volume ratio {moved.info['min_volume_ratio']:.3f}")
-    print(f"mesh edge: median {np.median(edges):.2f} mm")
+    registration = {k: json.loads(v) for k, _, v in (item.partition("=") for item in args.registration)}
+    maps = [read_mmwhs(path) for path in args.label_map]
+    rows = []
+    if not args.cycles:
+        labels_img, table = maps[0]
+        print(f"{args.label_map[0].name}: table {table}")
+        motion = {"shortening": args.shortening, "contraction": args.contraction, "twist_deg": args.twist}
+        rows.append(run_cycle(labels_img, motion, args.frames, work, registration, args.segment, args.weights,
+                              args.seed, args.label_map[0].name))
+    for i in range(args.cycles):
+        rng = np.random.default_rng([args.seed, 4711, i])
+        path, (labels_img, _) = args.label_map[i % len(maps)], maps[i % len(maps)]
+        name = f"c{i:02d}_{path.name.split('_label')[0]}"
+        if rng.random() < 0.5:  # another anatomy: the map deformed (segmentation.shape_augment)
+            labels_img = deformed_map(labels_img, rng)
+            name += "_deformed"
+        contrast = (("CT", "MR")[i % 2]) if args.segment else None
+        motion = random_cycle(rng)
+        print(f"{name}: motion {json.dumps({k: round(v, 3) for k, v in motion.items()})}", flush=True)
+        (work / name).mkdir(exist_ok=True)
+        rows.append(run_cycle(labels_img, motion, args.frames, work / name, registration, contrast, args.weights,
+                              args.seed * 1000 + i, name))
+        rows[-1]["motion"] = motion
+    print_summaries(rows)
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1), encoding="utf-8")
+
+
+def deformed_map(labels_img: sitk.Image, rng: np.random.Generator) -> sitk.Image:
+    from heartmodel.segmentation.shape_augment import ShapeAugmentParams, augment_mmwhs
+
+    return heart_grid(augment_mmwhs(labels_img, rng, ShapeAugmentParams(fov_cut_probability=0.0)))
 
 
 if __name__ == "__main__":

@@ -106,10 +106,14 @@ properties:
           phantom_cases: {type: integer, minimum: 0}
           phantom_seed: {type: integer}
           phantom_frames: {type: integer, minimum: 1}
-          val_cases: {type: integer, minimum: 1}
+          val_cases: {type: integer, minimum: 0}
           val_seed: {type: integer}
           label_dirs: {type: array, items: {type: string}}
           label_table: {type: [string, object]}
+          label_exclude: {type: array, items: {type: string}}
+          label_variants: {type: integer, minimum: 0}
+          val_label_variants: {type: integer, minimum: 0}
+          init_weights: {type: [string, "null"]}
           base_filters: {type: integer, minimum: 1}
           depth: {type: integer, minimum: 2, maximum: 8}
           norm: {type: string, enum: [batch, group, none]}
@@ -128,6 +132,7 @@ properties:
           sample: {type: object}
           view_sample: {type: object}
           synth: {type: object}
+          shape: {type: object}
         additionalProperties: false
     additionalProperties: false
   cleanup:

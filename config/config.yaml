@@ -61,6 +61,10 @@ segmentation:
     val_seed: 20000
     label_dirs: []                # extra folders of label maps (shapes only; images synthesised)
     label_table: auto             # label table of those maps
+    label_exclude: []             # file-name globs left out of label_dirs (held-out anatomies)
+    label_variants: 20            # randomly deformed anatomies per label map (see `shape`)
+    val_label_variants: 2         # more of them (another seed) in the validation set
+    init_weights: null            # folder of unet_<view>.pt to fine-tune from (skips the shared stage)
     base_filters: 12              # U-Net width (paper: 32)
     depth: 5                      # resolution levels incl. bottleneck (paper: 32->512 + 1024 = 6)
     norm: batch                   # batch | group | none
@@ -101,6 +105,19 @@ segmentation:
       low_percentile: [0.0, 30.0]
       high_percentile: [97.0, 100.0]
       padding_probability: 0.25
+    shape:                        # new anatomies from each label map (one composite deformation, nearest)
+      spacing_mm: 1.0             # grid of a deformed map
+      margin_mm: 25.0             # around its heart
+      rotation_deg: 15.0          # whole-heart rotation about its centre
+      scale: [0.85, 1.15]         # per-axis scaling (log-uniform)
+      shear: 0.08                 # off-diagonal affine terms
+      elastic_grid_mm: 45.0       # B-spline control point spacing
+      elastic_std_mm: 4.0         # control point displacement (normal, per axis)
+      chamber_probability: 0.6    # each structure is grown or shrunk about its centre with this probability ...
+      chamber_scale: [0.8, 1.25]  # ... by a factor in this range (log-uniform)
+      chamber_field_mm: 4.0       # grid of that displacement field
+      fov_cut_probability: 0.3    # one side of the grid cuts into the heart (vessel or apex beyond the scan)
+      fov_cut_fraction: [0.1, 0.35]  # of the heart's extent along that axis
 
 # --- geometry (stages 3-7) -----------------------------------------------------
 cleanup:

@@ -6,6 +6,13 @@ frame's grid, compared with the phantom's true label map.
 
     python scripts/evaluate_segmentation.py --seeds 90000-90003 --contrasts CT,MR
     python scripts/evaluate_segmentation.py --randomised --frames 2   # random anatomies and grids
+    python scripts/evaluate_segmentation.py --label-maps ../shared/data --include 'wholeheart_template2*' \
+        --variants 3 --seeds 5000-5001      # real label maps rendered as CT/MR (phantom.from_labels)
+
+With `--label-maps`, each map (MM-WHS values or 1-7) is rendered as a scan by
+`heartmodel.phantom.from_labels` (3D, anatomical intensities, an oblique anisotropic grid): as it
+is (variant 0) and as `--variants` randomly deformed anatomies (`segmentation.shape_augment`,
+drawn from the evaluation seed, never the training seeds); one scan per seed, variant and contrast.
 
 Training used seeds 10000-10019 (training) and 20000-20002 (validation): keep evaluation seeds
 outside those ranges.
@@ -59,6 +66,9 @@ def main(argv=None) -> int:
     parser.add_argument("--randomised", action="store_true", help="random anatomy/grid/imaging parameters")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", help="write the per-frame results here")
+    parser.add_argument("--label-maps", help="folder of real label maps to render instead of phantoms")
+    parser.add_argument("--include", default="*", help="with --label-maps: file-name glob")
+    parser.add_argument("--variants", type=int, default=0, help="with --label-maps: deformed anatomies per map")
     args = parser.parse_args(argv)
 
     import torch
@@ -69,6 +79,12 @@ def main(argv=None) -> int:
     seeds = parse_seeds(args.seeds)
     if TRAINING_SEEDS & set(seeds):
         parser.error(f"seeds {sorted(TRAINING_SEEDS & set(seeds))} were used in training")
+    if args.label_maps:
+        rows = label_map_rows(args, models, seeds)
+        print_table(rows)
+        if args.json:
+            Path(args.json).write_text(json.dumps(rows, indent=1), encoding="utf-8")
+        return 0
     rows = []
     for contrast in args.contrasts.split(","):
         for seed in seeds:
@@ -77,23 +93,57 @@ def main(argv=None) -> int:
                       else PhantomParams(n_frames=args.frames, contrast=contrast))
             case = generate_phantom(params, seed=seed)
             for k, (image, truth) in enumerate(zip(case.images, case.labels)):
-                t0 = time.perf_counter()
-                frame = sitk.Cast(image, sitk.sitkFloat32)
-                net = network_input(frame, contrast, PreprocessParams())
-                pred = segment_frame(net, frame, models, InferParams())
-                seconds = time.perf_counter() - t0
-                p, t = sitk.GetArrayViewFromImage(pred), sitk.GetArrayViewFromImage(truth)
-                row = {"contrast": contrast, "seed": seed, "frame": k, "seconds": seconds,
-                       **{s: dice(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES}}
+                row = {"contrast": contrast, "seed": seed, "frame": k,
+                       **segment_and_score(image, truth, contrast, models)}
                 rows.append(row)
                 print(f"{contrast} seed {seed} frame {k}: " + " ".join(f"{s} {row[s]:.3f}" for s in STRUCTURES)
-                      + f"  ({seconds:.1f} s)", file=sys.stderr, flush=True)
+                      + f"  ({row['seconds']:.1f} s)", file=sys.stderr, flush=True)
     print_table(rows)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1), encoding="utf-8")
     failed = [c for c in args.contrasts.split(",") for s, target in TARGETS.items()
               if np.nanmean([r[s] for r in rows if r["contrast"] == c]) < target]
     return 1 if failed else 0
+
+
+def segment_and_score(image: sitk.Image, truth: sitk.Image, contrast: str, models) -> dict:
+    t0 = time.perf_counter()
+    frame = sitk.Cast(image, sitk.sitkFloat32)
+    pred = segment_frame(network_input(frame, contrast, PreprocessParams()), frame, models, InferParams())
+    p, t = sitk.GetArrayViewFromImage(pred), sitk.GetArrayViewFromImage(truth)
+    return {"seconds": time.perf_counter() - t0, **{s: dice(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES}}
+
+
+def label_map_rows(args, models, seeds: list[int]) -> list[dict]:
+    import fnmatch
+
+    from heartmodel.imageio import is_image_file
+    from heartmodel.phantom.from_labels import LabelRenderParams, render_label_map
+    from heartmodel.segmentation.labelmap_import import read_label_map, resolve_table, translate
+    from heartmodel.segmentation.shape_augment import augment_mmwhs
+
+    rows = []
+    paths = sorted(p for p in Path(args.label_maps).iterdir()
+                   if is_image_file(p) and fnmatch.fnmatch(p.name, args.include))
+    for path in paths:
+        label = read_label_map(path)
+        array = sitk.GetArrayFromImage(label)
+        _, mapping = resolve_table("auto", np.unique(array))
+        mmwhs = sitk.GetImageFromArray(translate(array, mapping, "ignore").astype(np.int16))
+        mmwhs.CopyInformation(label)
+        for seed in seeds:
+            for variant in range(args.variants + 1):
+                rng = np.random.default_rng([seed, 31337, variant])
+                shape = augment_mmwhs(mmwhs, rng) if variant else mmwhs
+                for contrast in args.contrasts.split(","):
+                    image, truth = render_label_map(shape, rng, LabelRenderParams(contrast=contrast))
+                    row = {"map": path.name, "contrast": contrast, "seed": seed, "variant": variant,
+                           **segment_and_score(image, truth, contrast, models)}
+                    rows.append(row)
+                    print(f"{path.name} {contrast} seed {seed} variant {variant}: "
+                          + " ".join(f"{s} {row[s]:.3f}" for s in STRUCTURES) + f"  ({row['seconds']:.1f} s)",
+                          file=sys.stderr, flush=True)
+    return rows
 
 
 def print_table(rows: list[dict]) -> None:

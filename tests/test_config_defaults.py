@@ -48,7 +48,8 @@ SECTIONS = {
 AGGREGATES = {"heartmodel.geometry.pipeline:GeometryParams"}
 # keys of a mapped section that are no field of its dataclass, and who reads them instead
 TRAINING_CLI_KEYS = ("out", "cache", "phantom_cases", "phantom_seed", "phantom_frames", "val_cases", "val_seed",
-                     "label_dirs", "label_table")  # workflow/scripts/train_segmentation.py DATA_KEYS
+                     "label_dirs", "label_table", "label_exclude", "label_variants", "val_label_variants",
+                     "init_weights")  # workflow/scripts/train_segmentation.py DATA_KEYS
 NOT_FIELDS = {
     ("segmentation",): {"threads"},                   # the segment rule's `threads:`
     ("segmentation", "training"): set(TRAINING_CLI_KEYS),  # command-line options of segmentation.train

@@ -57,7 +57,7 @@ class Source:
         """Physical points of (a subsample of) the heart voxels, for slice placement."""
         if self._foreground is None:
             array = sitk.GetArrayViewFromImage(self.classes)
-            idx = np.argwhere(array > 0)
+            idx = np.argwhere((array > 0) & (array != OUTSIDE))  # OUTSIDE: beyond a deformed map's scan
             if len(idx) == 0:
                 raise ValueError(f"source {self.name}: label map is empty")
             # every class keeps at least ~max_points/7 points (small vessels too)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fnmatch
 import logging
 import os
 from dataclasses import replace
@@ -13,6 +14,7 @@ import SimpleITK as sitk
 from ..imageio import is_image_file, write_image
 from .dataset import Source, classes_from_mmwhs
 from .labelmap_import import read_label_map, resolve_table, translate
+from .shape_augment import ShapeAugmentParams, augment_label_map
 
 log = logging.getLogger(__name__)
 
@@ -73,17 +75,36 @@ def phantom_case_sources(seed: int, contrast: str, n_frames: int = 2, randomise:
     return sources
 
 
-def label_map_sources(folder: str | os.PathLike, table="auto") -> list[Source]:
-    """Every label map file in `folder` (shapes only: their images are synthesised)."""
+def label_map_sources(folder: str | os.PathLike, table="auto", exclude: tuple[str, ...] = (),
+                      variants: int = 0, seed: int = 0, keep_original: bool = True,
+                      shape: ShapeAugmentParams = ShapeAugmentParams(),
+                      cache_dir: str | os.PathLike | None = None) -> list[Source]:
+    """Every label map file in `folder` not matching an `exclude` glob (shapes only: their images
+    are synthesised), plus `variants` randomly deformed anatomies of each (`shape_augment`),
+    drawn from `seed` (cached by map name and seed when `cache_dir` is given)."""
     sources = []
-    for path in sorted(p for p in Path(folder).iterdir() if is_image_file(p)):
-        label = read_label_map(path)
-        array = sitk.GetArrayFromImage(label)
-        _, mapping = resolve_table(table, np.unique(array))
-        mmwhs = sitk.GetImageFromArray(translate(array, mapping, "ignore"))
-        mmwhs.CopyInformation(label)
-        sources.append(Source(path.name, classes_from_mmwhs(_coarsen(mmwhs)), None))
-        log.info("label map %s: grid %s", path.name, label.GetSize())
+    paths = sorted(p for p in Path(folder).iterdir() if is_image_file(p)
+                   and not any(fnmatch.fnmatch(p.name, pattern) for pattern in exclude))
+    for path in paths:
+        stem = path.name.split(".")[0]
+        names = [f"{stem}_shape{seed}_{k}" for k in range(variants)]
+        cached = _read_cache(cache_dir, names, with_image=False) if variants else []
+        if keep_original or cached is None:
+            label = read_label_map(path)
+            array = sitk.GetArrayFromImage(label)
+            _, mapping = resolve_table(table, np.unique(array))
+            mmwhs = sitk.GetImageFromArray(translate(array, mapping, "ignore"))
+            mmwhs.CopyInformation(label)
+            original = Source(path.name, classes_from_mmwhs(_coarsen(mmwhs)), None)
+            log.info("label map %s: grid %s", path.name, label.GetSize())
+        if keep_original:
+            sources.append(original)
+        if cached is None:
+            rng = np.random.default_rng([seed, 6151, *path.name.encode()])
+            cached = [Source(n, augment_label_map(original.classes, rng, shape), None) for n in names]
+            _write_cache(cache_dir, cached)
+            log.info("label map %s: %d deformed anatomies (seed %d)", path.name, variants, seed)
+        sources += cached
     return sources
 
 
@@ -105,13 +126,14 @@ def _cache_paths(cache_dir, name):
     return Path(cache_dir) / f"{name}_classes.nii.gz", Path(cache_dir) / f"{name}_image.nii.gz"
 
 
-def _read_cache(cache_dir, names):
+def _read_cache(cache_dir, names, with_image: bool = True):
     if cache_dir is None:
         return None
     paths = [_cache_paths(cache_dir, n) for n in names]
-    if not all(c.exists() and i.exists() for c, i in paths):
+    if not all(c.exists() and (i.exists() or not with_image) for c, i in paths):
         return None
-    return [Source(n, sitk.ReadImage(str(c)), sitk.ReadImage(str(i))) for n, (c, i) in zip(names, paths)]
+    return [Source(n, sitk.ReadImage(str(c)), sitk.ReadImage(str(i)) if with_image else None)
+            for n, (c, i) in zip(names, paths)]
 
 
 def _write_cache(cache_dir, sources):
@@ -120,4 +142,5 @@ def _write_cache(cache_dir, sources):
     for s in sources:
         c, i = _cache_paths(cache_dir, s.name)
         write_image(s.classes, c)
-        write_image(s.image, i)
+        if s.image is not None:
+            write_image(s.image, i)

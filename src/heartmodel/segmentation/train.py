@@ -33,6 +33,7 @@ import torch.nn.functional as F
 
 from .. import labels as L
 from .dataset import VIEWS, SampleParams, Source, sample_batch
+from .shape_augment import ShapeAugmentParams
 from .synth import SynthParams
 from .unet import UNet2D, UNetConfig
 
@@ -60,14 +61,16 @@ class TrainParams:
     view_sample: dict = field(default_factory=dict)  # SampleParams changes for the view fine-tuning stage
     sample: SampleParams = field(default_factory=SampleParams)
     synth: SynthParams = field(default_factory=SynthParams)
+    shape: ShapeAugmentParams = field(default_factory=ShapeAugmentParams)  # deformed anatomies of label maps
 
     @classmethod
     def from_config(cls, section: dict) -> "TrainParams":
         section = dict(section)
         sample = SampleParams(**_tuples(section.pop("sample", {}), SampleParams))
         synth = SynthParams(**_tuples(section.pop("synth", {}), SynthParams))
+        shape = ShapeAugmentParams(**_tuples(section.pop("shape", {}), ShapeAugmentParams))
         known = {k: v for k, v in section.items() if k in cls.__dataclass_fields__}
-        return cls(**known, sample=sample, synth=synth)
+        return cls(**known, sample=sample, synth=synth, shape=shape)
 
 
 def _tuples(section: dict, cls) -> dict:
@@ -269,8 +272,13 @@ def _append_log(path: Path, row: dict) -> None:
 
 
 def train_all(train_sources: list[Source], val_sources: list[Source], params: TrainParams, out: str | os.PathLike,
-              views: tuple[str, ...] = VIEWS, metadata: dict | None = None) -> dict[str, Path]:
-    """Train (or resume) the shared stage and every view; write `<out>/unet_<view>.pt`."""
+              views: tuple[str, ...] = VIEWS, metadata: dict | None = None,
+              init_weights: str | os.PathLike | None = None) -> dict[str, Path]:
+    """Train (or resume) the shared stage and every view; write `<out>/unet_<view>.pt`.
+
+    With `init_weights` (a folder of `unet_<view>.pt`) each view network is fine-tuned from its
+    file there instead (no shared stage); its starting weights compete for "best".
+    """
     out = Path(out)
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(params.threads)
@@ -280,19 +288,25 @@ def train_all(train_sources: list[Source], val_sources: list[Source], params: Tr
                 "python": platform.python_version()}
     log_path = out / "training_log.tsv"
     shared, shared_lr = None, None
-    if params.shared_epochs > 0:
+    if params.shared_epochs > 0 and init_weights is None:
         shared, shared_lr = train_stage("shared", list(VIEWS), UNet2D(config), train_sources, val_sources, params,
                                         params.shared_epochs, out, log_path, metadata)
     written = {}
     for view in views:
         torch.manual_seed(params.seed + VIEWS.index(view) + 1)
         model = UNet2D(config)
-        if shared is not None:
+        if init_weights is not None:
+            start, _ = load_weights(Path(init_weights) / WEIGHTS_NAME.format(view=view))
+            if start.config != config:
+                raise ValueError(f"{init_weights}: {view} network is {start.config}, training {config}")
+            model.load_state_dict(start.state_dict())
+        elif shared is not None:
             model.load_state_dict(shared.state_dict())
         # fine-tuning continues at the learning rate the shared stage ended with
         view_params = replace(params, sample=replace(params.sample, **_tuples(params.view_sample, SampleParams)))
         model, _ = train_stage(view, [view], model, train_sources, val_sources, view_params, params.view_epochs,
-                               out, log_path, metadata, learning_rate=shared_lr, baseline=shared is not None)
+                               out, log_path, metadata, learning_rate=shared_lr,
+                               baseline=shared is not None or init_weights is not None)
         path = out / WEIGHTS_NAME.format(view=view)
         save_weights(model, path, view, params.sample.size, metadata)
         written[view] = path
@@ -314,10 +328,13 @@ def phantom_sources(n_cases: int, first_seed: int, frames_per_case: int = 2, ran
     return sources
 
 
-def label_dir_sources(folders: list[str], table="auto") -> list[Source]:
+def label_dir_sources(folders: list[str], table="auto", exclude: tuple[str, ...] = (), variants: int = 0,
+                      seed: int = 0, keep_original: bool = True, shape: ShapeAugmentParams = ShapeAugmentParams(),
+                      cache_dir=None) -> list[Source]:
     from .sources import label_map_sources
 
-    return [s for folder in folders for s in label_map_sources(folder, table)]
+    return [s for folder in folders for s in label_map_sources(folder, table, exclude, variants, seed, keep_original,
+                                                               shape, cache_dir)]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -336,6 +353,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--label-dir", action="append", default=[],
                         help="extra folder of label maps (shapes only; images are synthesised)")
     parser.add_argument("--label-table", default="auto", help="label table of the --label-dir maps")
+    parser.add_argument("--label-exclude", action="append", default=[], metavar="GLOB",
+                        help="leave out --label-dir files whose name matches (held-out anatomies)")
+    parser.add_argument("--label-variants", type=int, default=20,
+                        help="randomly deformed anatomies per label map for training (shape augmentation)")
+    parser.add_argument("--val-label-variants", type=int, default=2,
+                        help="deformed anatomies per label map (other seed) added to the validation set")
+    parser.add_argument("--init-weights", help="folder of unet_<view>.pt to fine-tune from (no shared stage)")
     parser.add_argument("--views", default=",".join(VIEWS), help="views to train (comma separated)")
     parser.add_argument("--cache", help="folder to keep generated phantom sources in (reused when present)")
     parser.add_argument("--log", help="also log to this file")
@@ -362,18 +386,28 @@ def main(argv: list[str] | None = None, configure_logging: bool = True) -> int:
     t0 = time.perf_counter()
     train_sources = phantom_sources(args.phantom_cases, args.phantom_seed, args.phantom_frames,
                                     cache_dir=args.cache)
-    train_sources += label_dir_sources(args.label_dir, args.label_table)
+    exclude = tuple(args.label_exclude)
+    train_sources += label_dir_sources(args.label_dir, args.label_table, exclude, args.label_variants,
+                                       params.seed, True, params.shape, args.cache)
     val_sources = phantom_sources(args.val_cases, args.val_seed, 1, cache_dir=args.cache)
+    if args.val_label_variants:
+        val_sources += label_dir_sources(args.label_dir, args.label_table, exclude, args.val_label_variants,
+                                         params.seed + 1000, False, params.shape, args.cache)
     if not train_sources:
         parser.error("no training data: give --phantom-cases > 0 or --label-dir")
+    if not val_sources:
+        parser.error("no validation data: give --val-cases > 0 or --val-label-variants > 0 with --label-dir")
     log.info("%d training sources, %d validation sources ready in %.0f s", len(train_sources),
              len(val_sources), time.perf_counter() - t0)
     metadata = {"command": " ".join(["python -m heartmodel.segmentation.train"] + (argv or sys.argv[1:])),
                 "phantom_cases": args.phantom_cases, "phantom_seed": args.phantom_seed,
                 "phantom_frames": args.phantom_frames, "val_cases": args.val_cases, "val_seed": args.val_seed,
-                "label_dirs": args.label_dir, "label_table": args.label_table,
+                "label_dirs": args.label_dir, "label_table": args.label_table, "label_exclude": args.label_exclude,
+                "label_variants": args.label_variants, "val_label_variants": args.val_label_variants,
+                "init_weights": args.init_weights,
                 "sources": [s.name for s in train_sources]}
-    train_all(train_sources, val_sources, params, args.out, tuple(args.views.split(",")), metadata)
+    train_all(train_sources, val_sources, params, args.out, tuple(args.views.split(",")), metadata,
+              args.init_weights)
     log.info("training done in %.1f min", (time.perf_counter() - t0) / 60)
     return 0
 
@@ -386,7 +420,7 @@ def _apply_overrides(params: TrainParams, items: list[str]) -> TrainParams:
         group, _, sub = key.partition(".")
         if group not in TrainParams.__dataclass_fields__:
             raise SystemExit(f"--set {key}: unknown training parameter")
-        if group in ("sample", "synth"):
+        if group in ("sample", "synth", "shape"):
             inner = getattr(params, group)
             updates = value if not sub else {sub: value}
             params = replace(params, **{group: replace(inner, **_tuples(updates, type(inner)))})

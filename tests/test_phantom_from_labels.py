@@ -1,0 +1,50 @@
+"""Scans rendered from a label map (phantom.from_labels): the evaluation generator of the model card."""
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+
+from heartmodel import labels as L
+from heartmodel.modality import ModalityParams, detect_modality
+from heartmodel.phantom.from_labels import LabelRenderParams, render_label_map
+from heartmodel.segmentation.toy import toy_heart_labels
+
+
+COARSE = {"spacing_xy_mm": (1.4, 1.8), "spacing_z_mm": (2.0, 2.6)}  # the toy map is on a 2 mm grid
+
+
+@pytest.fixture(scope="module")
+def heart():
+    return toy_heart_labels(size=(64, 60, 56), spacing=(2.0, 2.0, 2.0))
+
+
+def _eroded(labels: sitk.Image, value: int) -> np.ndarray:
+    mask = sitk.BinaryErode(sitk.Cast(labels == value, sitk.sitkUInt8), [2, 2, 2])
+    return sitk.GetArrayFromImage(mask).astype(bool)
+
+
+@pytest.mark.parametrize("contrast", ["CT", "MR"])
+def test_rendered_scan_is_oblique_anisotropic_and_its_labels_are_the_map_on_its_grid(heart, contrast):
+    image, labels = render_label_map(heart, np.random.default_rng(1), LabelRenderParams(contrast=contrast, **COARSE))
+    direction = np.asarray(image.GetDirection()).reshape(3, 3)
+    assert np.degrees(np.arccos(np.clip(np.abs(np.diag(direction)).min(), -1, 1))) > 1.0  # oblique
+    assert image.GetSpacing()[2] != image.GetSpacing()[0]
+    assert labels.GetSize() == image.GetSize() and labels.GetDirection() == image.GetDirection()
+    same = sitk.Resample(heart, image, sitk.Transform(), sitk.sitkNearestNeighbor, 0, heart.GetPixelID())
+    assert np.array_equal(sitk.GetArrayViewFromImage(same), sitk.GetArrayViewFromImage(labels))
+    present = set(np.unique(sitk.GetArrayViewFromImage(labels)))
+    assert set(L.CLASS_TO_LABEL) <= present
+
+
+def test_ct_intensities_are_hounsfield_and_mr_is_bright_blood(heart):
+    ct, labels = render_label_map(heart, np.random.default_rng(2), LabelRenderParams(contrast="CT", **COARSE))
+    hu = sitk.GetArrayFromImage(ct)
+    lv, myo = _eroded(labels, L.LV), _eroded(labels, L.LV_MYO)
+    assert 220 < hu[lv].mean() < 520 and 40 < hu[myo].mean() < 170
+    assert (hu < -600).mean() > 0.05  # lungs
+    assert detect_modality(hu, ModalityParams()).modality == "CT"
+    mr, labels = render_label_map(heart, np.random.default_rng(2), LabelRenderParams(contrast="MR", **COARSE))
+    au = sitk.GetArrayFromImage(mr)
+    lv, myo = _eroded(labels, L.LV), _eroded(labels, L.LV_MYO)
+    assert au.min() >= 0 and au[lv].mean() > 2.0 * au[myo].mean()
+    assert detect_modality(au, ModalityParams()).modality == "MR"
