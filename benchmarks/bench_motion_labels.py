@@ -209,12 +209,21 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     dice = []
 
     def frame_labels(k: int, scale: float) -> sitk.Image:
-        """The cleaned label map registration sees: truth, or the networks' on the rendered scan."""
+        """The cleaned label map registration sees: truth, or the networks' on the rendered scan
+        (kept in `work`, so that another registration setting reuses the same segmentations)."""
         if segmenter is None:
             return cleanup_label_map(warp_labels(true_reference, motion, scale))
+        cached, record = work / f"cleaned_{k:02d}.nii.gz", work / f"segmentation_{k:02d}.json"
+        if cached.exists() and record.exists():
+            dice.append(json.loads(record.read_text()))
+            segmenter.seconds.append(dice[-1].pop("seconds"))
+            return sitk.ReadImage(str(cached))
         predicted, scan, d = segmenter(warp_labels(labels_img, motion, scale) if k else labels_img, k)
         dice.append(d)
-        return cleanup_label_map(predicted, image=scan)
+        cleaned = cleanup_label_map(predicted, image=scan)  # may fail: nothing is cached then
+        sitk.WriteImage(cleaned, str(cached), True)
+        record.write_text(json.dumps({**d, "seconds": segmenter.seconds[-1]}))
+        return cleaned
 
     try:
         reference = frame_labels(0, 0.0)
@@ -225,8 +234,10 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
         summary["failure"] = f"reference model: {exc}"
         print(f"{name}: NO MODEL: {exc}", flush=True)
         return summary
+    summary["model_volume_error_pct"] = model_volume_error(model, labels_img)
     print(f"{name}: reference model {model.n_points} nodes in {time.perf_counter() - t:.1f} s; LV long axis "
-          f"{length:.1f} mm", flush=True)
+          f"{length:.1f} mm; volume {summary['model_volume_error_pct']:+.1f} % from the truth behind its caps",
+          flush=True)
     params = RegistrationParams.from_config(registration)
     v0 = model.volumes(model.points).sum()
     est, true, seconds, ratios, corrections, volume_errors, normal_errors = [v0], [v0], [], [], [], [], []
@@ -270,6 +281,20 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     return summary
 
 
+def model_volume_error(model, truth: sitk.Image) -> float:
+    """Reference model volume vs the true label map's LV + stubs behind the model's cap planes (%)."""
+    from heartmodel.qc.evaluation import truth_model_region
+    from heartmodel.qc.meshstats import fit_plane
+
+    centroid = model.points.mean(axis=0)
+    planes = {}
+    for name in ("mitral", "aortic"):
+        centre, normal, _ = fit_plane(model.points[model.faces[name]])
+        planes[name] = (centre, normal if (centre - centroid) @ normal > 0 else -normal)
+    true_ml = truth_model_region(truth, planes)
+    return 100.0 * (model.volumes(model.points).sum() / 1000.0 - true_ml) / true_ml
+
+
 def random_cycle(rng: np.random.Generator, length_mm: float = 80.0) -> dict:
     """Motion of one randomised cycle: EF about 0.2-0.7, base descent <= 15 mm, twist <= 15 deg,
     asymmetric and (half of the cycles) regionally hypokinetic contraction."""
@@ -280,7 +305,7 @@ def random_cycle(rng: np.random.Generator, length_mm: float = 80.0) -> dict:
             "sector_deg": float(rng.uniform(0, 360)), "sector_width_deg": float(rng.uniform(50, 120))}
 
 
-SUMMARY_COLUMNS = ["cycle", "contrast", "frames", "completed", "min_tet_ratio", "max_boundary_correction_mm",
+SUMMARY_COLUMNS = ["cycle", "contrast", "frames", "completed", "model_volume_error_pct", "min_tet_ratio", "max_boundary_correction_mm",
                    "max_abs_volume_error_pct", "ef_pct", "true_ef_pct", "wall_normal_error_mm", "registration_s",
                    "segmentation_s", "dice_LV", "dice_LA", "dice_Ao", "dice_LV_min", "dice_LA_min", "dice_Ao_min"]
 

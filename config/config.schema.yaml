@@ -229,6 +229,7 @@ properties:
           Ao: {type: number, minimum: 0}
         additionalProperties: false
       clamp_mm: {type: number, exclusiveMinimum: 0}
+      outflow_band_mm: {type: number, minimum: 0}
       feature_smooth_mm: {type: number, minimum: 0}
       shrink_factors:
         type: array

@@ -187,6 +187,7 @@ registration:
   crop_margin_mm: 15.0            # registration domain: mesh bounding box (within the heart) + this
   label_weights: {LV: 1.0, LA: 0.3, Ao: 0.3}   # weights of the per-label distance maps
   clamp_mm: 3.0                   # distance maps saturate at +-this (a soft mask edge)
+  outflow_band_mm: 0.0            # > 0: LA/Ao distance maps count only within this of the LV (0: everywhere)
   feature_smooth_mm: 1.0          # Gaussian sigma applied to the feature images
   shrink_factors: [4, 2, 1]       # resolution pyramid (coarse to fine)
   demons_iterations: [60, 40, 10] # demons iterations per pyramid level

@@ -143,6 +143,22 @@ def test_feature_is_zero_far_away_and_ramps_at_interfaces(heart):
     assert np.median(feature[labels == lab.LV]) > np.median(feature[labels == lab.LA]) > 0
 
 
+def test_outflow_band_keeps_the_stubs_near_the_lv_and_drops_their_far_parts(heart):
+    _, _, ref, _ = heart
+    weights = {"LV": 1.0, "LA": 0.3, "Ao": 0.3}
+    plain = sitk.GetArrayFromImage(label_feature(ref, FeatureParams(weights, smooth_mm=0.0)))
+    banded = sitk.GetArrayFromImage(label_feature(ref, FeatureParams(weights, smooth_mm=0.0, outflow_band_mm=6.0)))
+    labels = sitk.GetArrayFromImage(ref)
+    lv_distance = sitk.GetArrayFromImage(sitk.SignedMaurerDistanceMap(
+        sitk.Equal(ref, lab.LV), insideIsPositive=False, squaredDistance=False, useImageSpacing=True))
+    stubs = (labels == lab.LA) | (labels == lab.AO)
+    near, far = stubs & (lv_distance <= 6.0), stubs & (lv_distance > 6.0 + 3.0)
+    assert near.any() and far.any()
+    np.testing.assert_allclose(banded[near], plain[near], atol=1e-5)   # the caps' surroundings as before
+    assert np.abs(banded[far]).max() < 1e-5 < plain[far].min()          # far stub: no feature at all
+    np.testing.assert_allclose(banded[labels == lab.LV], plain[labels == lab.LV], atol=1e-5)
+
+
 def test_bad_config_is_refused():
     with pytest.raises(StageError, match="unknown registration config"):
         RegistrationParams.from_config({"nonsense": 1})

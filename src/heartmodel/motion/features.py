@@ -29,6 +29,7 @@ class FeatureParams:
     label_weights: dict[str, float]     # label name -> weight of its clamped distance map
     clamp_mm: float = 3.0               # distance maps saturate this far from each boundary
     smooth_mm: float = 1.0              # Gaussian sigma applied to the feature image
+    outflow_band_mm: float = 0.0        # > 0: LA and Ao count only within this of the LV (0: everywhere)
 
 
 def label_feature(labels: sitk.Image, params: FeatureParams) -> sitk.Image:
@@ -53,12 +54,24 @@ def label_feature(labels: sitk.Image, params: FeatureParams) -> sitk.Image:
                           -params.clamp_mm, params.clamp_mm)
         # +clamp: the saturated far field is 0, the value registration pads with outside
         term = (dist + params.clamp_mm) * float(weight)
+        if name != "LV" and params.outflow_band_mm > 0:
+            # the mesh ends at the caps: the stubs' far parts (where predicted labels flicker
+            # most) get no say, with a smooth fade so no edge of its own is registered
+            term = term * _near_lv(labels, params.outflow_band_mm, params.clamp_mm)
         feature = term if feature is None else feature + term
     if feature is None:
         raise StageError("registration.label_weights selects no label present in the label map")
     if params.smooth_mm > 0:
         feature = sitk.SmoothingRecursiveGaussian(feature, params.smooth_mm)
     return sitk.Cast(feature, sitk.sitkFloat32)
+
+
+def _near_lv(labels: sitk.Image, band_mm: float, fade_mm: float) -> sitk.Image:
+    """1 within `band_mm` of the LV, falling linearly to 0 over `fade_mm` beyond it (float32)."""
+    lv_distance = sitk.SignedMaurerDistanceMap(sitk.Equal(labels, lab.LV), insideIsPositive=False,
+                                               squaredDistance=False, useImageSpacing=True)
+    ramp = (float(band_mm + fade_mm) - sitk.Cast(lv_distance, sitk.sitkFloat32)) / float(max(fade_mm, 1e-3))
+    return sitk.Clamp(ramp, sitk.sitkFloat32, 0.0, 1.0)
 
 
 def image_feature(image: sitk.Image, smooth_mm: float = 1.0) -> sitk.Image:

@@ -35,6 +35,7 @@ class RegistrationParams:
     crop_margin_mm: float = 15.0        # registration domain: heart bounding box + this margin
     label_weights: dict = field(default_factory=lambda: {"LV": 1.0, "LA": 0.3, "Ao": 0.3})
     clamp_mm: float = 3.0               # signed distance maps saturate here (a soft mask edge)
+    outflow_band_mm: float = 0.0        # > 0: LA/Ao features only within this of the LV (fading over clamp_mm)
     feature_smooth_mm: float = 1.0      # Gaussian sigma of the feature images
     shrink_factors: list = field(default_factory=lambda: [4, 2, 1])
     demons_iterations: list = field(default_factory=lambda: [60, 40, 10])
@@ -79,7 +80,7 @@ class RegistrationParams:
 
     def features(self) -> FeatureParams:
         return FeatureParams(label_weights=dict(self.label_weights), clamp_mm=self.clamp_mm,
-                             smooth_mm=self.feature_smooth_mm)
+                             smooth_mm=self.feature_smooth_mm, outflow_band_mm=self.outflow_band_mm)
 
 
 @dataclass
