@@ -108,12 +108,17 @@ def test_training_cli_fine_tunes_from_weights_on_deformed_maps_and_holds_out_a_m
     assert main(argv, configure_logging=False) == 0
     _, info = load_weights(out / "unet_axial.pt")
     sources = info["metadata"]["sources"]
-    assert "heart0.nii.gz" in sources and "heart0_shape0_1" in sources
+    assert "heart0.nii.gz" in sources and any(name.startswith("heart0_shape0_") for name in sources)
     assert not any(name.startswith("heart2") for name in sources)  # held out
     rows = (out / "training_log.tsv").read_text(encoding="utf-8").splitlines()[1:]
     assert [r.split("\t")[:2] for r in rows] == [["axial", "-1"], ["axial", "0"]]  # fine-tuned, no shared stage
     cached = sorted(p.name for p in (tmp_path / "cache").iterdir())
-    assert "heart1_shape0_0_classes.nii.gz" in cached and "heart1_shape1000_0_classes.nii.gz" in cached
+    assert len([n for n in cached if n.startswith("heart1_shape0_")]) == 2        # training variants
+    assert len([n for n in cached if n.startswith("heart1_shape1000_")]) == 1     # validation variant
+    # another deformation setting is not served from that cache
+    assert main(argv[:-2] + ["--set", "shape.spacing_mm=3.5", "--out", str(tmp_path / "out2")],
+                configure_logging=False) == 0
+    assert len([n for n in (tmp_path / "cache").iterdir() if n.name.startswith("heart1_shape0_")]) == 4
     assert info["metadata"]["init_weights"] == str(start)
 
 

@@ -81,13 +81,13 @@ def label_map_sources(folder: str | os.PathLike, table="auto", exclude: tuple[st
                       cache_dir: str | os.PathLike | None = None) -> list[Source]:
     """Every label map file in `folder` not matching an `exclude` glob (shapes only: their images
     are synthesised), plus `variants` randomly deformed anatomies of each (`shape_augment`),
-    drawn from `seed` (cached by map name and seed when `cache_dir` is given)."""
+    drawn from `seed` (cached by map name, seed and deformation settings when `cache_dir` is given)."""
     sources = []
     paths = sorted(p for p in Path(folder).iterdir() if is_image_file(p)
                    and not any(fnmatch.fnmatch(p.name, pattern) for pattern in exclude))
     for path in paths:
         stem = path.name.split(".")[0]
-        names = [f"{stem}_shape{seed}_{k}" for k in range(variants)]
+        names = [f"{stem}_shape{seed}_{_tag(shape)}_{k}" for k in range(variants)]
         cached = _read_cache(cache_dir, names, with_image=False) if variants else []
         if keep_original or cached is None:
             label = read_label_map(path)
@@ -120,6 +120,15 @@ def _coarsen(label: sitk.Image, spacing_mm: float = 0.8) -> sitk.Image:
     grid.SetOrigin(label.TransformContinuousIndexToPhysicalPoint(
         [0.5 * (t / s - 1.0) for s, t in zip(label.GetSpacing(), new_spacing)]))
     return sitk.Resample(label, grid, sitk.Transform(), sitk.sitkNearestNeighbor, 0, label.GetPixelID())
+
+
+def _tag(params) -> str:
+    """Short digest of a settings dataclass: a cache entry made with other settings is not reused."""
+    import hashlib
+    import json
+    from dataclasses import asdict
+
+    return hashlib.sha1(json.dumps(asdict(params), sort_keys=True).encode()).hexdigest()[:6]
 
 
 def _cache_paths(cache_dir, name):
