@@ -93,13 +93,18 @@ class LVMotion:
     def forward(self, x, scale=1.0):
         return x + scale * self.weight(x)[..., None] * self._displacement(x)
 
-    def inverse(self, y, scale=1.0, iterations=60):
+    def inverse(self, y, scale=1.0, iterations=30):
         x = y.copy()
-        for _ in range(iterations):       # damped fixed point: the map's gradient stays below 1
-            x = 0.5 * x + 0.5 * (y - scale * self.weight(x)[..., None] * self._displacement(x))
-        residual = np.abs(self.forward(x, scale) - y).max()
+        # only where the motion reaches (beyond 4 fade lengths it moves < 0.01 mm)
+        near = np.linalg.norm(y - self.centre, axis=-1) < self.radius + 4.0 * self.fade
+        yn = y[near]
+        xn = yn.copy()
+        for _ in range(iterations):       # fixed point: the map's gradient stays below 1
+            xn = yn - scale * self.weight(xn)[..., None] * self._displacement(xn)
+        residual = np.abs(self.forward(xn, scale) - yn).max(initial=0.0)
         if residual > 0.05:
             raise RuntimeError(f"motion inverse did not converge ({residual:.2f} mm): motion too strong")
+        x[near] = xn
         return x
 
 
