@@ -159,6 +159,16 @@ def test_outflow_band_keeps_the_stubs_near_the_lv_and_drops_their_far_parts(hear
     np.testing.assert_allclose(banded[labels == lab.LV], plain[labels == lab.LV], atol=1e-5)
 
 
+def test_frame_on_a_grid_equal_up_to_float32_rounding_registers(heart):
+    """A frame read back from NIfTI (float32 header) differs from the reference by ~1e-6 mm:
+    the same grid, which ITK's filters would refuse unless it is made exact."""
+    _, _, ref, _ = heart
+    frame = sitk.Image(ref)
+    frame.SetOrigin([float(np.float32(v)) + 2e-5 for v in ref.GetOrigin()])
+    result = register_frame(ref, frame, RegistrationParams(**FAST))
+    assert np.abs(sitk.GetArrayViewFromImage(result.field)).max() < 0.5
+
+
 def test_bad_config_is_refused():
     with pytest.raises(StageError, match="unknown registration config"):
         RegistrationParams.from_config({"nonsense": 1})

@@ -92,9 +92,18 @@ class RegistrationResult:
 # --- geometry helpers ----------------------------------------------------------------------
 
 def on_reference_grid(image: sitk.Image, reference: sitk.Image, is_label: bool) -> sitk.Image:
-    """`image` resampled onto the reference grid when the grids differ (nearest for labels)."""
+    """`image` resampled onto the reference grid when the grids differ (nearest for labels).
+
+    Grids equal within `same_grid`'s tolerance (e.g. one written to NIfTI, whose header stores
+    float32) get the reference's geometry exactly: ITK's filters refuse a 5e-6 mm difference.
+    """
     if same_grid(image, reference):
-        return image
+        if image.GetOrigin() == reference.GetOrigin() and image.GetSpacing() == reference.GetSpacing() \
+                and image.GetDirection() == reference.GetDirection():
+            return image
+        out = sitk.Image(image)
+        out.CopyInformation(reference)
+        return out
     interp = sitk.sitkNearestNeighbor if is_label else sitk.sitkLinear
     return sitk.Resample(image, reference, sitk.Transform(), interp, 0.0, image.GetPixelID())
 
