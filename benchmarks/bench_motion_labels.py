@@ -41,7 +41,7 @@ from heartmodel.geometry.pipeline import build_model  # noqa: E402
 from heartmodel.motion.model import load_mesh_complete  # noqa: E402
 from heartmodel.motion.propagate import PropagationParams, project_caps, propagate_mesh  # noqa: E402
 from heartmodel.motion.registration import RegistrationParams, register_frame  # noqa: E402
-from heartmodel.segmentation.labelmap_import import resolve_table, translate  # noqa: E402
+from heartmodel.segmentation.labelmap_import import read_mmwhs  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_motion import wall_error_split  # noqa: E402
@@ -193,12 +193,9 @@ def cycle_scales(n_frames: int, systole: float = 0.35) -> np.ndarray:
                     0.5 * (1 + np.cos(np.pi * (t - systole) / (1 - systole))))
 
 
-def read_mmwhs(path: Path) -> tuple[sitk.Image, str]:
-    raw = sitk.ReadImage(str(path))
-    table, mapping = resolve_table("auto", np.unique(sitk.GetArrayViewFromImage(raw)))
-    labels_img = sitk.GetImageFromArray(translate(sitk.GetArrayFromImage(raw), mapping).astype(np.int16))
-    labels_img.CopyInformation(raw)
-    return heart_grid(labels_img), table
+def read_map(path: Path) -> sitk.Image:
+    """MM-WHS values (any label table) around the heart, on an axis-aligned 1 mm grid."""
+    return heart_grid(read_mmwhs(path, unknown_values="error"))
 
 
 def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path, registration: dict,
@@ -350,17 +347,16 @@ def main():
     work = args.out or Path(tempfile.mkdtemp(prefix="bench_motion_labels_"))
     work.mkdir(parents=True, exist_ok=True)
     registration = {k: json.loads(v) for k, _, v in (item.partition("=") for item in args.registration)}
-    maps = [read_mmwhs(path) for path in args.label_map]
+    maps = [read_map(path) for path in args.label_map]
     rows = []
     if not args.cycles:
-        labels_img, table = maps[0]
-        print(f"{args.label_map[0].name}: table {table}")
+        labels_img = maps[0]
         motion = {"shortening": args.shortening, "contraction": args.contraction, "twist_deg": args.twist}
         rows.append(run_cycle(labels_img, motion, args.frames, work, registration, args.segment, args.weights,
                               args.seed, args.label_map[0].name))
     for i in range(args.cycles):
         rng = np.random.default_rng([args.seed, 4711, i])
-        path, (labels_img, _) = args.label_map[i % len(maps)], maps[i % len(maps)]
+        path, labels_img = args.label_map[i % len(maps)], maps[i % len(maps)]
         name = f"c{i:02d}_{path.name.split('_label')[0]}"
         if rng.random() < 0.5:  # another anatomy: the map deformed (segmentation.shape_augment)
             labels_img = deformed_map(labels_img, rng)

@@ -119,18 +119,14 @@ def label_map_rows(args, models, seeds: list[int]) -> list[dict]:
 
     from heartmodel.imageio import is_image_file
     from heartmodel.phantom.from_labels import LabelRenderParams, render_label_map
-    from heartmodel.segmentation.labelmap_import import read_label_map, resolve_table, translate
+    from heartmodel.segmentation.labelmap_import import read_mmwhs
     from heartmodel.segmentation.shape_augment import augment_mmwhs
 
     rows = []
     paths = sorted(p for p in Path(args.label_maps).iterdir()
                    if is_image_file(p) and fnmatch.fnmatch(p.name, args.include))
     for path in paths:
-        label = read_label_map(path)
-        array = sitk.GetArrayFromImage(label)
-        _, mapping = resolve_table("auto", np.unique(array))
-        mmwhs = sitk.GetImageFromArray(translate(array, mapping, "ignore").astype(np.int16))
-        mmwhs.CopyInformation(label)
+        mmwhs = read_mmwhs(path)
         for seed in seeds:
             for variant in range(args.variants + 1):
                 rng = np.random.default_rng([seed, 31337, variant])

@@ -17,7 +17,7 @@ import numpy as np
 import SimpleITK as sitk
 
 from .. import labels as L
-from .imaging import bias_field, grid_direction
+from .imaging import bias_field, grid_direction, voxel_points
 
 
 @dataclass(frozen=True)
@@ -85,7 +85,7 @@ def _intensities(array: np.ndarray, labels: sitk.Image, rng, params: LabelRender
     heart = array > 0
     dist = sitk.GetArrayFromImage(sitk.SignedMaurerDistanceMap(  # mm outside the heart
         _with_grid(heart, labels), insideIsPositive=False, squaredDistance=False, useImageSpacing=True))
-    points = _physical(labels)
+    points = voxel_points(labels)
     centre = points[heart.ravel()].mean(axis=0)
     rel = points - centre
     # LPS: x to the patient's left, y posterior; lungs either side, spine behind the heart
@@ -122,11 +122,3 @@ def _with_grid(mask: np.ndarray, ref: sitk.Image) -> sitk.Image:
     image = sitk.GetImageFromArray(mask.astype(np.uint8))
     image.CopyInformation(ref)
     return image
-
-
-def _physical(ref: sitk.Image) -> np.ndarray:
-    size = ref.GetSize()
-    idx = np.stack(np.meshgrid(*[np.arange(n, dtype=np.float32) for n in size[::-1]], indexing="ij"), -1)
-    idx = idx.reshape(-1, 3)[:, ::-1]
-    m = np.asarray(ref.GetDirection()).reshape(3, 3) * np.asarray(ref.GetSpacing())
-    return idx @ m.T.astype(np.float32) + np.asarray(ref.GetOrigin(), np.float32)

@@ -140,6 +140,16 @@ def translate(array: np.ndarray, mapping: dict[int, int], unknown_values: str = 
     return out
 
 
+def read_mmwhs(path: str | os.PathLike, table="auto", unknown_values: str = "ignore") -> sitk.Image:
+    """A label map file as MM-WHS values (UInt16) on its own grid."""
+    label = read_label_map(path)
+    array = sitk.GetArrayFromImage(label)
+    _, mapping = resolve_table(table, np.unique(array))
+    out = sitk.GetImageFromArray(translate(array, mapping, unknown_values))
+    out.CopyInformation(label)
+    return out
+
+
 # --- geometry -----------------------------------------------------------------------------------
 
 def _corners(image: sitk.Image) -> np.ndarray:

@@ -13,7 +13,7 @@ import SimpleITK as sitk
 
 from ..imageio import is_image_file, write_image
 from .dataset import Source, classes_from_mmwhs
-from .labelmap_import import read_label_map, resolve_table, translate
+from .labelmap_import import read_mmwhs
 from .shape_augment import ShapeAugmentParams, augment_label_map
 
 log = logging.getLogger(__name__)
@@ -90,13 +90,9 @@ def label_map_sources(folder: str | os.PathLike, table="auto", exclude: tuple[st
         names = [f"{stem}_shape{seed}_{_tag(shape)}_{k}" for k in range(variants)]
         cached = _read_cache(cache_dir, names, with_image=False) if variants else []
         if keep_original or cached is None:
-            label = read_label_map(path)
-            array = sitk.GetArrayFromImage(label)
-            _, mapping = resolve_table(table, np.unique(array))
-            mmwhs = sitk.GetImageFromArray(translate(array, mapping, "ignore"))
-            mmwhs.CopyInformation(label)
+            mmwhs = read_mmwhs(path, table)
             original = Source(path.name, classes_from_mmwhs(_coarsen(mmwhs)), None)
-            log.info("label map %s: grid %s", path.name, label.GetSize())
+            log.info("label map %s: grid %s", path.name, mmwhs.GetSize())
         if keep_original:
             sources.append(original)
         if cached is None:
