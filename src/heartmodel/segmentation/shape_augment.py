@@ -76,8 +76,10 @@ def augmentation_transform(classes: sitk.Image, rng: np.random.Generator,
     affine = _random_affine(centre, rng, params)
     # ITK applies a composite's last transform first: output point -> affine -> elastic ->
     # chamber field, the last two defined around the input heart
-    deformations = [affine, _random_elastic(points, rng, params)]
-    chambers = _chamber_field(points, values, rng, params)
+    # both fields cover the input heart with a margin wide enough for the whole output grid
+    lo, hi = points.min(axis=0) - params.margin_mm * 2, points.max(axis=0) + params.margin_mm * 2
+    deformations = [affine, _random_elastic(lo, hi, rng, params)]
+    chambers = _chamber_field(points, values, lo, hi, rng, params)
     if chambers is not None:
         deformations.append(chambers)
     transform = sitk.CompositeTransform(deformations[::-1])
@@ -107,8 +109,7 @@ def _random_affine(centre: np.ndarray, rng, params: ShapeAugmentParams) -> sitk.
     return affine
 
 
-def _random_elastic(points: np.ndarray, rng, params: ShapeAugmentParams) -> sitk.BSplineTransform:
-    lo, hi = points.min(axis=0) - params.margin_mm * 2, points.max(axis=0) + params.margin_mm * 2
+def _random_elastic(lo: np.ndarray, hi: np.ndarray, rng, params: ShapeAugmentParams) -> sitk.BSplineTransform:
     domain = sitk.Image([2, 2, 2], sitk.sitkUInt8)
     domain.SetOrigin(lo.tolist())
     domain.SetSpacing((hi - lo).tolist())
@@ -119,12 +120,11 @@ def _random_elastic(points: np.ndarray, rng, params: ShapeAugmentParams) -> sitk
     return bspline
 
 
-def _chamber_field(points, values, rng, params: ShapeAugmentParams):
+def _chamber_field(points, values, lo, hi, rng, params: ShapeAugmentParams):
     """Displacement field that rescales chosen structures about their centres, or None."""
     chosen = [c for c in np.unique(values) if c in CLASS_NAMES and rng.random() < params.chamber_probability]
     if not chosen:
         return None
-    lo, hi = points.min(axis=0) - params.margin_mm * 2, points.max(axis=0) + params.margin_mm * 2
     size = np.ceil((hi - lo) / params.chamber_field_mm).astype(int) + 1
     axes = [lo[d] + params.chamber_field_mm * np.arange(size[d]) for d in range(3)]
     grid = np.stack(np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")[::-1], -1)  # (z, y, x, 3) as x,y,z
