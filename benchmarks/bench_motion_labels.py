@@ -2,7 +2,7 @@
 
     python benchmarks/bench_motion_labels.py LABEL_MAP [--frames 6] [--shortening 0.12]
         [--contraction 0.18] [--out DIR] [--segment CT|MR [--weights DIR] [--seed N]]
-        [--registration KEY=JSON ...]
+        [--registration KEY=JSON ...] [--cycles N] [--elastix] [--only-frames K ...]
 
 The phantom's motion (benchmarks/bench_motion.py) follows the phantom's own shapes; this takes
 any MM-WHS-style label map (yours, or a manual one) as end diastole and makes a cycle from it
@@ -17,7 +17,17 @@ structures) is rendered as a scan (`heartmodel.phantom.from_labels`: one oblique
 and one set of intensities for the cycle, fresh noise per frame) and segmented by the networks
 in `--weights`; the reference model and the registrations use those predicted labels, and the
 errors are still measured against the known motion. A frame whose mesh would fold is reported
-and the next frame goes on.
+and the next frame goes on. Rendered scans, predicted and true label maps are kept in `--out`, so
+another `--registration` setting (e.g. `source='"image"'`: the scans' intensities) runs on the
+very same frames.
+
+Per frame it prints the volume error of the moved model against the truth and how much of it the
+nodes of each cap alone account for (the rest is the wall): label maps show how a wall moves
+along its normal, not how a vessel stub slides along itself, so the caps' position along the
+stubs is the least observable part of the motion. `--elastix` moves the same mesh through the
+same frames with itk-elastix and the authors' recipe (translation -> affine -> B-spline,
+AdvancedMeanSquares, 256 iterations, final grid 18 voxels, label maps on a 0.8 x min-spacing
+grid), propagated and checked the same way, side by side.
 """
 
 from __future__ import annotations
@@ -38,6 +48,7 @@ from heartmodel import labels as lab  # noqa: E402
 from heartmodel.geometry.cleanup import cleanup_label_map  # noqa: E402
 from heartmodel.geometry.meshcomplete import write_mesh_complete  # noqa: E402
 from heartmodel.geometry.pipeline import build_model  # noqa: E402
+from heartmodel.imageio import index_points  # noqa: E402
 from heartmodel.motion.model import load_mesh_complete  # noqa: E402
 from heartmodel.motion.propagate import PropagationParams, project_caps, propagate_mesh  # noqa: E402
 from heartmodel.motion.registration import RegistrationParams, register_frame  # noqa: E402
@@ -51,7 +62,8 @@ class LVMotion:
     """A smooth, invertible, known LV motion about its long axis (apex -> base), scaled by s in [0, 1].
 
     Relative to the apex, a point at height h along the axis and radial offset r moves by
-    s * w(x) * D(x): D shortens h by `shortening` (the base descends by shortening x length),
+    s * w(x) * D(x): D shortens h by `shortening` (the base descends by shortening x length, and
+    what lies beyond it along the axis no further),
     shrinks r by `contraction` (more towards the base or the apex with `asymmetry`, less in a
     hypokinetic sector of `hypokinesis` severity around `sector_deg`) and twists r by
     `twist_deg` x h / length. w fades from 1 within `radius_mm` of the LV centre to 0 (Gaussian),
@@ -88,17 +100,21 @@ class LVMotion:
         c = self.contraction * (1.0 + self.asymmetry * (t - 0.5)) * (1.0 - self.hypokinesis * sector)
         angle = self.twist * t
         twisted = np.cos(angle)[..., None] * radial + np.sin(angle)[..., None] * np.cross(self.axis, radial)
-        return -self.shortening * h[..., None] * self.axis + (1.0 - c)[..., None] * twisted - radial
+        # beyond the base (the LA, the aortic root) the descent stays the base's: what lies above
+        # moves with the valve planes (fading with w), never more than they do
+        return -self.shortening * np.minimum(h, self.length)[..., None] * self.axis \
+            + (1.0 - c)[..., None] * twisted - radial
 
     def forward(self, x, scale=1.0):
         return x + scale * self.weight(x)[..., None] * self._displacement(x)
 
-    def inverse(self, y, scale=1.0, iterations=30):
+    def inverse(self, y, scale=1.0, iterations=30, start=None):
+        """Points x with forward(x) = y; `start` (a close guess) needs fewer iterations."""
         x = y.copy()
         # only where the motion reaches (beyond 4 fade lengths it moves < 0.01 mm)
         near = np.linalg.norm(y - self.centre, axis=-1) < self.radius + 4.0 * self.fade
         yn = y[near]
-        xn = yn.copy()
+        xn = yn.copy() if start is None else start[near]
         for _ in range(iterations):       # fixed point: the map's gradient stays below 1
             xn = yn - scale * self.weight(xn)[..., None] * self._displacement(xn)
         residual = np.abs(self.forward(xn, scale) - yn).max(initial=0.0)
@@ -114,10 +130,8 @@ def lv_axis(label_map: sitk.Image):
     a = sitk.GetArrayViewFromImage(label_map)
     lv, outflow = a == lab.LV, (a == lab.LA) | (a == lab.AO)
     base_mask = lv & ndimage.binary_dilation(outflow, iterations=2)
-    to_phys = lambda idx: np.array([label_map.TransformContinuousIndexToPhysicalPoint(p[::-1].tolist())
-                                    for p in idx.astype(float)])
-    lv_pts = to_phys(np.argwhere(lv)[::50])
-    base = to_phys(np.argwhere(base_mask)).mean(axis=0)
+    lv_pts = index_points(label_map, np.argwhere(lv)[::50])
+    base = index_points(label_map, np.argwhere(base_mask)).mean(axis=0)
     apex = lv_pts[np.argmax(np.linalg.norm(lv_pts - base, axis=1))]
     return apex, base
 
@@ -128,7 +142,15 @@ def warp_labels(reference: sitk.Image, motion: "LVMotion", scale: float) -> sitk
     idx = np.stack(np.meshgrid(*[np.arange(n) for n in size[::-1]], indexing="ij"), axis=-1)[..., ::-1]
     direction = np.asarray(reference.GetDirection()).reshape(3, 3)
     phys = np.asarray(reference.GetOrigin()) + (idx * np.asarray(reference.GetSpacing())) @ direction.T
-    source = motion.inverse(phys.reshape(-1, 3), scale)
+    # the inverse on every 4th voxel, interpolated as a start, then refined everywhere: the
+    # same map (to < 1e-3 mm) in a fraction of the time
+    from scipy import ndimage
+    coarse = phys[::4, ::4, ::4]
+    shift = motion.inverse(coarse.reshape(-1, 3), scale).reshape(coarse.shape) - coarse
+    at = np.stack(np.meshgrid(*[np.arange(n) / 4.0 for n in size[::-1]], indexing="ij"))
+    start = phys + np.stack([ndimage.map_coordinates(shift[..., i], at, order=1, mode="nearest")
+                             for i in range(3)], axis=-1)
+    source = motion.inverse(phys.reshape(-1, 3), scale, iterations=5, start=start.reshape(-1, 3))
     cont = ((source - np.asarray(reference.GetOrigin())) @ direction) / np.asarray(reference.GetSpacing())
     nearest = np.rint(cont).astype(int)
     inside = np.all((nearest >= 0) & (nearest < np.asarray(size)), axis=1)
@@ -144,8 +166,7 @@ def warp_labels(reference: sitk.Image, motion: "LVMotion", scale: float) -> sitk
 def heart_grid(label_map: sitk.Image, spacing_mm: float = 1.0, margin_mm: float = 40.0) -> sitk.Image:
     """The map resampled (nearest) onto an axis-aligned grid around its heart: cheap to warp."""
     a = sitk.GetArrayViewFromImage(label_map)
-    idx = np.argwhere(a > 0)[::20].astype(float)
-    pts = np.array([label_map.TransformContinuousIndexToPhysicalPoint(p[::-1].tolist()) for p in idx])
+    pts = index_points(label_map, np.argwhere(a > 0)[::20])
     lo, hi = pts.min(axis=0) - margin_mm, pts.max(axis=0) + margin_mm
     grid = sitk.Image(np.ceil((hi - lo) / spacing_mm).astype(int).tolist(), sitk.sitkUInt8)
     grid.SetSpacing([spacing_mm] * 3)
@@ -166,15 +187,20 @@ class Segmenter:
         self.models = load_models(weights)
         self.seconds = []
 
-    def __call__(self, truth: sitk.Image, frame: int) -> tuple[sitk.Image, sitk.Image, dict]:
+    def render(self, truth: sitk.Image, frame: int) -> tuple[sitk.Image, sitk.Image]:
+        """(scan as float32, truth on its grid): the same for a frame however often it is asked."""
         from heartmodel.phantom.from_labels import render_label_map
-        from heartmodel.preprocess import PreprocessParams, network_input
-        from heartmodel.segmentation.infer import InferParams, segment_frame
 
         image, truth_on_grid = render_label_map(truth, np.random.default_rng([self.seed, 2]), self.params,
                                                 grid=self.grid, noise_rng=np.random.default_rng([self.seed, 3, frame]))
+        return sitk.Cast(image, sitk.sitkFloat32), truth_on_grid
+
+    def __call__(self, truth: sitk.Image, frame: int) -> tuple[sitk.Image, sitk.Image, dict]:
+        from heartmodel.preprocess import PreprocessParams, network_input
+        from heartmodel.segmentation.infer import InferParams, segment_frame
+
+        scan, truth_on_grid = self.render(truth, frame)
         t = time.perf_counter()
-        scan = sitk.Cast(image, sitk.sitkFloat32)
         predicted = segment_frame(network_input(scan, self.contrast, PreprocessParams()), scan, self.models,
                                   InferParams())
         self.seconds.append(time.perf_counter() - t)
@@ -199,7 +225,8 @@ def read_map(path: Path) -> sitk.Image:
 
 
 def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path, registration: dict,
-              segment: str | None = None, weights: Path | None = None, seed: int = 0, name: str = "") -> dict:
+              segment: str | None = None, weights: Path | None = None, seed: int = 0, name: str = "",
+              elastix: bool = False, only_frames: list[int] | None = None) -> dict:
     """Register and propagate one known cycle; per-frame lines and a summary dict."""
     segmenter = Segmenter(segment, weights, seed, labels_img) if segment else None
     true_reference = cleanup_label_map(labels_img)
@@ -209,12 +236,26 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     summary = {"cycle": name, "contrast": segment or "truth", "frames": frames, "completed": 0,
                "base_descent_mm": motion_args.get("shortening", 0) * length}
     dice = []
+    params = RegistrationParams.from_config(registration)
+    if params.source == "image" and segmenter is None:
+        raise SystemExit("registration source 'image' needs --segment (the rendered scans)")
+
+    def frame_scan(k: int, scale: float) -> sitk.Image:
+        """The rendered scan of frame k (kept in `work` too), for image registration."""
+        cached = work / f"scan_{k:02d}.nii.gz"
+        if not cached.exists():
+            sitk.WriteImage(segmenter.render(warp_labels(labels_img, motion, scale) if k else labels_img, k)[0],
+                            str(cached), True)
+        return sitk.ReadImage(str(cached))
 
     def frame_labels(k: int, scale: float) -> sitk.Image:
         """The cleaned label map registration sees: truth, or the networks' on the rendered scan
         (kept in `work`, so that another registration setting reuses the same segmentations)."""
         if segmenter is None:
-            return cleanup_label_map(warp_labels(true_reference, motion, scale))
+            cached = work / f"truth_{k:02d}.nii.gz"
+            if not cached.exists():
+                sitk.WriteImage(cleanup_label_map(warp_labels(true_reference, motion, scale)), str(cached), True)
+            return sitk.ReadImage(str(cached))
         cached, record = work / f"cleaned_{k:02d}.nii.gz", work / f"segmentation_{k:02d}.json"
         if cached.exists() and record.exists():
             dice.append(json.loads(record.read_text()))
@@ -240,47 +281,146 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     print(f"{name}: reference model {model.n_points} nodes in {time.perf_counter() - t:.1f} s; LV long axis "
           f"{length:.1f} mm; volume {summary['model_volume_error_pct']:+.1f} % from the truth behind its caps",
           flush=True)
-    params = RegistrationParams.from_config(registration)
-    v0 = model.volumes(model.points).sum()
-    est, true, seconds, ratios, corrections, volume_errors, normal_errors = [v0], [v0], [], [], [], [], []
-    failures = []
+    tracks = [Track("", model)] + ([Track("elastix", model)] if elastix else [])
     summary["completed"] = 1
     for k, scale in enumerate(cycle_scales(frames)[1:], start=1):
-        try:
-            frame = frame_labels(k, scale)
-            t = time.perf_counter()
-            result = register_frame(reference, frame, params, crop_points=model.points)
-            seconds.append(time.perf_counter() - t)
-            moved = propagate_mesh(model, result.field, PropagationParams(), what=f"frame {k}")
-        except Exception as exc:  # a fold the repair refuses (or a frame without a model): go on
-            failures.append(f"frame {k}: {exc}")
-            print(f"{name} frame {k} (s {scale:.2f}): NOT PROPAGATED: {exc}", flush=True)
+        if only_frames and k not in only_frames:
             continue
         truth, _ = project_caps(model, motion.forward(model.points, scale))
-        v_true, v_est = model.volumes(truth).sum(), model.volumes(moved.points).sum()
-        normal, _ = wall_error_split(model, moved.points - truth)
-        est.append(v_est)
-        true.append(v_true)
-        ratios.append(moved.info["min_volume_ratio"])
-        corrections.append(moved.info.get("boundary_correction_mm", 0.0))
-        volume_errors.append(100 * (v_est - v_true) / v_true)
-        normal_errors.append(normal.mean())
-        summary["completed"] += 1
-        print(f"{name} frame {k} (s {scale:.2f}): registration {seconds[-1]:4.1f} s; volume "
-              f"{volume_errors[-1]:+5.2f} %; wall normal error mean {normal.mean():.2f} max {normal.max():.2f} mm;"
-              f" min tet volume ratio {ratios[-1]:.3f}; boundary correction {corrections[-1]:.2f} mm", flush=True)
-    summary.update({
-        "min_tet_ratio": min(ratios, default=float("nan")), "max_boundary_correction_mm": max(corrections, default=0.0),
-        "max_abs_volume_error_pct": max(np.abs(volume_errors), default=float("nan")),
-        "ef_pct": 100 * (1 - min(est) / v0), "true_ef_pct": 100 * (1 - min(true) / v0),
-        "wall_normal_error_mm": float(np.mean(normal_errors)) if normal_errors else float("nan"),
-        "registration_s": float(np.mean(seconds)) if seconds else float("nan"),
-        "segmentation_s": float(np.mean(segmenter.seconds)) if segmenter else float("nan"),
-        "failure": "; ".join(failures)})
+        for track in tracks:
+            try:
+                frame = frame_labels(k, scale)
+                scans = (frame_scan(0, 0.0), frame_scan(k, scale)) if params.source == "image" and not track.label \
+                    else None
+                t = time.perf_counter()
+                if track.label == "elastix":
+                    field = elastix_field(reference, frame, model.points)
+                elif scans:
+                    field = register_frame(*scans, params, crop_masks=[reference, frame], crop_points=model.points).field
+                else:
+                    field = register_frame(reference, frame, params, crop_points=model.points).field
+                seconds = time.perf_counter() - t
+                moved = propagate_mesh(model, field, PropagationParams(), what=f"frame {k}")
+            except Exception as exc:  # a fold the repair refuses (or a frame without a model): go on
+                track.failures.append(f"frame {k}: {exc}")
+                print(f"{name}{track.tag} frame {k} (s {scale:.2f}): NOT PROPAGATED: {exc}", flush=True)
+                continue
+            print(f"{name}{track.tag} frame {k} (s {scale:.2f}): " + track.add(moved, truth, seconds), flush=True)
+    for track in tracks:
+        summary.update(track.summary())
+    summary["segmentation_s"] = float(np.mean(segmenter.seconds)) if segmenter else float("nan")
     for s in ("LV", "LA", "Ao"):
         summary[f"dice_{s}"] = float(np.mean([d[s] for d in dice])) if dice else float("nan")
         summary[f"dice_{s}_min"] = float(np.min([d[s] for d in dice])) if dice else float("nan")
     return summary
+
+
+class Track:
+    """One registration method's figures over a cycle, frame by frame."""
+
+    def __init__(self, label: str, model):
+        self.label, self.model = label, model
+        self.tag = f" [{label}]" if label else ""
+        v0 = model.volumes(model.points).sum()
+        self.est, self.true = [v0], [v0]
+        self.seconds, self.ratios, self.corrections, self.collapsed = [], [], [], []
+        self.volume_errors, self.normal_errors, self.failures = [], [], []
+
+    def add(self, moved, truth: np.ndarray, seconds: float) -> str:
+        model = self.model
+        v_true, v_est = model.volumes(truth).sum(), model.volumes(moved.points).sum()
+        normal, _ = wall_error_split(model, moved.points - truth)
+        from_caps = volume_from_caps(model, moved.points, truth)
+        self.est.append(v_est)
+        self.true.append(v_true)
+        self.seconds.append(seconds)
+        self.ratios.append(moved.info["min_volume_ratio"])
+        self.corrections.append(moved.info.get("boundary_correction_mm", 0.0))
+        self.collapsed.append(moved.info.get("collapsed_tets_initial", 0))
+        self.volume_errors.append(100 * (v_est - v_true) / v_true)
+        self.normal_errors.append(normal.mean())
+        return (f"registration {seconds:4.1f} s; volume {self.volume_errors[-1]:+5.2f} % (mitral cap's nodes "
+                f"{from_caps['mitral']:+5.2f}, aortic {from_caps['aortic']:+5.2f}); wall normal error mean {normal.mean():.2f} max {normal.max():.2f} mm; tets collapsed "
+                f"before repair {self.collapsed[-1]}; min tet volume ratio {self.ratios[-1]:.3f}; boundary correction "
+                f"{self.corrections[-1]:.2f} mm")
+
+    def summary(self) -> dict:
+        p = f"{self.label}_" if self.label else ""
+        v0 = self.est[0]
+        return {
+            f"{p}completed": len(self.est), f"{p}min_tet_ratio": min(self.ratios, default=float("nan")),
+            f"{p}collapsed_before_repair": int(max(self.collapsed, default=0)),
+            f"{p}max_boundary_correction_mm": max(self.corrections, default=0.0),
+            f"{p}max_abs_volume_error_pct": max(np.abs(self.volume_errors), default=float("nan")),
+            f"{p}ef_pct": 100 * (1 - min(self.est) / v0), "true_ef_pct": 100 * (1 - min(self.true) / v0),
+            f"{p}wall_normal_error_mm": float(np.mean(self.normal_errors)) if self.normal_errors else float("nan"),
+            f"{p}registration_s": float(np.mean(self.seconds)) if self.seconds else float("nan"),
+            f"{p}failure": "; ".join(self.failures)}
+
+
+def elastix_field(reference: sitk.Image, frame: sitk.Image, points: np.ndarray, margin_mm: float = 15.0) -> sitk.Image:
+    """The authors' recipe (Kong & Shadden, itk-elastix): translation -> affine -> B-spline,
+    AdvancedMeanSquares, 256 iterations, final grid 18 voxels, on the label maps (myocardium,
+    LA, LV, Ao as 100, 110, 120, 130) resampled to 0.8 x their finest spacing; the reference is
+    the fixed image, so the field moves reference points into the frame."""
+    import itk
+
+    from heartmodel.motion.registration import crop_to_heart, on_reference_grid
+
+    frame = on_reference_grid(frame, reference, True)
+    fixed, moving = crop_to_heart([reference, frame], [reference, frame], margin_mm, points)
+    spacing = 0.8 * min(fixed.GetSpacing())
+
+    def prepared(labels: sitk.Image):
+        a = sitk.GetArrayFromImage(labels)
+        out = np.zeros(a.shape, np.float32)
+        for value, label in zip((100, 110, 120, 130), (lab.LV_MYO, lab.LA, lab.LV, lab.AO)):
+            out[a == label] = value
+        image = sitk.GetImageFromArray(out)
+        image.CopyInformation(labels)
+        size = [int(np.ceil(n * s / spacing)) for n, s in zip(labels.GetSize(), labels.GetSpacing())]
+        image = sitk.Resample(image, size, sitk.Transform(), sitk.sitkNearestNeighbor, labels.GetOrigin(),
+                              [spacing] * 3, labels.GetDirection(), 0.0, sitk.sitkFloat32)
+        converted = itk.image_from_array(sitk.GetArrayFromImage(image))
+        converted.SetOrigin(image.GetOrigin())
+        converted.SetSpacing(image.GetSpacing())
+        converted.SetDirection(itk.matrix_from_array(np.asarray(image.GetDirection()).reshape(3, 3)))
+        return image, converted
+
+    fixed_sitk, fixed_itk = prepared(fixed)
+    _, moving_itk = prepared(moving)
+    parameters = itk.ParameterObject.New()
+    for name in ("translation", "affine", "bspline"):
+        pm = parameters.GetDefaultParameterMap(name)
+        if name == "bspline":
+            pm["Registration"] = ["MultiResolutionRegistration"]
+            pm["Metric"] = ["AdvancedMeanSquares"]
+            pm["MaximumNumberOfIterations"] = ["256"]
+            pm["FinalGridSpacingInPhysicalUnits"] = []
+            pm["MaximumNumberOfSamplingAttempts"] = ["4"]
+            pm["FinalGridSpacingInVoxels"] = ["18"]
+            pm["FinalBSplineInterpolationOrder"] = ["2"]
+        parameters.AddParameterMap(pm)
+    _, transform = itk.elastix_registration_method(fixed_itk, moving_itk, parameter_object=parameters,
+                                                   log_to_console=False)
+    with tempfile.TemporaryDirectory() as scratch:   # transformix writes its field to a folder
+        field = itk.transformix_deformation_field(moving_itk, transform, output_directory=scratch + "/")
+        displacement = np.array(itk.array_from_image(field), np.float64)
+    out = sitk.GetImageFromArray(displacement, isVector=True)
+    out.CopyInformation(fixed_sitk)
+    return out
+
+
+def volume_from_caps(model, moved: np.ndarray, truth: np.ndarray) -> dict[str, float]:
+    """The parts of the volume error (% of the true volume) due to each cap's nodes alone: the
+    volume with that cap estimated and everything else true, minus the true volume."""
+    v_true = model.volumes(truth).sum()
+    parts = {}
+    for name in ("mitral", "aortic"):
+        mixed = truth.copy()
+        mixed[model.faces[name]] = moved[model.faces[name]]
+        parts[name] = 100.0 * (model.volumes(mixed).sum() - v_true) / v_true
+    return parts
 
 
 def model_volume_error(model, truth: sitk.Image) -> float:
@@ -307,23 +447,30 @@ def random_cycle(rng: np.random.Generator, length_mm: float = 80.0) -> dict:
             "sector_deg": float(rng.uniform(0, 360)), "sector_width_deg": float(rng.uniform(50, 120))}
 
 
-SUMMARY_COLUMNS = ["cycle", "contrast", "frames", "completed", "model_volume_error_pct", "min_tet_ratio", "max_boundary_correction_mm",
+SUMMARY_COLUMNS = ["cycle", "contrast", "frames", "completed", "model_volume_error_pct", "min_tet_ratio",
+                   "collapsed_before_repair", "max_boundary_correction_mm",
                    "max_abs_volume_error_pct", "ef_pct", "true_ef_pct", "wall_normal_error_mm", "registration_s",
                    "segmentation_s", "dice_LV", "dice_LA", "dice_Ao", "dice_LV_min", "dice_LA_min", "dice_Ao_min"]
 
 
+ELASTIX_COLUMNS = ["completed", "min_tet_ratio", "collapsed_before_repair", "max_boundary_correction_mm",
+                   "max_abs_volume_error_pct", "ef_pct", "wall_normal_error_mm", "registration_s"]
+
+
 def print_summaries(rows: list[dict]) -> None:
-    print("| " + " | ".join(SUMMARY_COLUMNS) + " |")
-    print("|" + " --- |" * len(SUMMARY_COLUMNS))
+    columns = SUMMARY_COLUMNS + [f"elastix_{c}" for c in ELASTIX_COLUMNS if any(f"elastix_{c}" in r for r in rows)]
+    print("| " + " | ".join(columns) + " |")
+    print("|" + " --- |" * len(columns))
     for r in rows:
         cells = [f"{r.get(c, float('nan')):.3g}" if isinstance(r.get(c), float) else str(r.get(c, ""))
-                 for c in SUMMARY_COLUMNS]
+                 for c in columns]
         print("| " + " | ".join(cells) + " |")
     done = sum(r["completed"] == r["frames"] for r in rows)
     print(f"{done}/{len(rows)} cycles with every frame propagated")
     for r in rows:
-        if r.get("failure"):
-            print(f"{r['cycle']}: {r['failure'][:300]}")
+        for key in ("failure", "elastix_failure"):
+            if r.get(key):
+                print(f"{r['cycle']} ({key}): {r[key][:300]}")
 
 
 def main():
@@ -343,6 +490,9 @@ def main():
                     help="randomised family: this many cycles (maps in turn, half deformed to new anatomies, "
                          "random motion, CT/MR alternating with --segment, seeds from --seed)")
     ap.add_argument("--json", type=Path, help="write the cycle summaries here")
+    ap.add_argument("--only-frames", type=int, nargs="+", help="register only these frames (e.g. end systole)")
+    ap.add_argument("--elastix", action="store_true",
+                    help="also move the mesh with itk-elastix and the authors' recipe, side by side (pip install itk-elastix)")
     args = ap.parse_args()
     work = args.out or Path(tempfile.mkdtemp(prefix="bench_motion_labels_"))
     work.mkdir(parents=True, exist_ok=True)
@@ -353,7 +503,8 @@ def main():
         labels_img = maps[0]
         motion = {"shortening": args.shortening, "contraction": args.contraction, "twist_deg": args.twist}
         rows.append(run_cycle(labels_img, motion, args.frames, work, registration, args.segment, args.weights,
-                              args.seed, args.label_map[0].name))
+                              args.seed, args.label_map[0].name, args.elastix,
+                              args.only_frames))
     for i in range(args.cycles):
         rng = np.random.default_rng([args.seed, 4711, i])
         path, labels_img = args.label_map[i % len(maps)], maps[i % len(maps)]
@@ -366,7 +517,8 @@ def main():
         print(f"{name}: motion {json.dumps({k: round(v, 3) for k, v in motion.items()})}", flush=True)
         (work / name).mkdir(exist_ok=True)
         rows.append(run_cycle(labels_img, motion, args.frames, work / name, registration, contrast, args.weights,
-                              args.seed * 1000 + i, name))
+                              args.seed * 1000 + i, name, args.elastix,
+                              args.only_frames))
         rows[-1]["motion"] = motion
     print_summaries(rows)
     if args.json:

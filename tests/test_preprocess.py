@@ -158,3 +158,14 @@ def test_network_grid_beyond_the_scan_repeats_its_edge_or_is_minus_one(outside, 
 def test_unknown_outside_fov_mode_is_refused():
     with pytest.raises(InputError, match="outside_fov"):
         network_input(oblique_image(), "CT", PreprocessParams(network_size=16, outside_fov="mirror"))
+
+
+def test_index_points_are_itks_physical_points_on_an_oblique_anisotropic_grid():
+    from heartmodel.imageio import index_points
+
+    image = oblique_image(size=(30, 24, 14), low=0, high=1)
+    index_zyx = np.array([[0, 0, 0], [13, 23, 29], [5, 7, 11]])
+    expected = [image.TransformIndexToPhysicalPoint([int(i) for i in idx[::-1]]) for idx in index_zyx]
+    np.testing.assert_allclose(index_points(image, index_zyx), expected, atol=1e-9)
+    assert not np.allclose(np.asarray(image.GetDirection()), np.eye(3).ravel())   # oblique for real
+    assert len(set(image.GetSpacing())) > 1                                       # anisotropic

@@ -126,3 +126,11 @@ def same_grid(a: sitk.Image, b: sitk.Image, tol: float = 1e-4) -> bool:
             and np.allclose(a.GetSpacing(), b.GetSpacing(), atol=tol)
             and np.allclose(a.GetOrigin(), b.GetOrigin(), atol=tol * 10)
             and np.allclose(a.GetDirection(), b.GetDirection(), atol=tol))
+
+
+def index_points(image: sitk.Image, index_zyx: np.ndarray) -> np.ndarray:
+    """Physical (LPS mm) points of voxel indices given in numpy (z, y, x) order, e.g. from
+    np.argwhere on the image's array; honours the grid direction."""
+    direction = np.asarray(image.GetDirection()).reshape(3, 3)
+    index = np.asarray(index_zyx, float).reshape(-1, 3)[:, ::-1]
+    return np.asarray(image.GetOrigin()) + (index * np.asarray(image.GetSpacing())) @ direction.T

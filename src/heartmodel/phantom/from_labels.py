@@ -17,6 +17,7 @@ import numpy as np
 import SimpleITK as sitk
 
 from .. import labels as L
+from ..imageio import index_points
 from .imaging import bias_field, grid_direction, voxel_points
 
 
@@ -66,8 +67,7 @@ def random_grid(label: sitk.Image, rng, params: LabelRenderParams = LabelRenderP
     """An oblique anisotropic scan grid holding the label map's heart with a random margin."""
     array = sitk.GetArrayViewFromImage(label)
     idx = np.argwhere(array > 0)[::50]
-    direction_in = np.asarray(label.GetDirection()).reshape(3, 3)
-    points = np.asarray(label.GetOrigin()) + (idx[:, ::-1] * np.asarray(label.GetSpacing())) @ direction_in.T
+    points = index_points(label, idx)
     direction = grid_direction(rng.uniform(-params.rotation_deg, params.rotation_deg, 3))
     local = points @ direction
     margin = rng.uniform(*params.margin_mm, 3)

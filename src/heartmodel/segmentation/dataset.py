@@ -17,6 +17,7 @@ import numpy as np
 import SimpleITK as sitk
 
 from .. import labels as L
+from ..imageio import index_points
 from .synth import SynthParams, intensity_augment, synthesise
 
 VIEWS = ("axial", "coronal", "sagittal")
@@ -67,9 +68,7 @@ class Source:
                 keep.append(members[:: max(1, len(members) // (max_points // 7))])
             idx = idx[np.concatenate(keep)]
             self._foreground_classes = array[tuple(idx.T)].copy()
-            direction = np.asarray(self.classes.GetDirection()).reshape(3, 3)
-            self._foreground = (np.asarray(self.classes.GetOrigin())
-                                + (idx[:, ::-1] * np.asarray(self.classes.GetSpacing())) @ direction.T)
+            self._foreground = index_points(self.classes, idx)
         return self._foreground
 
     def foreground_point(self, rng: np.random.Generator, class_balance: float) -> np.ndarray:

@@ -20,6 +20,7 @@ import numpy as np
 import SimpleITK as sitk
 
 from .. import labels as L
+from ..imageio import index_points
 from .dataset import OUTSIDE, random_rotation
 
 CLASS_NAMES = {L.CLASS_TO_LABEL.index(v): L.LABEL_NAMES[v] for v in L.CLASS_TO_LABEL[1:]}
@@ -94,9 +95,7 @@ def _heart_points(classes: sitk.Image, max_points: int = 40000) -> tuple[np.ndar
     array = sitk.GetArrayViewFromImage(classes)
     idx = np.argwhere((array > 0) & (array != OUTSIDE))
     idx = idx[:: max(1, len(idx) // max_points)]
-    direction = np.asarray(classes.GetDirection()).reshape(3, 3)
-    points = np.asarray(classes.GetOrigin()) + (idx[:, ::-1] * np.asarray(classes.GetSpacing())) @ direction.T
-    return points, array[tuple(idx.T)]
+    return index_points(classes, idx), array[tuple(idx.T)]
 
 
 def _random_affine(centre: np.ndarray, rng, params: ShapeAugmentParams) -> sitk.AffineTransform:
