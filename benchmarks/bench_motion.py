@@ -1,6 +1,7 @@
 """Time and check stages 8-10 (registration, propagation, interpolation, solver input) on a phantom.
 
-    python benchmarks/bench_motion.py [--frames 10] [--seed 0] [--jobs 2] [--out DIR]
+    python benchmarks/bench_motion.py [--frames 10] [--seed 0] [--jobs 2] [--out DIR] [--reuse]
+        [--registration KEY=JSON ...]
 
 Builds a 10-frame phantom (heartmodel.phantom), cleans its label maps and builds the reference
 model with the geometry stages (not timed as motion), then runs the motion stages the way the
@@ -14,6 +15,7 @@ cap planarity. Figures, not asserts.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import tempfile
@@ -144,7 +146,10 @@ def main():
     ap.add_argument("--jobs", type=int, default=2, help="frames registered in parallel (one thread each)")
     ap.add_argument("--out", type=Path, default=None, help="work folder (default: a temporary one)")
     ap.add_argument("--reuse", action="store_true", help="reuse cleaned frames and mesh found in --out")
+    ap.add_argument("--registration", action="append", default=[], metavar="KEY=JSON",
+                    help="change a `registration` setting (once per setting), e.g. coarse_bspline_mesh_size=4")
     args = ap.parse_args()
+    registration = {k: json.loads(v) for k, _, v in (item.partition("=") for item in args.registration)}
     work = args.out or Path(tempfile.mkdtemp(prefix="bench_motion_"))
     for sub in ("cleanup", "registration", "motion"):
         (work / sub).mkdir(parents=True, exist_ok=True)
@@ -158,7 +163,7 @@ def main():
     with PeakMemory() as memory:
         t_case = time.perf_counter()
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-            results = list(pool.map(frame_job, [(f, ref_frame, work, {}) for f in frames]))
+            results = list(pool.map(frame_job, [(f, ref_frame, work, registration) for f in frames]))
         times["frames (registration + propagation, wall)"] = time.perf_counter() - t_case
         frame_points = [np.load(work / "motion" / f"frame{f}.npy") for f in frames]
         t = time.perf_counter()

@@ -287,16 +287,22 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
         if only_frames and k not in only_frames:
             continue
         truth, _ = project_caps(model, motion.forward(model.points, scale))
+        try:
+            frame = frame_labels(k, scale)
+            scans = (frame_scan(0, 0.0), frame_scan(k, scale)) if params.source == "image" else None
+        except Exception as exc:  # e.g. cleanup refuses the networks' labels: no frame for anyone
+            for track in tracks:
+                track.failures.append(f"frame {k}: {exc}")
+            print(f"{name} frame {k} (s {scale:.2f}): NO LABELS: {exc}", flush=True)
+            continue
         for track in tracks:
             try:
-                frame = frame_labels(k, scale)
-                scans = (frame_scan(0, 0.0), frame_scan(k, scale)) if params.source == "image" and not track.label \
-                    else None
                 t = time.perf_counter()
-                if track.label == "elastix":
-                    field = elastix_field(reference, frame, model.points)
+                if track.label == "elastix":    # the authors' recipe (heartmodel.motion.elastix), on the labels
+                    field = register_frame(reference, frame, ELASTIX, crop_points=model.points).field
                 elif scans:
-                    field = register_frame(*scans, params, crop_masks=[reference, frame], crop_points=model.points).field
+                    field = register_frame(*scans, params, crop_masks=[reference, frame],
+                                           crop_points=model.points).field
                 else:
                     field = register_frame(reference, frame, params, crop_points=model.points).field
                 seconds = time.perf_counter() - t
@@ -313,6 +319,9 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
         summary[f"dice_{s}"] = float(np.mean([d[s] for d in dice])) if dice else float("nan")
         summary[f"dice_{s}_min"] = float(np.min([d[s] for d in dice])) if dice else float("nan")
     return summary
+
+
+ELASTIX = RegistrationParams(method="elastix")
 
 
 class Track:
@@ -340,8 +349,9 @@ class Track:
         self.volume_errors.append(100 * (v_est - v_true) / v_true)
         self.normal_errors.append(normal.mean())
         return (f"registration {seconds:4.1f} s; volume {self.volume_errors[-1]:+5.2f} % (mitral cap's nodes "
-                f"{from_caps['mitral']:+5.2f}, aortic {from_caps['aortic']:+5.2f}); wall normal error mean {normal.mean():.2f} max {normal.max():.2f} mm; tets collapsed "
-                f"before repair {self.collapsed[-1]}; min tet volume ratio {self.ratios[-1]:.3f}; boundary correction "
+                f"{from_caps['mitral']:+5.2f}, aortic {from_caps['aortic']:+5.2f}); wall normal error mean "
+                f"{normal.mean():.2f} max {normal.max():.2f} mm; tets collapsed before repair {self.collapsed[-1]}; "
+                f"min tet volume ratio {self.ratios[-1]:.3f}; boundary correction "
                 f"{self.corrections[-1]:.2f} mm")
 
     def summary(self) -> dict:
@@ -356,59 +366,6 @@ class Track:
             f"{p}wall_normal_error_mm": float(np.mean(self.normal_errors)) if self.normal_errors else float("nan"),
             f"{p}registration_s": float(np.mean(self.seconds)) if self.seconds else float("nan"),
             f"{p}failure": "; ".join(self.failures)}
-
-
-def elastix_field(reference: sitk.Image, frame: sitk.Image, points: np.ndarray, margin_mm: float = 15.0) -> sitk.Image:
-    """The authors' recipe (Kong & Shadden, itk-elastix): translation -> affine -> B-spline,
-    AdvancedMeanSquares, 256 iterations, final grid 18 voxels, on the label maps (myocardium,
-    LA, LV, Ao as 100, 110, 120, 130) resampled to 0.8 x their finest spacing; the reference is
-    the fixed image, so the field moves reference points into the frame."""
-    import itk
-
-    from heartmodel.motion.registration import crop_to_heart, on_reference_grid
-
-    frame = on_reference_grid(frame, reference, True)
-    fixed, moving = crop_to_heart([reference, frame], [reference, frame], margin_mm, points)
-    spacing = 0.8 * min(fixed.GetSpacing())
-
-    def prepared(labels: sitk.Image):
-        a = sitk.GetArrayFromImage(labels)
-        out = np.zeros(a.shape, np.float32)
-        for value, label in zip((100, 110, 120, 130), (lab.LV_MYO, lab.LA, lab.LV, lab.AO)):
-            out[a == label] = value
-        image = sitk.GetImageFromArray(out)
-        image.CopyInformation(labels)
-        size = [int(np.ceil(n * s / spacing)) for n, s in zip(labels.GetSize(), labels.GetSpacing())]
-        image = sitk.Resample(image, size, sitk.Transform(), sitk.sitkNearestNeighbor, labels.GetOrigin(),
-                              [spacing] * 3, labels.GetDirection(), 0.0, sitk.sitkFloat32)
-        converted = itk.image_from_array(sitk.GetArrayFromImage(image))
-        converted.SetOrigin(image.GetOrigin())
-        converted.SetSpacing(image.GetSpacing())
-        converted.SetDirection(itk.matrix_from_array(np.asarray(image.GetDirection()).reshape(3, 3)))
-        return image, converted
-
-    fixed_sitk, fixed_itk = prepared(fixed)
-    _, moving_itk = prepared(moving)
-    parameters = itk.ParameterObject.New()
-    for name in ("translation", "affine", "bspline"):
-        pm = parameters.GetDefaultParameterMap(name)
-        if name == "bspline":
-            pm["Registration"] = ["MultiResolutionRegistration"]
-            pm["Metric"] = ["AdvancedMeanSquares"]
-            pm["MaximumNumberOfIterations"] = ["256"]
-            pm["FinalGridSpacingInPhysicalUnits"] = []
-            pm["MaximumNumberOfSamplingAttempts"] = ["4"]
-            pm["FinalGridSpacingInVoxels"] = ["18"]
-            pm["FinalBSplineInterpolationOrder"] = ["2"]
-        parameters.AddParameterMap(pm)
-    _, transform = itk.elastix_registration_method(fixed_itk, moving_itk, parameter_object=parameters,
-                                                   log_to_console=False)
-    with tempfile.TemporaryDirectory() as scratch:   # transformix writes its field to a folder
-        field = itk.transformix_deformation_field(moving_itk, transform, output_directory=scratch + "/")
-        displacement = np.array(itk.array_from_image(field), np.float64)
-    out = sitk.GetImageFromArray(displacement, isVector=True)
-    out.CopyInformation(fixed_sitk)
-    return out
 
 
 def volume_from_caps(model, moved: np.ndarray, truth: np.ndarray) -> dict[str, float]:
@@ -492,7 +449,8 @@ def main():
     ap.add_argument("--json", type=Path, help="write the cycle summaries here")
     ap.add_argument("--only-frames", type=int, nargs="+", help="register only these frames (e.g. end systole)")
     ap.add_argument("--elastix", action="store_true",
-                    help="also move the mesh with itk-elastix and the authors' recipe, side by side (pip install itk-elastix)")
+                    help="also move the mesh with itk-elastix and the authors' recipe, side by side "
+                         "(pip install itk-elastix)")
     args = ap.parse_args()
     work = args.out or Path(tempfile.mkdtemp(prefix="bench_motion_labels_"))
     work.mkdir(parents=True, exist_ok=True)

@@ -218,7 +218,7 @@ properties:
     type: object
     properties:
       source: {type: string, enum: [segmentation, image]}
-      method: {type: string, enum: [demons, diffeomorphic_demons, bspline]}
+      method: {type: string, enum: [demons, diffeomorphic_demons, bspline, elastix]}
       affine: {type: boolean}
       crop_margin_mm: {type: number, minimum: 0}
       label_weights:
@@ -248,6 +248,9 @@ properties:
       bspline_mesh_size: {type: integer, minimum: 1}
       bspline_iterations: {type: integer, minimum: 1}
       bspline_sampling: {type: number, exclusiveMinimum: 0, maximum: 1}
+      elastix_final_grid_voxels: {type: integer, minimum: 1}
+      elastix_iterations: {type: integer, minimum: 1}
+      elastix_grid_factor: {type: number, exclusiveMinimum: 0}
       seed: {type: integer}
       lv_prior:
         type: object

@@ -6,6 +6,7 @@ import SimpleITK as sitk
 
 from heartmodel import labels as lab
 from heartmodel.errors import StageError
+from heartmodel.motion.elastix import elastix_available
 from heartmodel.motion.features import FeatureParams, label_feature
 from heartmodel.motion.lvprior import LVPriorParams, apply_lv_prior
 from heartmodel.motion.model import MeshModel
@@ -53,11 +54,14 @@ METHODS = {
     "demons": FAST,
     "diffeomorphic_demons": dict(FAST, method="diffeomorphic_demons"),
     "bspline": dict(method="bspline", shrink_factors=[2, 1], bspline_iterations=15, bspline_mesh_size=5),
+    "elastix": dict(method="elastix", elastix_iterations=128),
 }
 
 
 @pytest.mark.parametrize("method", sorted(METHODS))
 def test_cardiac_motion_volume_and_surface(heart, method):
+    if method == "elastix" and not elastix_available():
+        pytest.skip("itk-elastix is not installed (optional: pip install itk-elastix)")
     h, grid, ref, model = heart
     t_es = h.es_fraction
     es = h.label_map(grid, t_es)
@@ -73,6 +77,14 @@ def test_cardiac_motion_volume_and_surface(heart, method):
     assert np.linalg.norm(moved - truth, axis=1).mean() < 2.0
     assert np.linalg.norm(truth - model.points, axis=1).max() > 6.0
     assert result.info["min_jacobian"] > 0
+
+
+def test_elastix_without_itk_elastix_is_a_clear_config_error(monkeypatch):
+    import heartmodel.motion.registration as registration
+
+    monkeypatch.setattr(registration, "elastix_available", lambda: False)
+    with pytest.raises(StageError, match="pip install itk-elastix"):
+        RegistrationParams.from_config({"method": "elastix"})
 
 
 def test_image_mode_tracks_the_contraction(heart):
@@ -173,7 +185,7 @@ def test_bad_config_is_refused():
     with pytest.raises(StageError, match="unknown registration config"):
         RegistrationParams.from_config({"nonsense": 1})
     with pytest.raises(StageError, match="method"):
-        RegistrationParams.from_config({"method": "elastix"})
+        RegistrationParams.from_config({"method": "optical_flow"})
     with pytest.raises(StageError, match="per shrink factor"):
         RegistrationParams.from_config({"shrink_factors": [4, 2, 1], "demons_iterations": [10]})
 

@@ -21,16 +21,17 @@ import SimpleITK as sitk
 
 from ..errors import StageError
 from ..imageio import same_grid
+from .elastix import elastix_available, elastix_displacement
 from .features import FeatureParams, image_feature, label_feature
 from .lvprior import LVPriorParams, apply_lv_prior
 
-METHODS = ("demons", "diffeomorphic_demons", "bspline")
+METHODS = ("demons", "diffeomorphic_demons", "bspline", "elastix")
 
 
 @dataclass
 class RegistrationParams:
     source: str = "segmentation"        # segmentation (cleaned label maps) | image
-    method: str = "demons"              # demons | diffeomorphic_demons | bspline
+    method: str = "demons"              # demons | diffeomorphic_demons | bspline | elastix (itk-elastix, optional)
     affine: bool = True                 # affine pre-alignment before the deformable stage
     crop_margin_mm: float = 15.0        # registration domain: heart bounding box + this margin
     label_weights: dict = field(default_factory=lambda: {"LV": 1.0, "LA": 0.3, "Ao": 0.3})
@@ -46,7 +47,10 @@ class RegistrationParams:
     bspline_mesh_size: int = 8          # B-spline control grid cells per axis
     bspline_iterations: int = 30        # LBFGSB iterations per level
     bspline_sampling: float = 0.1       # fraction of voxels sampled by the metric
-    seed: int = 1                       # random sampling seed (affine, bspline)
+    elastix_final_grid_voxels: int = 18  # method elastix: final B-spline grid spacing (voxels of its grid)
+    elastix_iterations: int = 256       # ... iterations per resolution
+    elastix_grid_factor: float = 0.8    # ... its grid spacing = this x the finest spacing of the frame
+    seed: int = 1                       # random sampling seed (affine, bspline, elastix)
     lv_prior: dict = field(default_factory=dict)   # {enabled, blend_mm, wall_band_mm, ...} (LVPriorParams)
 
     @classmethod
@@ -65,8 +69,11 @@ class RegistrationParams:
             raise StageError(f"registration.source must be 'segmentation' or 'image', not '{self.source}'")
         if self.method not in METHODS:
             raise StageError(f"registration.method must be one of {', '.join(METHODS)}, not '{self.method}'")
-        if self.method != "bspline" and len(self.demons_iterations) != len(self.shrink_factors):
+        if "demons" in self.method and len(self.demons_iterations) != len(self.shrink_factors):
             raise StageError("registration.demons_iterations needs one entry per shrink factor")
+        if self.method == "elastix" and not elastix_available():
+            raise StageError("registration.method 'elastix' needs itk-elastix, which is not installed "
+                             "(pip install itk-elastix)")
         unknown = sorted(set(self.lv_prior) - {"enabled"} - set(LVPriorParams.__dataclass_fields__))
         if unknown:
             raise StageError(f"unknown registration.lv_prior keys: {', '.join(unknown)}")
@@ -175,14 +182,19 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
         fixed = image_feature(fixed_raw, params.feature_smooth_mm)
         moving = image_feature(moving_raw, params.feature_smooth_mm)
     t_features = time.perf_counter() - start
-    affine = affine_stage(fixed, moving, params) if params.affine else sitk.AffineTransform(3)
+    use_affine = params.affine and params.method != "elastix"    # elastix has its own translation -> affine
+    affine = affine_stage(fixed, moving, params) if use_affine else sitk.AffineTransform(3)
     t_affine = time.perf_counter() - start - t_features
-    if params.method == "bspline":
+    if params.method == "elastix":
+        displacement = elastix_displacement(fixed_raw, moving_raw, is_label, params.elastix_final_grid_voxels,
+                                            params.elastix_iterations, params.elastix_grid_factor, params.seed)
+    elif params.method == "bspline":
         displacement = bspline_stage(fixed, moving, affine, params)
     else:
         displacement = demons_stage(fixed, moving, affine, params)
     t_deformable = time.perf_counter() - start - t_features - t_affine
-    if is_label and params.lv_prior_enabled:
+    lv_prior = is_label and params.lv_prior_enabled and params.method != "elastix"   # the authors' recipe as is
+    if lv_prior:
         lv_only = FeatureParams(label_weights={"LV": 1.0}, clamp_mm=params.clamp_mm, smooth_mm=params.feature_smooth_mm)
         lv_affine = affine_stage(label_feature(fixed_raw, lv_only), label_feature(moving_raw, lv_only), params)
         displacement = apply_lv_prior(displacement, lv_affine, fixed_raw, params.lv_prior_params())
@@ -191,7 +203,7 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
         "grid_size": list(fixed.GetSize()), "spacing_mm": list(fixed.GetSpacing()),
         "seconds": round(time.perf_counter() - start, 2),
         "seconds_features": round(t_features, 2), "seconds_affine": round(t_affine, 2),
-        "seconds_deformable": round(t_deformable, 2), "lv_prior": is_label and params.lv_prior_enabled,
+        "seconds_deformable": round(t_deformable, 2), "lv_prior": lv_prior,
     }
     info.update(field_diagnostics(displacement, fixed, moving))
     return RegistrationResult(field=sitk.Cast(displacement, sitk.sitkVectorFloat32), info=info)

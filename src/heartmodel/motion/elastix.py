@@ -1,0 +1,92 @@
+"""Registration with elastix (itk-elastix), the authors' recipe: an optional method.
+
+Kong & Shadden registered the processed segmentations with elastix: translation -> affine ->
+B-spline, AdvancedMeanSquares, 256 iterations, final B-spline grid 18 voxels, the label maps
+(myocardium, LA, LV, Ao as 100, 110, 120, 130) resampled to 0.8 x their finest spacing. Its
+B-spline field is smooth on the scale of its grid, which carries the vessel stubs along with
+their valves where the labels show no edge. itk-elastix is not a dependency of the workflow
+(with ITK it installs ~1.6 GB): `pip install itk-elastix` to use it.
+"""
+
+from __future__ import annotations
+
+import tempfile
+
+import numpy as np
+import SimpleITK as sitk
+
+from .. import labels as lab
+from ..errors import StageError
+
+LABEL_INTENSITIES = ((lab.LV_MYO, 100.0), (lab.LA, 110.0), (lab.LV, 120.0), (lab.AO, 130.0))
+
+
+def elastix_available() -> bool:
+    try:
+        import itk  # noqa: F401
+
+        return hasattr(itk, "elastix_registration_method")
+    except ImportError:
+        return False
+
+
+def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, final_grid_voxels: int = 18,
+                         iterations: int = 256, grid_factor: float = 0.8, seed: int = 1) -> sitk.Image:
+    """Displacement (VectorFloat64, mm) on `fixed`'s grid sending fixed points into `moving`.
+
+    `fixed` and `moving` share a grid (the cropped reference); label maps get the authors'
+    intensities, images are used as they are.
+    """
+    if not elastix_available():
+        raise StageError("registration.method 'elastix' needs itk-elastix (pip install itk-elastix)")
+    import itk
+
+    spacing = grid_factor * min(fixed.GetSpacing())
+    size = [int(np.ceil(n * s / spacing)) for n, s in zip(fixed.GetSize(), fixed.GetSpacing())]
+    interpolator = sitk.sitkNearestNeighbor if is_label else sitk.sitkLinear
+
+    def prepared(image: sitk.Image):
+        if is_label:
+            a = sitk.GetArrayViewFromImage(image)
+            values = np.zeros(a.shape, np.float32)
+            for label, intensity in LABEL_INTENSITIES:
+                values[a == label] = intensity
+            source = sitk.GetImageFromArray(values)
+            source.CopyInformation(image)
+        else:
+            source = sitk.Cast(image, sitk.sitkFloat32)
+        resampled = sitk.Resample(source, size, sitk.Transform(), interpolator, fixed.GetOrigin(), [spacing] * 3,
+                                  fixed.GetDirection(), 0.0, sitk.sitkFloat32)
+        converted = itk.image_from_array(sitk.GetArrayFromImage(resampled))
+        converted.SetOrigin(resampled.GetOrigin())
+        converted.SetSpacing(resampled.GetSpacing())
+        converted.SetDirection(itk.matrix_from_array(np.asarray(resampled.GetDirection()).reshape(3, 3)))
+        return resampled, converted
+
+    grid, fixed_itk = prepared(fixed)
+    _, moving_itk = prepared(moving)
+    parameters = itk.ParameterObject.New()
+    for name in ("translation", "affine", "bspline"):
+        pm = parameters.GetDefaultParameterMap(name)
+        pm["RandomSeed"] = [str(int(seed))]
+        if name == "bspline":
+            pm["Registration"] = ["MultiResolutionRegistration"]
+            pm["Metric"] = ["AdvancedMeanSquares"]
+            pm["MaximumNumberOfIterations"] = [str(int(iterations))]
+            pm["FinalGridSpacingInPhysicalUnits"] = []
+            pm["MaximumNumberOfSamplingAttempts"] = ["4"]
+            pm["FinalGridSpacingInVoxels"] = [str(int(final_grid_voxels))]
+            pm["FinalBSplineInterpolationOrder"] = ["2"]
+        parameters.AddParameterMap(pm)
+    try:
+        _, transform = itk.elastix_registration_method(fixed_itk, moving_itk, parameter_object=parameters,
+                                                       log_to_console=False)
+        with tempfile.TemporaryDirectory() as scratch:   # transformix writes its field into a folder
+            field = itk.transformix_deformation_field(moving_itk, transform, output_directory=scratch + "/")
+            values = np.array(itk.array_from_image(field), np.float64)
+    except RuntimeError as exc:
+        raise StageError(f"elastix failed: {str(exc).strip().splitlines()[-1][:300]}") from None
+    displacement = sitk.GetImageFromArray(values, isVector=True)
+    displacement.CopyInformation(grid)
+    # back onto the (cropped) reference grid, where every method's field lives
+    return sitk.Resample(displacement, fixed, sitk.Transform(), sitk.sitkLinear, 0.0, sitk.sitkVectorFloat64)
