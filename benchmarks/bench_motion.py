@@ -147,7 +147,7 @@ def main():
     ap.add_argument("--out", type=Path, default=None, help="work folder (default: a temporary one)")
     ap.add_argument("--reuse", action="store_true", help="reuse cleaned frames and mesh found in --out")
     ap.add_argument("--registration", action="append", default=[], metavar="KEY=JSON",
-                    help="change a `registration` setting (once per setting), e.g. coarse_bspline_mesh_size=4")
+                    help="change a `registration` setting (once per setting), e.g. method='\"elastix\"'")
     args = ap.parse_args()
     registration = {k: json.loads(v) for k, _, v in (item.partition("=") for item in args.registration)}
     work = args.out or Path(tempfile.mkdtemp(prefix="bench_motion_"))
