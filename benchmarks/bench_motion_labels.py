@@ -395,12 +395,16 @@ def model_volume_error(model, truth: sitk.Image) -> float:
 
 
 def random_cycle(rng: np.random.Generator, length_mm: float = 80.0) -> dict:
-    """Motion of one randomised cycle: EF about 0.2-0.7, base descent <= 15 mm, twist <= 15 deg,
-    asymmetric and (half of the cycles) regionally hypokinetic contraction."""
+    """Motion of one randomised cycle: LV EF 0.2-0.7 (the LV's volume scales by about
+    (1 - shortening)(1 - contraction)^2; a hypokinetic sector lowers it), base descent <= 15 mm,
+    twist <= 15 deg, asymmetric and (half of the cycles) regionally hypokinetic contraction. The
+    model's EF is lower than the LV's: its stubs contract less."""
     hypo = rng.random() < 0.5
-    return {"shortening": float(min(rng.uniform(0.04, 0.2), 15.0 / length_mm)),
-            "contraction": float(rng.uniform(0.08, 0.38)), "twist_deg": float(rng.uniform(-15, 15)),
-            "asymmetry": float(rng.uniform(-0.5, 0.5)), "hypokinesis": float(rng.uniform(0.4, 0.9) if hypo else 0.0),
+    shortening = float(min(rng.uniform(0.04, 0.2), 15.0 / length_mm))
+    ef = rng.uniform(0.2, 0.7)
+    return {"shortening": shortening, "contraction": float(1.0 - np.sqrt((1.0 - ef) / (1.0 - shortening))),
+            "twist_deg": float(rng.uniform(-15, 15)), "asymmetry": float(rng.uniform(-0.5, 0.5)),
+            "hypokinesis": float(rng.uniform(0.4, 0.9) if hypo else 0.0),
             "sector_deg": float(rng.uniform(0, 360)), "sector_width_deg": float(rng.uniform(50, 120))}
 
 
