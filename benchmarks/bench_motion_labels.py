@@ -212,6 +212,24 @@ class Segmenter:
         return predicted, scan, dice
 
 
+MOTION_MODEL = 2   # LVMotion's version: change it when the known motion changes, so no cache outlives it
+CACHED = ("truth_*.nii.gz", "cleaned_*.nii.gz", "segmentation_*.json", "scan_*.nii.gz")
+
+
+def keep_cache_only_for(work: Path, stamp: dict) -> None:
+    """Cached frames in `work` belong to one cycle (motion, frames, contrast, seed, weights): any
+    left by another are removed, so a changed motion never meets the old one's labels."""
+    record = work / "cycle.json"
+    if record.exists() and json.loads(record.read_text()) == json.loads(json.dumps(stamp)):
+        return
+    stale = [path for pattern in CACHED for path in work.glob(pattern)]
+    if stale:
+        print(f"{work.name}: {len(stale)} cached frames are of another cycle: removed", flush=True)
+    for path in stale:
+        path.unlink()
+    record.write_text(json.dumps(stamp))
+
+
 def cycle_scales(n_frames: int, systole: float = 0.35) -> np.ndarray:
     """Contraction s per frame over one cycle: ED (0) -> ES (1) at `systole`, slower refilling."""
     t = np.arange(n_frames) / n_frames
@@ -236,6 +254,8 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     summary = {"cycle": name, "contrast": segment or "truth", "frames": frames, "completed": 0,
                "base_descent_mm": motion_args.get("shortening", 0) * length}
     dice = []
+    keep_cache_only_for(work, {"motion": motion_args, "frames": frames, "segment": segment, "seed": seed,
+                               "weights": str(weights) if segment else None, "motion_model": MOTION_MODEL})
     params = RegistrationParams.from_config(registration)
     if params.source == "image" and segmenter is None:
         raise SystemExit("registration source 'image' needs --segment (the rendered scans)")
