@@ -218,7 +218,7 @@ properties:
     type: object
     properties:
       source: {type: string, enum: [segmentation, image]}
-      method: {type: string, enum: [demons, diffeomorphic_demons, bspline, elastix]}
+      method: {type: string, enum: [demons, diffeomorphic_demons, bspline, elastix, syn]}
       affine: {type: boolean}
       crop_margin_mm: {type: number, minimum: 0}
       label_weights:
@@ -251,6 +251,14 @@ properties:
       elastix_final_grid_voxels: {type: integer, minimum: 1}
       elastix_iterations: {type: integer, minimum: 1}
       elastix_grid_factor: {type: number, exclusiveMinimum: 0}
+      syn_metric: {type: string, enum: [meansquares, cc]}
+      syn_iterations:
+        type: array
+        items: {type: integer, minimum: 0}
+        minItems: 1
+      syn_gradient_step: {type: number, exclusiveMinimum: 0}
+      syn_update_sigma_voxels: {type: number, minimum: 0}
+      syn_total_sigma_voxels: {type: number, minimum: 0}
       seed: {type: integer}
       lv_prior:
         type: object

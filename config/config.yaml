@@ -182,7 +182,7 @@ tetmesh:
 # --- motion and solver input (stages 8-10) -------------------------------------
 registration:
   source: segmentation            # segmentation (cleaned label maps, as the paper) | image
-  method: demons                  # demons (fast symmetric forces) | diffeomorphic_demons | bspline | elastix
+  method: demons                  # demons (fast symmetric forces) | diffeomorphic_demons | bspline | elastix | syn
   affine: true                    # affine pre-alignment (mean squares) before the deformable stage
   crop_margin_mm: 15.0            # registration domain: mesh bounding box (within the heart) + this
   label_weights: {LV: 1.0, LA: 0.3, Ao: 0.3}   # weights of the per-label distance maps
@@ -201,7 +201,12 @@ registration:
   elastix_final_grid_voxels: 18   # method elastix (needs itk-elastix): final B-spline grid spacing, voxels
   elastix_iterations: 256         # ... iterations per resolution
   elastix_grid_factor: 0.8        # ... label maps resampled to this x their finest spacing
-  seed: 1                         # random sampling seed (affine, bspline)
+  syn_metric: meansquares         # method syn (needs antspyx): ANTs SyN on the feature images; meansquares | cc
+  syn_iterations: [100, 70, 20]   # ... per shrink factor
+  syn_gradient_step: 0.25         # ... velocity step
+  syn_update_sigma_voxels: 3.0    # ... Gaussian sigma of each update
+  syn_total_sigma_voxels: 0.0     # ... of the total field
+  seed: 1                         # random sampling seed (affine, bspline, elastix, syn)
   lv_prior:                       # segmentation source: the LV's affine motion where labels show none
     enabled: true                 # (motion along the walls, inside the LV); normal wall motion kept
     blend_mm: 4.0                 # Gaussian sigma of the LV mask weighting it

@@ -7,6 +7,7 @@ import SimpleITK as sitk
 from heartmodel import labels as lab
 from heartmodel.errors import StageError
 from heartmodel.motion.elastix import elastix_available
+from heartmodel.motion.syn import syn_available
 from heartmodel.motion.features import FeatureParams, label_feature
 from heartmodel.motion.lvprior import LVPriorParams, apply_lv_prior
 from heartmodel.motion.model import MeshModel
@@ -55,6 +56,7 @@ METHODS = {
     "diffeomorphic_demons": dict(FAST, method="diffeomorphic_demons"),
     "bspline": dict(method="bspline", shrink_factors=[2, 1], bspline_iterations=15, bspline_mesh_size=5),
     "elastix": dict(method="elastix", elastix_iterations=128),
+    "syn": dict(method="syn"),
 }
 
 
@@ -62,11 +64,13 @@ METHODS = {
 def test_cardiac_motion_volume_and_surface(heart, method):
     if method == "elastix" and not elastix_available():
         pytest.skip("itk-elastix is not installed (optional: pip install itk-elastix)")
+    if method == "syn" and not syn_available():
+        pytest.skip("antspyx is not installed (optional: pip install --no-deps antspyx)")
     h, grid, ref, model = heart
     t_es = h.es_fraction
     es = h.label_map(grid, t_es)
     result = register_frame(ref, es, RegistrationParams(**METHODS[method]), crop_points=model.points)
-    assert result.info["method"] == method
+    assert result.info["method"] == METHODS[method].get("method", "demons")
     disp, _ = sample_field(result.field, model.points)
     moved = model.points + disp
     truth = model.points + h.displacement(model.points, t_es)
@@ -85,6 +89,14 @@ def test_elastix_without_itk_elastix_is_a_clear_config_error(monkeypatch):
     monkeypatch.setattr(registration, "elastix_available", lambda: False)
     with pytest.raises(StageError, match="pip install itk-elastix"):
         RegistrationParams.from_config({"method": "elastix"})
+
+
+def test_syn_without_antspyx_is_a_clear_config_error(monkeypatch):
+    import heartmodel.motion.registration as registration
+
+    monkeypatch.setattr(registration, "syn_available", lambda: False)
+    with pytest.raises(StageError, match="pip install --no-deps antspyx"):
+        RegistrationParams.from_config({"method": "syn"})
 
 
 def test_image_mode_tracks_the_contraction(heart):

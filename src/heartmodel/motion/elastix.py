@@ -61,14 +61,15 @@ def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
         converted.SetOrigin(resampled.GetOrigin())
         converted.SetSpacing(resampled.GetSpacing())
         converted.SetDirection(itk.matrix_from_array(np.asarray(resampled.GetDirection()).reshape(3, 3)))
-        return resampled, converted
+        return converted
 
-    grid, fixed_itk = prepared(fixed)
-    _, moving_itk = prepared(moving)
+    fixed_itk = prepared(fixed)
+    moving_itk = prepared(moving)
     parameters = itk.ParameterObject.New()
     for name in ("translation", "affine", "bspline"):
         pm = parameters.GetDefaultParameterMap(name)
         pm["RandomSeed"] = [str(int(seed))]
+        pm["WriteResultImage"] = ["false"]     # the warped image is not used: ~1/3 of the time
         if name == "bspline":
             pm["Registration"] = ["MultiResolutionRegistration"]
             pm["Metric"] = ["AdvancedMeanSquares"]
@@ -81,12 +82,31 @@ def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     try:
         _, transform = itk.elastix_registration_method(fixed_itk, moving_itk, parameter_object=parameters,
                                                        log_to_console=False)
+        # transformix evaluates the whole chain on the reference grid at half its resolution
+        # (the B-spline is smooth on the scale of its ~15 mm grid); it is interpolated after
+        coarse = sitk.BinShrink(fixed, [2, 2, 2])
+        for index in range(transform.GetNumberOfParameterMaps()):
+            for key, value in _grid_parameters(coarse).items():
+                transform.SetParameter(index, key, value)
         with tempfile.TemporaryDirectory() as scratch:   # transformix writes its field into a folder
             field = itk.transformix_deformation_field(moving_itk, transform, output_directory=scratch + "/")
             values = np.array(itk.array_from_image(field), np.float64)
     except RuntimeError as exc:
         raise StageError(f"elastix failed: {str(exc).strip().splitlines()[-1][:300]}") from None
+    if values.shape[:3] != tuple(reversed(coarse.GetSize())):
+        raise StageError(f"transformix returned a field of shape {values.shape[:3]}, not the grid asked for")
     displacement = sitk.GetImageFromArray(values, isVector=True)
-    displacement.CopyInformation(grid)
-    # back onto the (cropped) reference grid, where every method's field lives
-    return sitk.Resample(displacement, fixed, sitk.Transform(), sitk.sitkLinear, 0.0, sitk.sitkVectorFloat64)
+    displacement.CopyInformation(coarse)
+    # beyond the coarse grid's outer voxel centres the nearest values are kept
+    return sitk.Resample(displacement, fixed, sitk.Transform(), sitk.sitkLinear, 0.0, sitk.sitkVectorFloat64,
+                         useNearestNeighborExtrapolator=True)
+
+
+def _grid_parameters(image: sitk.Image) -> dict[str, list[str]]:
+    """An image grid as elastix parameters (its Direction is stored column by column)."""
+    column_major = np.asarray(image.GetDirection()).reshape(3, 3).T.ravel()
+    return {"Size": [str(n) for n in image.GetSize()], "Index": ["0", "0", "0"],
+            "Spacing": [repr(float(v)) for v in image.GetSpacing()],
+            "Origin": [repr(float(v)) for v in image.GetOrigin()],
+            "Direction": [repr(float(v)) for v in column_major], "UseDirectionCosines": ["true"]}
+

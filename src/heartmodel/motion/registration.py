@@ -24,14 +24,15 @@ from ..imageio import same_grid
 from .elastix import elastix_available, elastix_displacement
 from .features import FeatureParams, image_feature, label_feature
 from .lvprior import LVPriorParams, apply_lv_prior
+from .syn import syn_available, syn_displacement
 
-METHODS = ("demons", "diffeomorphic_demons", "bspline", "elastix")
+METHODS = ("demons", "diffeomorphic_demons", "bspline", "elastix", "syn")
 
 
 @dataclass
 class RegistrationParams:
     source: str = "segmentation"        # segmentation (cleaned label maps) | image
-    method: str = "demons"              # demons | diffeomorphic_demons | bspline | elastix (itk-elastix, optional)
+    method: str = "demons"              # demons | diffeomorphic_demons | bspline | elastix | syn (optional extras)
     affine: bool = True                 # affine pre-alignment before the deformable stage
     crop_margin_mm: float = 15.0        # registration domain: heart bounding box + this margin
     label_weights: dict = field(default_factory=lambda: {"LV": 1.0, "LA": 0.3, "Ao": 0.3})
@@ -50,7 +51,12 @@ class RegistrationParams:
     elastix_final_grid_voxels: int = 18  # method elastix: final B-spline grid spacing (voxels of its grid)
     elastix_iterations: int = 256       # ... iterations per resolution
     elastix_grid_factor: float = 0.8    # ... its grid spacing = this x the finest spacing of the frame
-    seed: int = 1                       # random sampling seed (affine, bspline, elastix)
+    syn_metric: str = "meansquares"     # method syn (antspyx): meansquares | cc
+    syn_iterations: list = field(default_factory=lambda: [100, 70, 20])   # ... per shrink factor
+    syn_gradient_step: float = 0.25     # ... velocity step
+    syn_update_sigma_voxels: float = 3.0   # ... Gaussian sigma of each update (voxels of its level)
+    syn_total_sigma_voxels: float = 0.0    # ... of the total field (0: none)
+    seed: int = 1                       # random sampling seed (affine, bspline, elastix, syn)
     lv_prior: dict = field(default_factory=dict)   # {enabled, blend_mm, wall_band_mm, ...} (LVPriorParams)
 
     @classmethod
@@ -71,6 +77,13 @@ class RegistrationParams:
             raise StageError(f"registration.method must be one of {', '.join(METHODS)}, not '{self.method}'")
         if "demons" in self.method and len(self.demons_iterations) != len(self.shrink_factors):
             raise StageError("registration.demons_iterations needs one entry per shrink factor")
+        if self.syn_metric not in ("meansquares", "cc"):
+            raise StageError(f"registration.syn_metric must be 'meansquares' or 'cc', not '{self.syn_metric}'")
+        if self.method == "syn" and len(self.syn_iterations) != len(self.shrink_factors):
+            raise StageError("registration.syn_iterations needs one entry per shrink factor")
+        if self.method == "syn" and not syn_available():
+            raise StageError("registration.method 'syn' needs antspyx, which is not installed "
+                             "(pip install --no-deps antspyx)")
         if self.method == "elastix" and not elastix_available():
             raise StageError("registration.method 'elastix' needs itk-elastix, which is not installed "
                              "(pip install itk-elastix)")
@@ -186,10 +199,17 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
     affine = affine_stage(fixed, moving, params) if use_affine else sitk.AffineTransform(3)
     t_affine = time.perf_counter() - start - t_features
     if params.method == "elastix":
-        displacement = elastix_displacement(fixed_raw, moving_raw, is_label, params.elastix_final_grid_voxels,
-                                            params.elastix_iterations, params.elastix_grid_factor, params.seed)
+        displacement = elastix_displacement(
+            fixed_raw, moving_raw, is_label, params.elastix_final_grid_voxels, params.elastix_iterations,
+            params.elastix_grid_factor, params.seed)
     elif params.method == "bspline":
         displacement = bspline_stage(fixed, moving, affine, params)
+    elif params.method == "syn":
+        displacement = syn_displacement(
+            fixed, moving, affine, metric=params.syn_metric, gradient_step=params.syn_gradient_step,
+            update_sigma_voxels=params.syn_update_sigma_voxels, total_sigma_voxels=params.syn_total_sigma_voxels,
+            iterations=params.syn_iterations, shrink_factors=params.shrink_factors,
+            smoothing_voxels=[f / 2 if f > 1 else 0 for f in params.shrink_factors], seed=params.seed)
     else:
         displacement = demons_stage(fixed, moving, affine, params)
     t_deformable = time.perf_counter() - start - t_features - t_affine
