@@ -182,7 +182,7 @@ tetmesh:
 # --- motion and solver input (stages 8-10) -------------------------------------
 registration:
   source: segmentation            # segmentation (cleaned label maps, as the paper) | image
-  method: demons                  # demons (fast symmetric forces) | diffeomorphic_demons | bspline | elastix | syn
+  method: elastix                 # elastix (the authors' recipe) | demons (fast symmetric forces) | diffeomorphic_demons | bspline | syn
   affine: true                    # affine pre-alignment (mean squares) before the deformable stage
   crop_margin_mm: 15.0            # registration domain: mesh bounding box (within the heart) + this
   label_weights: {LV: 1.0, LA: 0.3, Ao: 0.3}   # weights of the per-label distance maps
@@ -198,7 +198,7 @@ registration:
   bspline_mesh_size: 8            # method bspline: control grid cells per axis
   bspline_iterations: 30          # method bspline: LBFGSB iterations per level
   bspline_sampling: 0.1           # method bspline: fraction of voxels sampled by the metric
-  elastix_final_grid_voxels: 18   # method elastix (needs itk-elastix): final B-spline grid spacing, voxels
+  elastix_final_grid_voxels: 18   # method elastix: final B-spline grid spacing, voxels
   elastix_iterations: 256         # ... iterations per resolution
   elastix_grid_factor: 0.8        # ... label maps resampled to this x their finest spacing
   syn_metric: meansquares         # method syn (needs antspyx): ANTs SyN on the feature images; meansquares | cc

@@ -6,7 +6,6 @@ import SimpleITK as sitk
 
 from heartmodel import labels as lab
 from heartmodel.errors import StageError
-from heartmodel.motion.elastix import elastix_available
 from heartmodel.motion.syn import syn_available
 from heartmodel.motion.features import FeatureParams, label_feature
 from heartmodel.motion.lvprior import LVPriorParams, apply_lv_prior
@@ -17,7 +16,7 @@ from heartmodel.motion.registration import (RegistrationParams, identity_field, 
 from heartmodel.motion.synthetic import SyntheticHeart, grid_points
 from imaging import rotation as rotation_about
 
-FAST = dict(shrink_factors=[2, 1], demons_iterations=[30, 15], affine_iterations=30)
+FAST = dict(method="demons", shrink_factors=[2, 1], demons_iterations=[30, 15], affine_iterations=30)
 
 
 @pytest.fixture(scope="module")
@@ -62,15 +61,13 @@ METHODS = {
 
 @pytest.mark.parametrize("method", sorted(METHODS))
 def test_cardiac_motion_volume_and_surface(heart, method):
-    if method == "elastix" and not elastix_available():
-        pytest.skip("itk-elastix is not installed (optional: pip install itk-elastix)")
     if method == "syn" and not syn_available():
         pytest.skip("antspyx is not installed (optional: pip install --no-deps antspyx)")
     h, grid, ref, model = heart
     t_es = h.es_fraction
     es = h.label_map(grid, t_es)
     result = register_frame(ref, es, RegistrationParams(**METHODS[method]), crop_points=model.points)
-    assert result.info["method"] == METHODS[method].get("method", "demons")
+    assert result.info["method"] == METHODS[method]["method"]
     disp, _ = sample_field(result.field, model.points)
     moved = model.points + disp
     truth = model.points + h.displacement(model.points, t_es)
@@ -199,7 +196,11 @@ def test_bad_config_is_refused():
     with pytest.raises(StageError, match="method"):
         RegistrationParams.from_config({"method": "optical_flow"})
     with pytest.raises(StageError, match="per shrink factor"):
-        RegistrationParams.from_config({"shrink_factors": [4, 2, 1], "demons_iterations": [10]})
+        RegistrationParams.from_config({"method": "demons", "shrink_factors": [4, 2, 1], "demons_iterations": [10]})
+    with pytest.raises(StageError, match="per shrink factor"):
+        RegistrationParams.from_config({"method": "syn", "shrink_factors": [4, 2, 1], "syn_iterations": [10]})
+    with pytest.raises(StageError, match="syn_metric"):
+        RegistrationParams.from_config({"syn_metric": "mattes"})
 
 
 def test_empty_frame_is_a_stage_error(heart):

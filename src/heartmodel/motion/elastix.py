@@ -1,15 +1,16 @@
-"""Registration with elastix (itk-elastix), the authors' recipe: an optional method.
+"""Registration with elastix (itk-elastix), the authors' recipe: the default method.
 
 Kong & Shadden registered the processed segmentations with elastix: translation -> affine ->
 B-spline, AdvancedMeanSquares, 256 iterations, final B-spline grid 18 voxels, the label maps
 (myocardium, LA, LV, Ao as 100, 110, 120, 130) resampled to 0.8 x their finest spacing. Its
 B-spline field is smooth on the scale of its grid, which carries the vessel stubs along with
-their valves where the labels show no edge. itk-elastix is not a dependency of the workflow
-(with ITK it installs ~1.6 GB): `pip install itk-elastix` to use it.
+their valves where the labels show no edge. itk-elastix (with ITK's Python modules, ~1.6 GB
+installed) is in requirements.txt; without it this method is refused with a clear message.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import tempfile
 
 import numpy as np
@@ -22,10 +23,9 @@ LABEL_INTENSITIES = ((lab.LV_MYO, 100.0), (lab.LA, 110.0), (lab.LV, 120.0), (lab
 
 
 def elastix_available() -> bool:
+    # find the module without loading it: ITK's Python modules take ~12 s to load
     try:
-        import itk  # noqa: F401
-
-        return hasattr(itk, "elastix_registration_method")
+        return importlib.util.find_spec("itk") is not None and importlib.util.find_spec("itk.ElastixPython") is not None
     except ImportError:
         return False
 

@@ -32,7 +32,7 @@ METHODS = ("demons", "diffeomorphic_demons", "bspline", "elastix", "syn")
 @dataclass
 class RegistrationParams:
     source: str = "segmentation"        # segmentation (cleaned label maps) | image
-    method: str = "demons"              # demons | diffeomorphic_demons | bspline | elastix | syn (optional extras)
+    method: str = "elastix"             # elastix | demons | diffeomorphic_demons | bspline | syn (optional extra)
     affine: bool = True                 # affine pre-alignment before the deformable stage
     crop_margin_mm: float = 15.0        # registration domain: heart bounding box + this margin
     label_weights: dict = field(default_factory=lambda: {"LV": 1.0, "LA": 0.3, "Ao": 0.3})
@@ -86,7 +86,7 @@ class RegistrationParams:
                              "(pip install --no-deps antspyx)")
         if self.method == "elastix" and not elastix_available():
             raise StageError("registration.method 'elastix' needs itk-elastix, which is not installed "
-                             "(pip install itk-elastix)")
+                             "(pip install itk-elastix, or pip install -r requirements.txt)")
         unknown = sorted(set(self.lv_prior) - {"enabled"} - set(LVPriorParams.__dataclass_fields__))
         if unknown:
             raise StageError(f"unknown registration.lv_prior keys: {', '.join(unknown)}")
