@@ -6,9 +6,11 @@ sends a point of the reference anatomy (a mesh node) to where that anatomy is in
 x_frame = x_ref + u(x_ref). It is stored as a displacement field u (vector image, LPS mm) on
 the reference grid, cropped to the heart, whatever method produced it.
 
-Coarse to fine: an optional affine stage (mean squares) initialises a multi-resolution demons
-(fast symmetric forces, or diffeomorphic) or a B-spline registration (LBFGSB). On label maps the
-LV's own affine motion then fills in what they cannot show (`lvprior`).
+The default is the authors' elastix recipe (`elastix.py`: its own translation -> affine ->
+B-spline). The other methods are coarse to fine: an optional affine stage (mean squares)
+initialises a multi-resolution demons (fast symmetric forces, or diffeomorphic), a B-spline
+registration (LBFGSB) or ANTs SyN (`syn.py`); on label maps the LV's own affine motion then fills
+in what they cannot show (`lvprior`).
 """
 
 from __future__ import annotations
@@ -199,9 +201,8 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
     affine = affine_stage(fixed, moving, params) if use_affine else sitk.AffineTransform(3)
     t_affine = time.perf_counter() - start - t_features
     if params.method == "elastix":
-        displacement = elastix_displacement(
-            fixed_raw, moving_raw, is_label, params.elastix_final_grid_voxels, params.elastix_iterations,
-            params.elastix_grid_factor, params.seed)
+        displacement = elastix_displacement(fixed_raw, moving_raw, is_label, params.elastix_final_grid_voxels,
+                                            params.elastix_iterations, params.elastix_grid_factor, params.seed)
     elif params.method == "bspline":
         displacement = bspline_stage(fixed, moving, affine, params)
     elif params.method == "syn":
