@@ -6,13 +6,13 @@ import SimpleITK as sitk
 
 from heartmodel import labels as lab
 from heartmodel.errors import StageError
-from heartmodel.motion.syn import syn_available
 from heartmodel.motion.features import FeatureParams, label_feature
 from heartmodel.motion.lvprior import LVPriorParams, apply_lv_prior
 from heartmodel.motion.model import MeshModel
 from heartmodel.motion.propagate import sample_field
 from heartmodel.motion.registration import (RegistrationParams, identity_field, jacobian_determinant,
                                             on_reference_grid, register_frame)
+from heartmodel.motion.syn import syn_available
 from heartmodel.motion.synthetic import SyntheticHeart, grid_points
 from imaging import rotation as rotation_about
 

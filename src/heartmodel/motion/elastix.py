@@ -109,4 +109,3 @@ def _grid_parameters(image: sitk.Image) -> dict[str, list[str]]:
             "Spacing": [repr(float(v)) for v in image.GetSpacing()],
             "Origin": [repr(float(v)) for v in image.GetOrigin()],
             "Direction": [repr(float(v)) for v in column_major], "UseDirectionCosines": ["true"]}
-

@@ -4,8 +4,8 @@ SyN (Avants et al. 2008) integrates a smooth velocity: its field is invertible b
 the reference for diffeomorphic registration in the field. Here it runs on the same feature
 images as the demons (label distance maps or scaled intensities), after the same affine stage,
 through `antsRegistration` itself (antspyx wraps the ANTs binaries). antspyx is an optional
-extra: `pip install antspyx` (22 MB; its metadata pins older numpy/scipy than ours, so install
-it with `--no-deps` beside our pins: it runs with them).
+extra: `pip install --no-deps antspyx` (22 MB; its metadata pins older numpy and scipy than ours,
+hence `--no-deps`: it runs with ours).
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def syn_displacement(fixed: sitk.Image, moving: sitk.Image, initial: sitk.Transf
         raise StageError(f"registration.syn_metric must be 'meansquares' or 'cc', not '{metric}'")
     with tempfile.TemporaryDirectory(prefix="heartmodel-syn-") as scratch:
         paths = {name: os.path.join(scratch, name) for name in
-                 ("fixed.nii", "moving.nii", "initial.mat", "out_", "field.nii.gz")}
+                 ("fixed.nii", "moving.nii", "initial.mat", "out_")}
         sitk.WriteImage(sitk.Cast(fixed, sitk.sitkFloat32), paths["fixed.nii"])
         sitk.WriteImage(sitk.Cast(moving, sitk.sitkFloat32), paths["moving.nii"])
         sitk.WriteTransform(initial, paths["initial.mat"])
