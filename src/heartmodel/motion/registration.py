@@ -26,6 +26,7 @@ from ..imageio import same_grid
 from .elastix import elastix_available, elastix_displacement
 from .features import FeatureParams, image_feature, label_feature
 from .lvprior import LVPriorParams, apply_lv_prior
+from .syn import METRICS as SYN_METRICS
 from .syn import syn_available, syn_displacement
 
 METHODS = ("demons", "diffeomorphic_demons", "bspline", "elastix", "syn")
@@ -79,8 +80,9 @@ class RegistrationParams:
             raise StageError(f"registration.method must be one of {', '.join(METHODS)}, not '{self.method}'")
         if "demons" in self.method and len(self.demons_iterations) != len(self.shrink_factors):
             raise StageError("registration.demons_iterations needs one entry per shrink factor")
-        if self.syn_metric not in ("meansquares", "cc"):
-            raise StageError(f"registration.syn_metric must be 'meansquares' or 'cc', not '{self.syn_metric}'")
+        if self.syn_metric not in SYN_METRICS:
+            raise StageError(f"registration.syn_metric must be one of {', '.join(SYN_METRICS)}, "
+                             f"not '{self.syn_metric}'")
         if self.method == "syn" and len(self.syn_iterations) != len(self.shrink_factors):
             raise StageError("registration.syn_iterations needs one entry per shrink factor")
         if self.method == "syn" and not syn_available():

@@ -17,6 +17,8 @@ import SimpleITK as sitk
 
 from ..errors import StageError
 
+METRICS = {"meansquares": "MeanSquares", "cc": "CC"}     # config name -> antsRegistration's
+
 
 def syn_available() -> bool:
     try:
@@ -38,7 +40,7 @@ def syn_displacement(fixed: sitk.Image, moving: sitk.Image, initial: sitk.Transf
     import ants
     if len(iterations) != len(shrink_factors) or len(smoothing_voxels) != len(shrink_factors):
         raise StageError("registration.syn: iterations, shrink factors and smoothing need one entry per level")
-    metric_name = {"meansquares": "MeanSquares", "cc": "CC"}.get(metric.lower())
+    metric_name = METRICS.get(metric.lower())
     if metric_name is None:
         raise StageError(f"registration.syn_metric must be 'meansquares' or 'cc', not '{metric}'")
     with tempfile.TemporaryDirectory(prefix="heartmodel-syn-") as scratch:
