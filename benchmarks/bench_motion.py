@@ -80,8 +80,14 @@ def frame_job(args):
     if frame == ref_frame:
         field, info = identity_field(ref, params.crop_margin_mm), {}
     else:
-        result = register_frame(ref, read_image(work / "cleanup" / f"frame{frame}.nii.gz"), params,
-                                crop_points=model.points)
+        scans = None
+        if params.source != "segmentation":     # the phantom's own images
+            scans = tuple(read_image(work / "images" / f"frame{k}.nii.gz") for k in (ref_frame, frame))
+        if params.source == "image":
+            result = register_frame(*scans, params, crop_masks=[ref], crop_points=model.points)
+        else:
+            result = register_frame(ref, read_image(work / "cleanup" / f"frame{frame}.nii.gz"), params,
+                                    crop_points=model.points, images=scans)
         field, info = result.field, result.info
     t_reg = time.perf_counter() - start
     write_image(field, work / "registration" / f"frame{frame}.nii.gz")
@@ -119,6 +125,8 @@ def build_inputs(n_frames: int, seed: int, work: Path, reuse: bool = False):
     print(f"phantom: {n_frames} frames in {time.perf_counter() - t:.1f} s; truth EF {case.truth['ef']:.3f} "
           f"(continuous {case.truth['ef_continuous']:.3f}), ED frame {case.truth['ed_frame']:02d}")
     t = time.perf_counter()
+    for k, image in enumerate(case.images):
+        write_image(image, work / "images" / f"frame{k:02d}.nii.gz")
     cached = [work / "cleanup" / f"frame{k:02d}.nii.gz" for k in range(n_frames)]
     if reuse and all(p.exists() for p in cached):
         cleaned = [read_image(p) for p in cached]
@@ -151,7 +159,7 @@ def main():
     args = ap.parse_args()
     registration = {k: json.loads(v) for k, _, v in (item.partition("=") for item in args.registration)}
     work = args.out or Path(tempfile.mkdtemp(prefix="bench_motion_"))
-    for sub in ("cleanup", "registration", "motion"):
+    for sub in ("images", "cleanup", "registration", "motion"):
         (work / sub).mkdir(parents=True, exist_ok=True)
     print(f"work folder: {work}")
     case, ref_frame = build_inputs(args.frames, args.seed, work, args.reuse)

@@ -2,7 +2,7 @@
 
     python benchmarks/bench_motion_labels.py LABEL_MAP [--frames 6] [--shortening 0.12]
         [--contraction 0.18] [--out DIR] [--segment CT|MR [--weights DIR] [--seed N]]
-        [--registration KEY=JSON ...] [--cycles N] [--elastix] [--only-frames K ...]
+        [--registration KEY=JSON ...] [--cycles N [--first K]] [--elastix] [--only-frames K ...]
 
 The phantom's motion (benchmarks/bench_motion.py) follows the phantom's own shapes; this takes
 any MM-WHS-style label map (yours, or a manual one) as end diastole and makes a cycle from it
@@ -257,8 +257,8 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     keep_cache_only_for(work, {"motion": motion_args, "frames": frames, "segment": segment, "seed": seed,
                                "weights": str(weights) if segment else None, "motion_model": MOTION_MODEL})
     params = RegistrationParams.from_config(registration)
-    if params.source == "image" and segmenter is None:
-        raise SystemExit("registration source 'image' needs --segment (the rendered scans)")
+    if params.source != "segmentation" and segmenter is None:
+        raise SystemExit(f"registration source '{params.source}' needs --segment (the rendered scans)")
 
     def frame_scan(k: int, scale: float) -> sitk.Image:
         """The rendered scan of frame k (kept in `work` too), for image registration."""
@@ -309,7 +309,7 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
         truth, _ = project_caps(model, motion.forward(model.points, scale))
         try:
             frame = frame_labels(k, scale)
-            scans = (frame_scan(0, 0.0), frame_scan(k, scale)) if params.source == "image" else None
+            scans = (frame_scan(0, 0.0), frame_scan(k, scale)) if params.source != "segmentation" else None
         except Exception as exc:  # e.g. cleanup refuses the networks' labels: no frame for anyone
             for track in tracks:
                 track.failures.append(f"frame {k}: {exc}")
@@ -320,9 +320,11 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
                 t = time.perf_counter()
                 if track.label == "elastix":    # the authors' recipe (heartmodel.motion.elastix), on the labels
                     field = register_frame(reference, frame, ELASTIX, crop_points=model.points).field
-                elif scans:
+                elif params.source == "image":
                     field = register_frame(*scans, params, crop_masks=[reference, frame],
                                            crop_points=model.points).field
+                elif scans:
+                    field = register_frame(reference, frame, params, crop_points=model.points, images=scans).field
                 else:
                     field = register_frame(reference, frame, params, crop_points=model.points).field
                 seconds = time.perf_counter() - t
@@ -470,6 +472,8 @@ def main():
     ap.add_argument("--cycles", type=int, default=0,
                     help="randomised family: this many cycles (maps in turn, half deformed to new anatomies, "
                          "random motion, CT/MR alternating with --segment, seeds from --seed)")
+    ap.add_argument("--first", type=int, default=0,
+                    help="index of the first cycle of the family (split a family over processes or jobs)")
     ap.add_argument("--json", type=Path, help="write the cycle summaries here")
     ap.add_argument("--only-frames", type=int, nargs="+", help="register only these frames (e.g. end systole)")
     ap.add_argument("--elastix", action="store_true",
@@ -487,7 +491,7 @@ def main():
         rows.append(run_cycle(labels_img, motion, args.frames, work, registration, args.segment, args.weights,
                               args.seed, args.label_map[0].name, args.elastix,
                               args.only_frames))
-    for i in range(args.cycles):
+    for i in range(args.first, args.first + args.cycles):
         rng = np.random.default_rng([args.seed, 4711, i])
         path, labels_img = args.label_map[i % len(maps)], maps[i % len(maps)]
         name = f"c{i:02d}_{path.name.split('_label')[0]}"

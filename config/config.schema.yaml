@@ -217,7 +217,7 @@ properties:
   registration:
     type: object
     properties:
-      source: {type: string, enum: [segmentation, image]}
+      source: {type: string, enum: [segmentation, image, segmentation+image]}
       method: {type: string, enum: [demons, diffeomorphic_demons, bspline, elastix, syn]}
       affine: {type: boolean}
       crop_margin_mm: {type: number, minimum: 0}
@@ -251,6 +251,7 @@ properties:
       elastix_final_grid_voxels: {type: integer, minimum: 1}
       elastix_iterations: {type: integer, minimum: 1}
       elastix_grid_factor: {type: number, exclusiveMinimum: 0}
+      image_weight: {type: number, minimum: 0, maximum: 1}
       syn_metric: {type: string, enum: [meansquares, cc]}
       syn_iterations:
         type: array

@@ -181,7 +181,7 @@ tetmesh:
 
 # --- motion and solver input (stages 8-10) -------------------------------------
 registration:
-  source: segmentation            # segmentation (cleaned label maps, as the paper) | image
+  source: segmentation            # segmentation (cleaned label maps, as the paper) | image | segmentation+image (elastix)
   method: elastix                 # elastix (the authors' recipe) | demons (fast symmetric forces) | diffeomorphic_demons | bspline | syn
   affine: true                    # affine pre-alignment (mean squares) before the deformable stage
   crop_margin_mm: 15.0            # registration domain: mesh bounding box (within the heart) + this
@@ -201,6 +201,7 @@ registration:
   elastix_final_grid_voxels: 18   # method elastix: final B-spline grid spacing, voxels
   elastix_iterations: 256         # ... iterations per resolution
   elastix_grid_factor: 0.8        # ... label maps resampled to this x their finest spacing
+  image_weight: 0.5               # source segmentation+image: weight of the scans' metric (labels: 1 - it)
   syn_metric: meansquares         # method syn (needs antspyx): ANTs SyN on the feature images; meansquares | cc
   syn_iterations: [100, 70, 20]   # ... per shrink factor
   syn_gradient_step: 0.25         # ... velocity step

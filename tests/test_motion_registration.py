@@ -120,6 +120,53 @@ def test_image_mode_tracks_the_contraction(heart):
     assert result.info["rms_difference_after"] < 0.5 * result.info["rms_difference_before"]
 
 
+def test_scans_beside_the_labels_pull_towards_the_true_wall(heart):
+    """source segmentation+image: an over-called end-systolic LV (one voxel too wide) drags a
+    label-only registration outwards; the scans (another oblique grid, true anatomy) pull it back."""
+    h, grid, ref, model = heart
+    rng = np.random.default_rng(1)
+    scan_grid = h.reference_grid(spacing=1.7, direction_deg=(-20.0, 5.0, 12.0))
+
+    def scan(t):
+        values = np.zeros(1000, np.float32)
+        values[[lab.LV_MYO, lab.LV, lab.LA, lab.AO]] = [150.0, 400.0, 300.0, 350.0]
+        labels = h.label_map(scan_grid, t)
+        out = sitk.GetImageFromArray(values[sitk.GetArrayFromImage(labels)]
+                                     + rng.normal(0, 20, labels.GetSize()[::-1]).astype(np.float32))
+        out.CopyInformation(labels)
+        return out
+
+    es = h.label_map(grid, h.es_fraction)
+    over = sitk.GetArrayFromImage(es)
+    over[sitk.GetArrayFromImage(sitk.BinaryDilate(es == lab.LV, [1, 1, 1])) > 0] = lab.LV
+    over_called = sitk.GetImageFromArray(over)
+    over_called.CopyInformation(es)
+    v_ref = model.volumes().sum()
+    v_true = model.volumes(model.points + h.displacement(model.points, h.es_fraction)).sum()
+    errors = {}
+    for source in ("segmentation", "segmentation+image"):
+        params = RegistrationParams(method="elastix", source=source, elastix_iterations=128)
+        result = register_frame(ref, over_called, params, crop_points=model.points,
+                                images=(scan(0.0), scan(h.es_fraction)))
+        disp, _ = sample_field(result.field, model.points)
+        v_est = model.volumes(model.points + disp).sum()
+        assert v_est < v_ref and result.info["min_jacobian"] > 0
+        errors[source] = abs(v_est - v_true) / v_true
+    assert errors["segmentation"] > 0.2                  # the flaw is real
+    assert errors["segmentation+image"] < errors["segmentation"] - 0.05
+
+
+def test_scans_with_labels_need_elastix_and_the_scans():
+    with pytest.raises(StageError, match="needs method 'elastix'"):
+        RegistrationParams.from_config({"source": "segmentation+image", "method": "demons"})
+    with pytest.raises(StageError, match="image_weight"):
+        RegistrationParams.from_config({"source": "segmentation+image", "image_weight": 1.5})
+    labels = sitk.Image([8, 8, 8], sitk.sitkUInt16)
+    labels[4, 4, 4] = lab.LV
+    with pytest.raises(StageError, match="needs the frames' scans"):
+        register_frame(labels, labels, RegistrationParams(source="segmentation+image"))
+
+
 def test_frame_on_another_grid_is_resampled(heart):
     h, grid, ref, model = heart
     other = h.reference_grid(spacing=2.3, direction_deg=(-20.0, 5.0, 12.0))

@@ -1,7 +1,8 @@
 # Stages 8-10 (time series only): registration, mesh motion, time interpolation, solver input.
 # Single-frame cases stop at the static model: targets request `results/{case}/simulation`
-# only when is_time_series(case). The registration images are inputs only in image mode
-# (registration.source: image); the reference frame is known at run time, so all frames are listed.
+# only when is_time_series(case). The registration images are inputs only when registration uses
+# them (registration.source: image or segmentation+image); the reference frame is known at run
+# time, so all frames are listed.
 
 
 rule register_frame:
@@ -13,7 +14,7 @@ rule register_frame:
         # lies upstream of remesh/tetmesh, so their settings do not re-register every frame
         model=f"{RESULTS}/{{case}}/model/trimmed.vtp",
         images=lambda wc: [f"{RESULTS}/{wc.case}/images/frame{f}.nii.gz" for f in case_frames(wc)]
-        if config["registration"].get("source", "segmentation") == "image" else [],
+        if config["registration"].get("source", "segmentation") != "segmentation" else [],
     output:
         field=f"{RESULTS}/{{case}}/registration/frame{{frame}}.nii.gz",
         info=f"{RESULTS}/{{case}}/registration/frame{{frame}}.json",

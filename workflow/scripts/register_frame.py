@@ -22,12 +22,13 @@ def main(ctx):
         frame_labels = read_image(snakemake.input.frame_mask)
         # the trimmed model's points: the bounding box of the mesh built from it (crop region)
         model_points = vtk_to_numpy(read_mesh(snakemake.input.model).GetPoints().GetData())
-        if params.source == "segmentation":
-            result = register_frame(reference_labels, frame_labels, params, crop_points=model_points)
+        images = dict(zip(snakemake.params.frames, snakemake.input.images))
+        scans = (read_image(images[reference]), read_image(images[ctx.frame])) if images else None
+        if params.source == "image":
+            result = register_frame(*scans, params, crop_masks=[reference_labels, frame_labels],
+                                    crop_points=model_points)
         else:
-            images = dict(zip(snakemake.params.frames, snakemake.input.images))
-            result = register_frame(read_image(images[reference]), read_image(images[ctx.frame]), params,
-                                    crop_masks=[reference_labels, frame_labels], crop_points=model_points)
+            result = register_frame(reference_labels, frame_labels, params, crop_points=model_points, images=scans)
         field, info = result.field, result.info
         ctx.logger.info("registered frame %s to reference %s: %s", ctx.frame, reference, info)
         if info["min_jacobian"] <= 0:

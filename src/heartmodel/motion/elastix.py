@@ -31,11 +31,16 @@ def elastix_available() -> bool:
 
 
 def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, final_grid_voxels: int = 18,
-                         iterations: int = 256, grid_factor: float = 0.8, seed: int = 1) -> sitk.Image:
+                         iterations: int = 256, grid_factor: float = 0.8, seed: int = 1,
+                         images: tuple[sitk.Image, sitk.Image] | None = None,
+                         image_weight: float = 0.5) -> sitk.Image:
     """Displacement (VectorFloat64, mm) on `fixed`'s grid sending fixed points into `moving`.
 
     `fixed` and `moving` share a grid (the cropped reference); label maps get the authors'
-    intensities, images are used as they are.
+    intensities, images are used as they are. `images` (fixed, moving; on the same grid), with
+    label maps: a second channel, the scans' intensities, registered with the labels by one
+    transform (elastix's multi-metric registration, the metric weighted `image_weight`, the
+    labels 1 - that).
     """
     if not elastix_available():
         raise StageError("registration.method 'elastix' needs itk-elastix (pip install itk-elastix)")
@@ -44,6 +49,17 @@ def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     spacing = grid_factor * min(fixed.GetSpacing())
     size = [int(np.ceil(n * s / spacing)) for n, s in zip(fixed.GetSize(), fixed.GetSpacing())]
     interpolator = sitk.sitkNearestNeighbor if is_label else sitk.sitkLinear
+
+    def to_itk(resampled: sitk.Image):
+        out = itk.image_from_array(sitk.GetArrayFromImage(resampled))
+        out.SetOrigin(resampled.GetOrigin())
+        out.SetSpacing(resampled.GetSpacing())
+        out.SetDirection(itk.matrix_from_array(np.asarray(resampled.GetDirection()).reshape(3, 3)))
+        return out
+
+    def converted(image: sitk.Image):
+        return to_itk(sitk.Resample(image, size, sitk.Transform(), sitk.sitkLinear, fixed.GetOrigin(),
+                                    [spacing] * 3, fixed.GetDirection(), 0.0, sitk.sitkFloat32))
 
     def prepared(image: sitk.Image):
         if is_label:
@@ -57,14 +73,13 @@ def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
             source = sitk.Cast(image, sitk.sitkFloat32)
         resampled = sitk.Resample(source, size, sitk.Transform(), interpolator, fixed.GetOrigin(), [spacing] * 3,
                                   fixed.GetDirection(), 0.0, sitk.sitkFloat32)
-        converted = itk.image_from_array(sitk.GetArrayFromImage(resampled))
-        converted.SetOrigin(resampled.GetOrigin())
-        converted.SetSpacing(resampled.GetSpacing())
-        converted.SetDirection(itk.matrix_from_array(np.asarray(resampled.GetDirection()).reshape(3, 3)))
-        return converted
+        return to_itk(resampled)
 
     fixed_itk = prepared(fixed)
     moving_itk = prepared(moving)
+    channels = [(fixed_itk, moving_itk)]
+    if images is not None:
+        channels.append(tuple(converted(im) for im in intensity_pair(*images)))
     parameters = itk.ParameterObject.New()
     for name in ("translation", "affine", "bspline"):
         pm = parameters.GetDefaultParameterMap(name)
@@ -78,10 +93,22 @@ def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
             pm["MaximumNumberOfSamplingAttempts"] = ["4"]
             pm["FinalGridSpacingInVoxels"] = [str(int(final_grid_voxels))]
             pm["FinalBSplineInterpolationOrder"] = ["2"]
+        if len(channels) > 1:   # one metric (and sampler, pyramid, interpolator) per channel
+            pm["Registration"] = ["MultiMetricMultiResolutionRegistration"]
+            for key in ("Metric", "ImageSampler", "Interpolator", "FixedImagePyramid", "MovingImagePyramid"):
+                pm[key] = list(pm[key][:1]) * len(channels)
+            pm["Metric0Weight"] = [repr(1.0 - float(image_weight))]
+            pm["Metric1Weight"] = [repr(float(image_weight))]
         parameters.AddParameterMap(pm)
     try:
-        _, transform = itk.elastix_registration_method(fixed_itk, moving_itk, parameter_object=parameters,
-                                                       log_to_console=False)
+        method = itk.ElastixRegistrationMethod.New(fixed_itk, moving_itk)
+        for fixed_channel, moving_channel in channels[1:]:
+            method.AddFixedImage(fixed_channel)
+            method.AddMovingImage(moving_channel)
+        method.SetParameterObject(parameters)
+        method.SetLogToConsole(False)
+        method.UpdateLargestPossibleRegion()
+        transform = method.GetTransformParameterObject()
         # transformix evaluates the whole chain on the reference grid at half its resolution
         # (the B-spline is smooth on the scale of its ~15 mm grid); it is interpolated after
         coarse = sitk.BinShrink(fixed, [2, 2, 2])
@@ -100,6 +127,17 @@ def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     # beyond the coarse grid's outer voxel centres the nearest values are kept
     return sitk.Resample(displacement, fixed, sitk.Transform(), sitk.sitkLinear, 0.0, sitk.sitkVectorFloat64,
                          useNearestNeighborExtrapolator=True)
+
+
+def intensity_pair(fixed: sitk.Image, moving: sitk.Image) -> tuple[sitk.Image, sitk.Image]:
+    """Both scans scaled alike, the fixed one's 1st-99th percentiles to [0, 100] (the label
+    channel's range): one mapping, so a voxel's change of intensity between frames is kept."""
+    lo, hi = np.percentile(sitk.GetArrayViewFromImage(fixed), [1, 99])
+    if hi <= lo:
+        raise StageError("the reference scan is constant around the heart: no image to register")
+    scale = 100.0 / float(hi - lo)
+    return tuple(sitk.Clamp((sitk.Cast(im, sitk.sitkFloat32) - float(lo)) * scale, sitk.sitkFloat32, 0.0, 100.0)
+                 for im in (fixed, moving))
 
 
 def _grid_parameters(image: sitk.Image) -> dict[str, list[str]]:

@@ -30,11 +30,12 @@ from .syn import METRICS as SYN_METRICS
 from .syn import syn_available, syn_displacement
 
 METHODS = ("demons", "diffeomorphic_demons", "bspline", "elastix", "syn")
+SOURCES = ("segmentation", "image", "segmentation+image")
 
 
 @dataclass
 class RegistrationParams:
-    source: str = "segmentation"        # segmentation (cleaned label maps) | image
+    source: str = "segmentation"        # segmentation (cleaned label maps) | image | segmentation+image (elastix)
     method: str = "elastix"             # elastix | demons | diffeomorphic_demons | bspline | syn (optional extra)
     affine: bool = True                 # affine pre-alignment before the deformable stage
     crop_margin_mm: float = 15.0        # registration domain: heart bounding box + this margin
@@ -54,6 +55,7 @@ class RegistrationParams:
     elastix_final_grid_voxels: int = 18  # method elastix: final B-spline grid spacing (voxels of its grid)
     elastix_iterations: int = 256       # ... iterations per resolution
     elastix_grid_factor: float = 0.8    # ... its grid spacing = this x the finest spacing of the frame
+    image_weight: float = 0.5           # source segmentation+image: weight of the scans' metric (labels: 1 - it)
     syn_metric: str = "meansquares"     # method syn (antspyx): meansquares | cc
     syn_iterations: list = field(default_factory=lambda: [100, 70, 20])   # ... per shrink factor
     syn_gradient_step: float = 0.25     # ... velocity step
@@ -74,8 +76,13 @@ class RegistrationParams:
         return params
 
     def validate(self) -> None:
-        if self.source not in ("segmentation", "image"):
-            raise StageError(f"registration.source must be 'segmentation' or 'image', not '{self.source}'")
+        if self.source not in SOURCES:
+            raise StageError(f"registration.source must be one of {', '.join(SOURCES)}, not '{self.source}'")
+        if self.source == "segmentation+image" and self.method != "elastix":
+            raise StageError("registration.source 'segmentation+image' needs method 'elastix' "
+                             f"(the one method registering both at once), not '{self.method}'")
+        if not 0.0 <= float(self.image_weight) <= 1.0:
+            raise StageError(f"registration.image_weight must lie in [0, 1], not {self.image_weight}")
         if self.method not in METHODS:
             raise StageError(f"registration.method must be one of {', '.join(METHODS)}, not '{self.method}'")
         if "demons" in self.method and len(self.demons_iterations) != len(self.shrink_factors):
@@ -176,22 +183,30 @@ def identity_field(reference_labels: sitk.Image, margin_mm: float) -> sitk.Image
 
 def register_frame(reference: sitk.Image, frame: sitk.Image, params: RegistrationParams,
                    crop_masks: list[sitk.Image] | None = None,
-                   crop_points: np.ndarray | None = None) -> RegistrationResult:
+                   crop_points: np.ndarray | None = None,
+                   images: tuple[sitk.Image, sitk.Image] | None = None) -> RegistrationResult:
     """Displacement field from the reference frame to `frame`.
 
     Segmentation mode: `reference` and `frame` are label maps (they also define the crop).
     Image mode: they are intensity images; `crop_masks` (label maps, any grid) define the crop.
+    Segmentation+image mode: label maps, and `images` the two frames' scans (any grid).
     `crop_points` (the mesh nodes, or the points of the trimmed model it is built from: the same
     bounding box) narrow the crop further to their bounding box + margin: the field is only
     needed where the mesh is.
     """
     start = time.perf_counter()
-    is_label = params.source == "segmentation"
+    is_label = params.source != "image"
     frame = on_reference_grid(frame, reference, is_label)
     if crop_masks is None:
         crop_masks = [reference, frame] if is_label else []
     crop_masks = [on_reference_grid(m, reference, True) for m in crop_masks]
-    fixed_raw, moving_raw = crop_to_heart([reference, frame], crop_masks, params.crop_margin_mm, crop_points)
+    scans = []
+    if params.source == "segmentation+image":
+        if images is None:
+            raise StageError("registration.source 'segmentation+image' needs the frames' scans")
+        scans = [on_reference_grid(sitk.Cast(im, sitk.sitkFloat32), reference, False) for im in images]
+    fixed_raw, moving_raw, *scans = crop_to_heart([reference, frame, *scans], crop_masks, params.crop_margin_mm,
+                                                  crop_points)
     if is_label:
         fixed = label_feature(fixed_raw, params.features())
         moving = label_feature(moving_raw, params.features())
@@ -204,7 +219,9 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
     t_affine = time.perf_counter() - start - t_features
     if params.method == "elastix":
         displacement = elastix_displacement(fixed_raw, moving_raw, is_label, params.elastix_final_grid_voxels,
-                                            params.elastix_iterations, params.elastix_grid_factor, params.seed)
+                                            params.elastix_iterations, params.elastix_grid_factor, params.seed,
+                                            images=tuple(scans) if scans else None,
+                                            image_weight=params.image_weight)
     elif params.method == "bspline":
         displacement = bspline_stage(fixed, moving, affine, params)
     elif params.method == "syn":
