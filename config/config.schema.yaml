@@ -131,6 +131,9 @@ properties:
           workers: {type: integer, minimum: 0}
           sample: {type: object}
           view_sample: {type: object}
+          class_weights:
+            type: object
+            additionalProperties: {type: number, exclusiveMinimum: 0}
           synth: {type: object}
           shape: {type: object}
         additionalProperties: false

@@ -81,6 +81,7 @@ segmentation:
     threads: 1                    # torch threads of the training process (2 spin-waited on a busy 2-core machine)
     workers: 1                    # sample-drawing processes beside it (0: inline)
     view_sample: {}               # `sample` changes for the view fine-tuning, e.g. {class_balance: 0.5}
+    class_weights: {}             # loss weight per structure (MM-WHS name: LV, LV_myocardium, LA, ...); others 1
     sample:                       # geometric augmentation of the training slices
       size: 128                   # network input side at inference (recorded in the weights)
       crop: 96                    # training slice side (fully convolutional: cheaper steps, same scale)

@@ -12,7 +12,7 @@ from heartmodel.segmentation.dataset import VIEWS, SampleParams, Source, classes
 from heartmodel.segmentation.infer import (InferParams, ViewModel, _view_slices, load_models, segment_frame)
 from heartmodel.segmentation.synth import SynthParams
 from heartmodel.segmentation.toy import toy_heart_labels
-from heartmodel.segmentation.train import (TrainParams, load_weights, save_weights, segmentation_loss,
+from heartmodel.segmentation.train import (TrainParams, class_weight_vector, load_weights, save_weights, segmentation_loss,
                                            train_all)
 from heartmodel.segmentation.unet import UNet2D, UNetConfig, count_parameters, fold_batchnorm
 from imaging import rotation
@@ -60,6 +60,27 @@ def test_loss_is_cross_entropy_plus_n_minus_dice():
     assert parts["ce"] < 1e-6 and parts["dice_loss"] < 1e-3
     loss_bad, _ = segmentation_loss(torch.zeros_like(perfect), target)
     assert loss_bad > 1.0 + np.log(L.N_CLASSES) - 0.1
+
+
+def test_class_weights_scale_the_loss_of_their_structure_only():
+    target = torch.zeros((1, 8, 8), dtype=torch.long)
+    target[:, :4] = 3  # LV in the top half, background below
+    logits = torch.nn.functional.one_hot(target, L.N_CLASSES).permute(0, 3, 1, 2).float() * 50.0
+    lv_missed = logits.clone()
+    lv_missed[:, 3, :2] = 0.0
+    lv_missed[:, 1, :2] = 50.0  # a quarter of the LV called myocardium
+    assert class_weight_vector({}) is None and class_weight_vector({"LV": 1.0}) is None
+    ones = torch.ones(L.N_CLASSES)
+    assert torch.allclose(segmentation_loss(lv_missed, target, ones)[0], segmentation_loss(lv_missed, target)[0])
+    plain = float(segmentation_loss(lv_missed, target)[0])
+    heavy_lv = float(segmentation_loss(lv_missed, target, class_weight_vector({"LV": 3.0}))[0])
+    heavy_ra = class_weight_vector({"RA": 3.0})  # absent from both: its terms stay ~0
+    assert heavy_lv > plain + 0.5
+    assert float(segmentation_loss(lv_missed, target, heavy_ra)[0]) == pytest.approx(plain, rel=0.05)
+    with pytest.raises(ValueError, match="unknown structure"):
+        class_weight_vector({"left ventricle": 2.0})
+    with pytest.raises(ValueError, match="positive"):
+        class_weight_vector({"LV": 0.0})
 
 
 def test_tiny_model_training_lowers_the_loss():

@@ -59,6 +59,7 @@ class TrainParams:
     threads: int = 1
     workers: int = 1                # processes drawing samples beside the training process (0: inline)
     view_sample: dict = field(default_factory=dict)  # SampleParams changes for the view fine-tuning stage
+    class_weights: dict = field(default_factory=dict)  # loss weight per structure (MM-WHS name, e.g. "LV"); others 1
     sample: SampleParams = field(default_factory=SampleParams)
     synth: SynthParams = field(default_factory=SynthParams)
     shape: ShapeAugmentParams = field(default_factory=ShapeAugmentParams)  # deformed anatomies of label maps
@@ -86,14 +87,32 @@ def soft_dice(probs: torch.Tensor, target_onehot: torch.Tensor, eps: float = 1.0
     return (2 * inter + eps) / (probs.sum(dims) + target_onehot.sum(dims) + eps)
 
 
-def segmentation_loss(logits: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict]:
-    """Cross-entropy + (N - sum_i Dice_i) (Kong & Shadden 2020)."""
+def segmentation_loss(logits: torch.Tensor, target: torch.Tensor,
+                      weights: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
+    """Cross-entropy + (N - sum_i Dice_i) (Kong & Shadden 2020).
+
+    With per-class `weights` w: weighted cross-entropy + sum_i w_i (1 - Dice_i); all ones is the
+    unweighted loss.
+    """
     n = logits.shape[1]
-    ce = F.cross_entropy(logits, target)
+    ce = F.cross_entropy(logits, target, weight=weights)
     onehot = F.one_hot(target, n).permute(0, 3, 1, 2).to(logits.dtype)
     dice = soft_dice(torch.softmax(logits, dim=1), onehot)
-    dice_loss = n - dice.sum()
+    dice_loss = n - dice.sum() if weights is None else (weights * (1.0 - dice)).sum()
     return ce + dice_loss, {"ce": float(ce.detach()), "dice_loss": float(dice_loss.detach())}
+
+
+def class_weight_vector(class_weights: dict) -> torch.Tensor | None:
+    """Loss weights in class order from {structure name: weight}; None when all are 1."""
+    names = _class_names()
+    unknown = sorted(set(class_weights) - set(names))
+    if unknown:
+        raise ValueError(f"class_weights: unknown structure(s) {unknown}; known: {names}")
+    if any(float(w) <= 0 for w in class_weights.values()):
+        raise ValueError(f"class_weights: weights must be positive, got {class_weights}")
+    if all(float(w) == 1.0 for w in class_weights.values()):
+        return None
+    return torch.tensor([float(class_weights.get(name, 1.0)) for name in names])
 
 
 def hard_dice(pred: np.ndarray, target: np.ndarray, n_classes: int = L.N_CLASSES) -> np.ndarray:
@@ -218,6 +237,7 @@ def train_stage(stage: str, views: list[str], model: UNet2D, train_sources, val_
         torch.save({"model": model.state_dict(), "epoch": -1, "score": best}, best_path)
         _append_log(log_path, _log_row(stage, -1, optimizer, {}, params, best, dice, True, 0.0))
         log.info("%s: starting weights score %.4f", stage, best)
+    weights = class_weight_vector(params.class_weights)
     model.train()
     for epoch in range(start_epoch, epochs):
         t0 = time.perf_counter()
@@ -225,7 +245,7 @@ def train_stage(stage: str, views: list[str], model: UNet2D, train_sources, val_
         seed = params.seed * 100003 + VIEWS.index(views[0]) * 1009 * (len(views) == 1) + epoch + 17 * len(views)
         for images, classes in _batches(train_sources, views, params, seed, params.steps_per_epoch):
             optimizer.zero_grad(set_to_none=True)
-            loss, parts = segmentation_loss(model(images), classes)
+            loss, parts = segmentation_loss(model(images), classes, weights)
             loss.backward()
             optimizer.step()
             sums["loss"] += float(loss.detach())
