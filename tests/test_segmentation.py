@@ -12,8 +12,8 @@ from heartmodel.segmentation.dataset import VIEWS, SampleParams, Source, classes
 from heartmodel.segmentation.infer import (InferParams, ViewModel, _view_slices, load_models, segment_frame)
 from heartmodel.segmentation.synth import SynthParams
 from heartmodel.segmentation.toy import toy_heart_labels
-from heartmodel.segmentation.train import (TrainParams, class_weight_vector, load_weights, save_weights, segmentation_loss,
-                                           train_all)
+from heartmodel.segmentation.train import (TrainParams, class_weight_vector, load_weights, save_weights,
+                                           segmentation_loss, train_all)
 from heartmodel.segmentation.unet import UNet2D, UNetConfig, count_parameters, fold_batchnorm
 from imaging import rotation
 
