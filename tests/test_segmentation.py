@@ -81,6 +81,8 @@ def test_class_weights_scale_the_loss_of_their_structure_only():
         class_weight_vector({"left ventricle": 2.0})
     with pytest.raises(ValueError, match="positive"):
         class_weight_vector({"LV": 0.0})
+    with pytest.raises(ValueError, match="unknown structure"):
+        TrainParams(class_weights={"myocardium": 2.0})
 
 
 def test_tiny_model_training_lowers_the_loss():

@@ -64,6 +64,9 @@ class TrainParams:
     synth: SynthParams = field(default_factory=SynthParams)
     shape: ShapeAugmentParams = field(default_factory=ShapeAugmentParams)  # deformed anatomies of label maps
 
+    def __post_init__(self):
+        class_weight_vector(self.class_weights)  # a bad name fails now, not after the sources are built
+
     @classmethod
     def from_config(cls, section: dict) -> "TrainParams":
         section = dict(section)
