@@ -174,6 +174,22 @@ def test_a_tube_is_no_ventricle():
         check_heart(arr, np.asarray(labels.GetSpacing())[::-1])
 
 
+def test_an_end_systolic_ventricle_is_a_heart():
+    """A narrow cavity inside a thick wall (end systole, EF about 0.65) is longer than 4 times its
+    width and still a heart."""
+    labels, _ = synthetic_label_map(**GRIDS["oblique"])
+    arr = sitk.GetArrayFromImage(labels)
+    lv = np.argwhere(arr == LV)
+    pts = lv * np.asarray(labels.GetSpacing())[::-1]
+    centred = pts - pts.mean(axis=0)
+    axis = np.linalg.eigh(np.cov(centred.T))[1][:, -1]
+    radial = np.linalg.norm(centred - np.outer(centred @ axis, axis), axis=1)
+    arr[tuple(lv[radial > 0.45 * radial.max()].T)] = LV_MYO      # the wall thickens inwards
+    end_diastole_ml = len(lv) * np.prod(labels.GetSpacing()) / 1000.0
+    m = check_heart(arr, np.asarray(labels.GetSpacing())[::-1])
+    assert m["lv_elongation"] > 4.0 and m["lv_ml"] < 0.4 * end_diastole_ml
+
+
 def test_heart_check_measures_and_config():
     labels, _ = synthetic_label_map(**GRIDS["thick_slices"])
     m = check_heart(sitk.GetArrayViewFromImage(labels), np.asarray(labels.GetSpacing())[::-1])
