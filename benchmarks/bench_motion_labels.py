@@ -212,7 +212,7 @@ class Segmenter:
         return predicted, scan, dice
 
 
-MOTION_MODEL = 2   # LVMotion's version: change it when the known motion changes, so no cache outlives it
+MOTION_MODEL = 3   # LVMotion's version: change it when the known motion changes, so no cache outlives it
 CACHED = ("truth_*.nii.gz", "cleaned_*.nii.gz", "segmentation_*.json", "scan_*.nii.gz")
 
 
@@ -250,9 +250,21 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     true_reference = cleanup_label_map(labels_img)
     apex, base = lv_axis(true_reference)
     length = float(np.linalg.norm(base - apex))
-    motion = LVMotion(apex, base, radius_mm=0.6 * length, fade_mm=0.4 * length, **motion_args)
+    known = {k: v for k, v in motion_args.items() if k != "lv_ef"}
+    lv = index_points(true_reference, np.argwhere(sitk.GetArrayViewFromImage(true_reference) == lab.LV)[::7])
+
+    def lv_motion(**change) -> LVMotion:
+        return LVMotion(apex, base, radius_mm=0.6 * length, fade_mm=0.4 * length, **{**known, **change})
+
     summary = {"cycle": name, "contrast": segment or "truth", "frames": frames, "completed": 0,
                "base_descent_mm": motion_args.get("shortening", 0) * length}
+    if "lv_ef" in motion_args:   # the radial contraction that gives the LV blood pool this EF
+        known["contraction"] = calibrated_contraction(lv, lv_motion, motion_args["lv_ef"])
+        summary["contraction"] = known["contraction"]
+        print(f"{name}: contraction {known['contraction']:.3f} for an LV EF of {motion_args['lv_ef']:.3f}",
+              flush=True)
+    motion = lv_motion()
+    summary["true_lv_ef_pct"] = 100.0 * ejection_fraction(motion, lv)
     dice = []
     keep_cache_only_for(work, {"motion": motion_args, "frames": frames, "segment": segment, "seed": seed,
                                "weights": str(weights) if segment else None, "motion_model": MOTION_MODEL})
@@ -402,6 +414,33 @@ def volume_from_caps(model, moved: np.ndarray, truth: np.ndarray) -> dict[str, f
     return parts
 
 
+def ejection_fraction(motion: "LVMotion", lv_points: np.ndarray, step_mm: float = 0.5) -> float:
+    """The LV blood pool's EF under the known end-systolic map (scale 1): 1 - the mean Jacobian
+    determinant of the map over the pool's voxel centres (central differences)."""
+    jacobian = np.empty((len(lv_points), 3, 3))
+    for axis in range(3):
+        step = np.eye(3)[axis] * step_mm
+        jacobian[:, :, axis] = (motion.forward(lv_points + step) - motion.forward(lv_points - step)) / (2 * step_mm)
+    return 1.0 - float(np.linalg.det(jacobian).mean())
+
+
+def calibrated_contraction(lv_points: np.ndarray, lv_motion, lv_ef: float, most: float = 0.55) -> float:
+    """The radial contraction at which the LV blood pool reaches this EF at end systole. No closed
+    form holds: the hypokinetic sector and the fading of the motion away from the LV change it.
+    Bisection (the EF grows with the contraction), at most `most` (at 0.63 the inverse map that
+    makes the frames did not converge)."""
+    def ef(contraction: float) -> float:
+        return ejection_fraction(lv_motion(contraction=contraction), lv_points)
+
+    low, high = 0.0, most
+    if ef(high) <= lv_ef:
+        return high
+    for _ in range(20):
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if ef(middle) < lv_ef else (low, middle)
+    return 0.5 * (low + high)
+
+
 def model_volume_error(model, truth: sitk.Image) -> float:
     """Reference model volume vs the true label map's LV + stubs behind the model's cap planes (%)."""
     from heartmodel.qc.evaluation import truth_model_region
@@ -417,21 +456,20 @@ def model_volume_error(model, truth: sitk.Image) -> float:
 
 
 def random_cycle(rng: np.random.Generator, length_mm: float = 80.0) -> dict:
-    """Motion of one randomised cycle: LV EF 0.2-0.7 (the LV's volume scales by about
-    (1 - shortening)(1 - contraction)^2; a hypokinetic sector lowers it), base descent <= 15 mm,
-    twist <= 15 deg, asymmetric and (half of the cycles) regionally hypokinetic contraction. The
-    model's EF is lower than the LV's: its stubs contract less."""
+    """Motion of one randomised cycle: the LV blood pool's EF drawn in 0.2-0.7 (`lv_ef`: run_cycle
+    solves for the radial contraction), base descent <= 15 mm, twist <= 15 deg, asymmetric and
+    (half of the cycles) regionally hypokinetic contraction. The model's EF (`true_ef_pct`) is
+    lower: its LA and aortic stubs contract less, and stretch as the base descends."""
     hypo = rng.random() < 0.5
     shortening = float(min(rng.uniform(0.04, 0.2), 15.0 / length_mm))
-    ef = rng.uniform(0.2, 0.7)
-    return {"shortening": shortening, "contraction": float(1.0 - np.sqrt((1.0 - ef) / (1.0 - shortening))),
+    return {"shortening": shortening, "lv_ef": float(rng.uniform(0.2, 0.7)),
             "twist_deg": float(rng.uniform(-15, 15)), "asymmetry": float(rng.uniform(-0.5, 0.5)),
             "hypokinesis": float(rng.uniform(0.4, 0.9) if hypo else 0.0),
             "sector_deg": float(rng.uniform(0, 360)), "sector_width_deg": float(rng.uniform(50, 120))}
 
 
-SUMMARY_COLUMNS = ["cycle", "contrast", "frames", "completed", "model_volume_error_pct", "min_tet_ratio",
-                   "collapsed_before_repair", "max_boundary_correction_mm",
+SUMMARY_COLUMNS = ["cycle", "contrast", "frames", "completed", "true_lv_ef_pct", "model_volume_error_pct",
+                   "min_tet_ratio", "collapsed_before_repair", "max_boundary_correction_mm",
                    "max_abs_volume_error_pct", "ef_pct", "true_ef_pct", "wall_normal_error_mm", "registration_s",
                    "segmentation_s", "dice_LV", "dice_LA", "dice_Ao", "dice_LV_min", "dice_LA_min", "dice_Ao_min"]
 
@@ -489,8 +527,7 @@ def main():
         labels_img = maps[0]
         motion = {"shortening": args.shortening, "contraction": args.contraction, "twist_deg": args.twist}
         rows.append(run_cycle(labels_img, motion, args.frames, work, registration, args.segment, args.weights,
-                              args.seed, args.label_map[0].name, args.elastix,
-                              args.only_frames))
+                              args.seed, args.label_map[0].name, args.elastix, args.only_frames))
     for i in range(args.first, args.first + args.cycles):
         rng = np.random.default_rng([args.seed, 4711, i])
         path, labels_img = args.label_map[i % len(maps)], maps[i % len(maps)]
@@ -503,12 +540,18 @@ def main():
         print(f"{name}: motion {json.dumps({k: round(v, 3) for k, v in motion.items()})}", flush=True)
         (work / name).mkdir(exist_ok=True)
         rows.append(run_cycle(labels_img, motion, args.frames, work / name, registration, contrast, args.weights,
-                              args.seed * 1000 + i, name, args.elastix,
-                              args.only_frames))
+                              args.seed * 1000 + i, name, args.elastix, args.only_frames))
         rows[-1]["motion"] = motion
+        write_rows(rows, args.json)   # after every cycle: a stopped family keeps the cycles it finished
     print_summaries(rows)
-    if args.json:
-        args.json.write_text(json.dumps(rows, indent=1), encoding="utf-8")
+    write_rows(rows, args.json)
+
+
+def write_rows(rows: list[dict], path: Path | None) -> None:
+    if path:
+        partial = path.with_name(path.name + ".part")
+        partial.write_text(json.dumps(rows, indent=1), encoding="utf-8")
+        partial.replace(path)
 
 
 def deformed_map(labels_img: sitk.Image, rng: np.random.Generator) -> sitk.Image:
