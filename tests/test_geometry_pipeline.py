@@ -190,3 +190,20 @@ def test_tet_mesh_keeps_the_trimmed_models_extent(built):
     (mesh_lo, mesh_hi), (model_lo, model_hi) = index_box(res.tets.points), index_box(res.trimmed.points)
     # the same crop as by the mesh nodes, to a voxel (the margin covers the mesh many times over)
     assert np.abs(model_lo - mesh_lo).max() <= 1 and np.abs(model_hi - mesh_hi).max() <= 1
+
+
+def test_a_sliver_pinned_at_a_cap_rim_is_peeled():
+    """A flat tet whose nodes all lie on the boundary, three of them on a cap's rim, cannot be
+    repaired by moving nodes: it is removed and the face it covered becomes cap (its three nodes
+    lie on the cap plane)."""
+    from heartmodel.geometry.quality import dihedral_angles
+    from heartmodel.geometry.tetmesh import boundary_faces, peel_boundary_slivers
+
+    points = np.array([[0, 0, -10.0], [0, 0, 0], [10, 0, 0], [0, 10, 0], [3, 3, 0.2]])   # node 4: wall
+    tets = np.array([[0, 1, 3, 2], [1, 2, 3, 4]])
+    faces, _ = boundary_faces(tets)
+    face_ids = np.where(np.isin(faces, 4).any(axis=1), 1, 3)
+    assert dihedral_angles(points, tets[1:]).min() < 5.0
+    kept, faces, face_ids, removed = peel_boundary_slivers(points, tets, faces, face_ids, 5.0)
+    assert removed == 1 and kept.tolist() == [[0, 1, 3, 2]]
+    assert len(faces) == 4 and (face_ids == 3).all()

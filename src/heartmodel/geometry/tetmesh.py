@@ -33,7 +33,7 @@ class TetmeshParams:
     min_dihedral_deg: float = 5.0        # refuse meshes with a smaller dihedral angle
     optimize_passes: int = 2             # gmsh optimisation passes tried when the angle is still too small
     sliver_target_deg: float = 8.0       # free nodes of tets with a smaller dihedral angle are moved
-    sliver_peel_rounds: int = 5          # rounds of removing flat wall tets (all nodes on the wall); 0 = never
+    sliver_peel_rounds: int = 5          # rounds of removing flat tets pinned to the boundary; 0 = never
     pytetwild_epsilon: float = 1e-3      # fTetWild envelope, fraction of the bounding-box diagonal
     pytetwild_stop_energy: float = 10.0  # fTetWild AMIPS energy to stop optimising at
     max_boundary_deviation_mm: float = 0.5  # pytetwild: refuse a boundary further than this from the surface
@@ -207,9 +207,12 @@ def improve_slivers(points: np.ndarray, tets: np.ndarray, fixed: np.ndarray, tar
 
 def peel_boundary_slivers(points: np.ndarray, tets: np.ndarray, faces: np.ndarray, face_ids: np.ndarray,
                           min_dihedral_deg: float, rounds: int = 5) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """Remove flat wall tets that no node move can fix (all four nodes on the wall).
+    """Remove flat tets that no node move can fix: all four nodes on the boundary, one at least on
+    the wall alone.
 
-    Such slivers sit in sharp grooves of the surface (e.g. where LA and Ao were separated);
+    Such slivers sit in sharp grooves of the surface (e.g. where LA and Ao were separated) or at a
+    cap's rim where the wall meets the cap at a sharp angle (an exposed face whose three nodes are
+    that cap's becomes cap: they lie on its plane);
     removing one exposes its two inner faces, moving the wall by the sliver's thickness (a small
     fraction of an edge). A sliver is only removed when its exposed edge is not already a
     boundary edge, so the boundary stays a closed manifold. Returns (tets, faces, ids, removed).
@@ -229,7 +232,10 @@ def peel_boundary_slivers(points: np.ndarray, tets: np.ndarray, faces: np.ndarra
     worst = dihedral_angles(points, tets).min(axis=1)
     # flat tets whose four nodes were all projected onto one cap plane (pytetwild route) go as well
     flat = np.abs(signed_tet_volumes(points, tets)) <= 1e-9 * max(1.0, float(np.ptp(points, axis=0).max())) ** 3
-    candidates = set(np.flatnonzero(((worst < min_dihedral_deg) & wall_only[tets].all(axis=1))
+    # all four nodes on the boundary, one at least on the wall alone: in a groove or at a cap's rim
+    # (wall and cap meeting at a sharp angle), where no node may move
+    pinned = on_boundary[tets].all(axis=1) & wall_only[tets].any(axis=1)
+    candidates = set(np.flatnonzero(((worst < min_dihedral_deg) & pinned)
                                     | (flat & on_boundary[tets].all(axis=1))).tolist())
     for _ in range(rounds):
         if not candidates:
