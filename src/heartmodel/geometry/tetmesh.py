@@ -234,9 +234,9 @@ def peel_boundary_slivers(points: np.ndarray, tets: np.ndarray, faces: np.ndarra
     flat = np.abs(signed_tet_volumes(points, tets)) <= 1e-9 * max(1.0, float(np.ptp(points, axis=0).max())) ** 3
     # all four nodes on the boundary, one at least on the wall alone: in a groove or at a cap's rim
     # (wall and cap meeting at a sharp angle), where no node may move
-    pinned = on_boundary[tets].all(axis=1) & wall_only[tets].any(axis=1)
-    candidates = set(np.flatnonzero(((worst < min_dihedral_deg) & pinned)
-                                    | (flat & on_boundary[tets].all(axis=1))).tolist())
+    all_on_boundary = on_boundary[tets].all(axis=1)
+    pinned = all_on_boundary & wall_only[tets].any(axis=1)
+    candidates = set(np.flatnonzero(((worst < min_dihedral_deg) & pinned) | (flat & all_on_boundary)).tolist())
     for _ in range(rounds):
         if not candidates:
             break
