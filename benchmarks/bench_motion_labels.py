@@ -355,7 +355,7 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     return summary
 
 
-ELASTIX = RegistrationParams(method="elastix")
+ELASTIX = RegistrationParams(method="elastix", elastix_prealign_resolutions=4)   # the recipe, whatever the defaults
 
 
 class Track:

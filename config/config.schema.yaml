@@ -254,6 +254,7 @@ properties:
       elastix_final_grid_voxels: {type: integer, minimum: 1}
       elastix_iterations: {type: integer, minimum: 1}
       elastix_grid_factor: {type: number, exclusiveMinimum: 0}
+      elastix_prealign_resolutions: {type: integer, minimum: 0}
       image_weight: {type: number, minimum: 0, maximum: 1}
       syn_metric: {type: string, enum: [meansquares, cc]}
       syn_iterations:

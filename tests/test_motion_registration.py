@@ -55,6 +55,7 @@ METHODS = {
     "diffeomorphic_demons": dict(FAST, method="diffeomorphic_demons"),
     "bspline": dict(method="bspline", shrink_factors=[2, 1], bspline_iterations=15, bspline_mesh_size=5),
     "elastix": dict(method="elastix", elastix_iterations=128),
+    "elastix_bspline_only": dict(method="elastix", elastix_iterations=128, elastix_prealign_resolutions=0),
     "syn": dict(method="syn"),
 }
 
@@ -154,6 +155,11 @@ def test_scans_beside_the_labels_pull_towards_the_true_wall(heart):
         errors[source] = abs(v_est - v_true) / v_true
     assert errors["segmentation"] > 0.2                  # the flaw is real
     assert errors["segmentation+image"] < errors["segmentation"] - 0.05
+
+
+def test_a_negative_number_of_elastix_prealign_levels_is_a_config_error():
+    with pytest.raises(StageError, match="elastix_prealign_resolutions must be >= 0"):
+        RegistrationParams.from_config({"elastix_prealign_resolutions": -1})
 
 
 def test_scans_with_labels_need_elastix_and_the_scans():

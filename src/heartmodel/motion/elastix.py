@@ -33,14 +33,15 @@ def elastix_available() -> bool:
 def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, final_grid_voxels: int = 18,
                          iterations: int = 256, grid_factor: float = 0.8, seed: int = 1,
                          images: tuple[sitk.Image, sitk.Image] | None = None,
-                         image_weight: float = 0.5) -> sitk.Image:
+                         image_weight: float = 0.5, prealign_resolutions: int = 4) -> sitk.Image:
     """Displacement (VectorFloat64, mm) on `fixed`'s grid sending fixed points into `moving`.
 
     `fixed` and `moving` share a grid (the cropped reference); label maps get the authors'
     intensities, images are used as they are. `images` (fixed, moving; on the same grid), with
     label maps: a second channel, the scans' intensities, registered with the labels by one
     transform (elastix's multi-metric registration, the metric weighted `image_weight`, the
-    labels 1 - that).
+    labels 1 - that). `prealign_resolutions`: pyramid levels of the translation and affine
+    stages (4, elastix's default, is the recipe; 0 leaves both out, the B-spline alone).
     """
     if not elastix_available():
         raise StageError("registration.method 'elastix' needs itk-elastix (pip install itk-elastix)")
@@ -81,8 +82,11 @@ def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     if images is not None:
         channels.append(tuple(converted(im) for im in intensity_pair(*images)))
     parameters = itk.ParameterObject.New()
-    for name in ("translation", "affine", "bspline"):
+    stages = ("translation", "affine", "bspline") if prealign_resolutions > 0 else ("bspline",)
+    for name in stages:
         pm = parameters.GetDefaultParameterMap(name)
+        if name != "bspline":
+            pm["NumberOfResolutions"] = [str(int(prealign_resolutions))]
         pm["RandomSeed"] = [str(int(seed))]
         pm["WriteResultImage"] = ["false"]     # the warped image is not used: ~1/3 of the time
         if name == "bspline":

@@ -55,6 +55,7 @@ class RegistrationParams:
     elastix_final_grid_voxels: int = 18  # method elastix: final B-spline grid spacing (voxels of its grid)
     elastix_iterations: int = 256       # ... iterations per resolution
     elastix_grid_factor: float = 0.8    # ... its grid spacing = this x the finest spacing of the frame
+    elastix_prealign_resolutions: int = 4   # ... pyramid levels of its translation and affine stages (0: none)
     image_weight: float = 0.5           # source segmentation+image: weight of the scans' metric (labels: 1 - it)
     syn_metric: str = "meansquares"     # method syn (antspyx): meansquares | cc
     syn_iterations: list = field(default_factory=lambda: [100, 70, 20])   # ... per shrink factor
@@ -81,6 +82,9 @@ class RegistrationParams:
         if self.source == "segmentation+image" and self.method != "elastix":
             raise StageError("registration.source 'segmentation+image' needs method 'elastix' "
                              f"(the one method registering both at once), not '{self.method}'")
+        if int(self.elastix_prealign_resolutions) < 0:
+            raise StageError("registration.elastix_prealign_resolutions must be >= 0 (0: no translation "
+                             f"or affine stage), not {self.elastix_prealign_resolutions}")
         if not 0.0 <= float(self.image_weight) <= 1.0:
             raise StageError(f"registration.image_weight must lie in [0, 1], not {self.image_weight}")
         if self.method not in METHODS:
@@ -221,7 +225,8 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
         displacement = elastix_displacement(fixed_raw, moving_raw, is_label, params.elastix_final_grid_voxels,
                                             params.elastix_iterations, params.elastix_grid_factor, params.seed,
                                             images=tuple(scans) if scans else None,
-                                            image_weight=params.image_weight)
+                                            image_weight=params.image_weight,
+                                            prealign_resolutions=params.elastix_prealign_resolutions)
     elif params.method == "bspline":
         displacement = bspline_stage(fixed, moving, affine, params)
     elif params.method == "syn":
