@@ -164,6 +164,7 @@ properties:
           path_tolerance_mm: {type: number, minimum: 0}
           blood_sigmas: {type: number, minimum: 0}
           wall_mm: {type: number, exclusiveMinimum: 0}
+          blood_depth_mm: {type: number, minimum: 0}
           min_width_fraction: {type: number, minimum: 0}
         additionalProperties: false
     additionalProperties: false

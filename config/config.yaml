@@ -140,6 +140,7 @@ cleanup:
     path_tolerance_mm: 5.0        # voxels on Ao->LV paths at most this much longer than the shortest join the bridge
     blood_sigmas: 3.0             # blood-like: brighter than the LV blood pool median - this x its robust spread
     wall_mm: 4.0                  # shell outside the LV whose median intensity is the tissue's
+    blood_depth_mm: 2.0           # the LV blood pool's intensities from its voxels this deep inside its label
     min_width_fraction: 0.4       # the bridge's mean cross-section at least this fraction of the Ao's (no seam)
 surface:
   smoothing_iterations: 30        # windowed-sinc iterations

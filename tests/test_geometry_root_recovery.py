@@ -4,11 +4,13 @@ fails saying what is missing), and a scan without a plausible LV fails as "no he
 import numpy as np
 import pytest
 import SimpleITK as sitk
+from scipy import ndimage as ndi
 
 from heartmodel.errors import StageError
 from heartmodel.geometry.cleanup import CleanupParams, cleanup_label_map, cleanup_with_record, touches
 from heartmodel.geometry.heart_check import HeartCheckParams, check_heart
 from heartmodel.geometry.planes import aortic_plane, mitral_plane
+from heartmodel.geometry.root_recovery import RootRecoveryParams
 from heartmodel.geometry.synthetic import synthetic_label_map, voxel_centres
 from heartmodel.labels import AO, LA, LV, LV_MYO, RV
 from heartmodel.qc.metrics import flags_for
@@ -76,6 +78,27 @@ def test_lost_root_is_recovered_from_the_blood_pool(grid, relabel):
         got, want = fit(cleaned), fit(reference)
         assert np.linalg.norm(got.origin - want.origin) < 1.5
         assert angle_deg(got.normal, want.normal) < 5.0
+
+
+def test_blood_statistics_come_from_inside_an_over_called_lv():
+    """A narrow LV labelled 4.5 mm into its wall on a blurred scan (as the networks' end-systolic LV
+    on an MR-like image): the label's rim is a ramp from blood to wall. Its whole-label spread says
+    the image has no contrast; its inside says blood is blood."""
+    broken, image, _, _ = lost_root("oblique", 0)
+    image = sitk.SmoothingRecursiveGaussian(image, 3.0)
+    arr = sitk.GetArrayFromImage(broken)
+    rim = ndi.distance_transform_edt(arr != LV, sampling=np.array(broken.GetSpacing()[::-1])) <= 4.5
+    arr[rim & (arr == LV_MYO)] = LV
+    over_called = sitk.GetImageFromArray(arr)
+    over_called.CopyInformation(broken)
+    whole_label = CleanupParams(root_recovery=RootRecoveryParams(blood_depth_mm=0.0))
+    with pytest.raises(StageError, match="does not tell blood from tissue"):
+        cleanup_label_map(over_called, image=image, params=whole_label)
+    cleaned, record = cleanup_with_record(over_called, image=image)
+    info = record["root_recovery"]
+    assert 3.0 < info["volume_ml"] < 8.0 and info["blood_sigma"] < 0.25 * (info["blood_median"] - info["wall_median"])
+    arr = sitk.GetArrayViewFromImage(cleaned)
+    assert touches(arr == LV, arr == AO)
 
 
 @pytest.mark.parametrize("relabel", [0, LA])

@@ -7,7 +7,8 @@ not, the StageError says what is missing. Called only when the Ao does not touch
 cleanup, on the label map's own grid, every measure in physical mm.
 
 What counts as blood pool: the LV label's own intensities say (median m, robust spread
-s = 1.4826 x MAD): a voxel is blood-like when brighter than both m - `blood_sigmas` x s and
+s = 1.4826 x MAD, of its voxels more than `blood_depth_mm` inside it: the label's rim mixes in
+wall by partial volume, or where the networks over-call the LV): a voxel is blood-like when brighter than both m - `blood_sigmas` x s and
 the midpoint between m and the median of the tissue around the LV (a shell `wall_mm` thick
 outside it, labelled background or myocardium). An image whose tissue median is not below
 m - `blood_sigmas` x s does not tell blood from wall: nothing is recovered.
@@ -49,6 +50,7 @@ class RootRecoveryParams:
     path_tolerance_mm: float = 5.0   # voxels on paths at most this much longer than the shortest join the bridge
     blood_sigmas: float = 3.0        # blood-like: brighter than the LV median - this x its robust spread
     wall_mm: float = 4.0             # shell outside the LV whose median intensity stands for tissue
+    blood_depth_mm: float = 2.0      # the LV's intensities from its voxels this deep inside its label
     min_width_fraction: float = 0.4  # the bridge's mean cross-section is at least this fraction of the Ao's
 
     @classmethod
@@ -110,6 +112,14 @@ def root_cylinder(ao: np.ndarray, lv: np.ndarray, dist_lv: np.ndarray, gap: floa
     return (along >= -tolerance) & (along <= length + tolerance) & (radial2 <= radius ** 2)
 
 
+def lv_interior_values(lv: np.ndarray, image: np.ndarray, sampling: np.ndarray, depth_mm: float,
+                       min_voxels: int = 200) -> np.ndarray:
+    """The image inside the LV label, more than `depth_mm` from its boundary; all of the LV where
+    fewer than `min_voxels` lie that deep (a small or thin LV)."""
+    inside = ndi.distance_transform_edt(lv, sampling=sampling) > depth_mm
+    return image[inside if inside.sum() >= min_voxels else lv].astype(float)
+
+
 def recover_aortic_root(labels: np.ndarray, image: np.ndarray, sampling,
                         params: RootRecoveryParams | None = None) -> tuple[np.ndarray, dict]:
     """`labels` with the blood-pool path from the Ao to the LV relabelled Ao, and what was done.
@@ -148,8 +158,9 @@ def recover_aortic_root(labels: np.ndarray, image: np.ndarray, sampling,
         raise StageError(f"{lead}: the Ao ends {gap:.1f} mm from it, farther than a root can be recovered "
                          f"(cleanup.root_recovery.max_gap_mm {params.max_gap_mm:g}): no aortic valve plane can be "
                          f"found")
-    # what blood looks like here: the LV blood pool itself, and the tissue around it
-    blood = image[lv_all].astype(float)
+    # what blood looks like here: the LV blood pool's inside (its rim mixes in wall: partial volume, an
+    # over-called label), and the tissue around it
+    blood = lv_interior_values(lv_all[lv_box], np.asarray(image[lv_box]), sampling, params.blood_depth_mm)
     median = float(np.median(blood))
     sigma = _MAD_TO_SIGMA * float(np.median(np.abs(blood - median)))
     shell = (dist_lv > 0) & (dist_lv <= params.wall_mm) & np.isin(lab, (0, LV_MYO))
