@@ -81,8 +81,8 @@ def test_lost_root_is_recovered_from_the_blood_pool(grid, relabel):
 
 
 def test_blood_statistics_come_from_inside_an_over_called_lv():
-    """A narrow LV labelled 4.5 mm into its wall on a blurred scan (as the networks' end-systolic LV
-    on an MR-like image): the label's rim is a ramp from blood to wall. Its whole-label spread says
+    """An LV labelled 4.5 mm into its wall on a blurred scan (as the networks' end-systolic LV on
+    an MR rendering): the label's rim is a ramp from blood to wall. Its whole-label spread says
     the image has no contrast; its inside says blood is blood."""
     broken, image, _, _ = lost_root("oblique", 0)
     image = sitk.SmoothingRecursiveGaussian(image, 3.0)
