@@ -10,8 +10,9 @@ What counts as blood pool: the LV label's own intensities say (median m, robust 
 s = 1.4826 x MAD, of its voxels more than `blood_depth_mm` inside it: the label's rim mixes in
 wall by partial volume, or where the networks over-call the LV): a voxel is blood-like when
 brighter than both m - `blood_sigmas` x s and the midpoint between m and the median of the
-tissue around the LV (a shell `wall_mm` thick outside it, labelled background or myocardium). An image whose tissue median is not below
-m - `blood_sigmas` x s does not tell blood from wall: nothing is recovered.
+tissue around the LV (a shell `wall_mm` thick outside it, labelled background or myocardium).
+An image whose tissue median is not below m - `blood_sigmas` x s does not tell blood from wall:
+nothing is recovered.
 
 The path: blood-like voxels labelled background, LV myocardium or LA (never RA, RV or PA, other
 blood pools), within `max_gap_mm` + `path_tolerance_mm` of both the LV and the Ao. Shortest
