@@ -45,6 +45,7 @@ import numpy as np  # noqa: E402
 import SimpleITK as sitk  # noqa: E402
 
 from heartmodel import labels as lab  # noqa: E402
+from heartmodel.atomic import write_json  # noqa: E402
 from heartmodel.geometry.cleanup import cleanup_label_map  # noqa: E402
 from heartmodel.geometry.meshcomplete import write_mesh_complete  # noqa: E402
 from heartmodel.geometry.pipeline import build_model  # noqa: E402
@@ -549,9 +550,7 @@ def main():
 
 def write_rows(rows: list[dict], path: Path | None) -> None:
     if path:
-        partial = path.with_name(path.name + ".part")
-        partial.write_text(json.dumps(rows, indent=1), encoding="utf-8")
-        partial.replace(path)
+        write_json(path, rows)   # atomic: a reader never sees half a file
 
 
 def deformed_map(labels_img: sitk.Image, rng: np.random.Generator) -> sitk.Image:
