@@ -106,6 +106,10 @@ segmentation:
       low_percentile: [0.0, 30.0]
       high_percentile: [97.0, 100.0]
       padding_probability: 0.25
+      fat_shell_probability: 0.5  # a tissue hugging the heart (fat), drawn in this fraction of the images
+      fat_shell_px: [1.0, 6.0]    # its thickness in pixels (varies smoothly around the heart)
+      fat_bright_probability: 0.5 # of bright-blood images: the shell nearly as bright as blood (MR fat)
+      fat_bright_ratio: [0.55, 0.9]  # ... its intensity / the blood's
     shape:                        # new anatomies from each label map (one composite deformation, nearest)
       spacing_mm: 1.0             # grid of a deformed map
       margin_mm: 25.0             # around its heart

@@ -81,3 +81,27 @@ def test_real_image_is_used_when_asked():
     img, classes = sample_slice(source, "axial", np.random.default_rng(3), params, synth)
     # contrast CT: LV blood (380 HU) brighter than myocardium (80 HU)
     assert img[classes == 3].mean() > img[classes == 1].mean() + 0.2
+
+
+def test_fat_shell_hugs_the_heart_and_is_nearly_as_bright_as_blood_when_asked():
+    from scipy import ndimage
+
+    classes = slice_classes()
+    heart = classes > 0
+    ring = ndimage.binary_dilation(heart, iterations=1) & ~heart   # the background pixels touching the heart
+    flat = dict(texture_std=(0.0, 0.0), blur_px=(0.0, 0.0), bias_amplitude=(0.0, 0.0), noise_std=(0.0, 0.0),
+                gamma_log_std=0.0, low_percentile=(0.0, 0.0), high_percentile=(100.0, 100.0),
+                padding_probability=0.0, tied_blood_probability=1.0, dark_blood_probability=0.0)
+    def shelled(ratio):
+        return SynthParams(**flat, fat_shell_probability=1.0, fat_shell_px=(6.0, 6.0), fat_bright_probability=1.0,
+                           fat_bright_ratio=(ratio, ratio))
+
+    for seed in range(6):
+        dim, bright = (synthesise(classes, np.random.default_rng(seed), shelled(r)) for r in (0.55, 0.9))
+        assert np.ptp(bright[ring]) < 1e-5          # one tissue all round the heart, whatever lies beyond
+        blood = bright[np.isin(classes, BLOOD_CLASSES)].mean()
+        assert dim[ring][0] < bright[ring][0] < blood  # its intensity a fraction of the blood's
+    # without it the pixels round the heart belong to several random background tissues
+    bare = [np.ptp(synthesise(classes, np.random.default_rng(s), SynthParams(**flat, fat_shell_probability=0.0))[ring])
+            for s in range(6)]
+    assert max(bare) > 0.05

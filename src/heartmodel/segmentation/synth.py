@@ -40,6 +40,10 @@ class SynthParams:
     low_percentile: tuple[float, float] = (0.0, 30.0)   # MR-like normalisation window
     high_percentile: tuple[float, float] = (97.0, 100.0)
     padding_probability: float = 0.25     # part of the slice outside the field of view (-1)
+    fat_shell_probability: float = 0.5    # a tissue hugging the heart (epicardial and mediastinal fat)
+    fat_shell_px: tuple[float, float] = (1.0, 6.0)    # its thickness (varies smoothly around the heart)
+    fat_bright_probability: float = 0.5   # of bright-blood draws: the shell nearly as bright as blood (MR)
+    fat_bright_ratio: tuple[float, float] = (0.55, 0.9)  # ... its intensity / the blood's
 
 
 def synthesise(classes: np.ndarray, rng: np.random.Generator, params: SynthParams = SynthParams()) -> np.ndarray:
@@ -48,11 +52,19 @@ def synthesise(classes: np.ndarray, rng: np.random.Generator, params: SynthParam
     tissue = classes.astype(np.int32)
     n_bg = int(rng.integers(params.background_tissues[0], params.background_tissues[1] + 1))
     tissue = np.where(tissue == 0, L.N_CLASSES + _pseudo_tissues(shape, n_bg, rng, params), tissue)
+    n_tissues = L.N_CLASSES + n_bg
+    shell = _fat_shell(classes > 0, rng, params) if rng.random() < params.fat_shell_probability else None
+    if shell is not None:
+        tissue[shell] = n_tissues
+        n_tissues += 1
 
-    means = rng.uniform(0.0, 1.0, L.N_CLASSES + n_bg)
+    means = rng.uniform(0.0, 1.0, n_tissues)
     if rng.random() < params.tied_blood_probability:
         _tie_blood(means, rng, params)
-    spread = rng.uniform(*params.texture_std, L.N_CLASSES + n_bg)
+        blood = means[BLOOD_CLASSES].mean()
+        if shell is not None and blood > 0.5 and rng.random() < params.fat_bright_probability:
+            means[-1] = blood * rng.uniform(*params.fat_bright_ratio)
+    spread = rng.uniform(*params.texture_std, n_tissues)
     image = means[tissue] + spread[tissue] * rng.standard_normal(shape)
 
     sigma = rng.uniform(*params.blur_px, 2)  # anisotropic: slice thickness differs from in-plane
@@ -77,6 +89,19 @@ def intensity_augment(image: np.ndarray, rng: np.random.Generator, params: Synth
     out = np.clip(2.0 * x - 1.0, -1.0, 1.0)
     out[~inside] = -1.0
     return out.astype(np.float32)
+
+
+def _fat_shell(heart: np.ndarray, rng, params) -> np.ndarray | None:
+    """Background pixels within a smoothly varying distance of the heart: the fat around it.
+
+    On bright-blood MR it is nearly as bright as blood, so a vessel's edge is where its label
+    ends, not where the bright signal does (without it the networks call that fat LA and aorta).
+    """
+    if not heart.any() or heart.all():
+        return None
+    distance = ndimage.distance_transform_edt(~heart)
+    thickness = rng.uniform(*params.fat_shell_px) * np.exp(_smooth_field(heart.shape, rng, 0.3, coarse=4))
+    return (~heart) & (distance <= thickness)
 
 
 def _pseudo_tissues(shape, n, rng, params) -> np.ndarray:
