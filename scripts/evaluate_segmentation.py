@@ -49,6 +49,12 @@ def dice(a: np.ndarray, b: np.ndarray, value: int) -> float:
     return float(2.0 * (x & y).sum() / denom) if denom else float("nan")
 
 
+def volume_ratio(pred: np.ndarray, truth: np.ndarray, value: int) -> float:
+    """Predicted over true voxel count: > 1 is an over-call (Dice hides its sign)."""
+    n = int((truth == value).sum())
+    return float((pred == value).sum() / n) if n else float("nan")
+
+
 def parse_seeds(text: str) -> list[int]:
     seeds = []
     for part in text.split(","):
@@ -111,7 +117,8 @@ def segment_and_score(image: sitk.Image, truth: sitk.Image, contrast: str, model
     frame = sitk.Cast(image, sitk.sitkFloat32)
     pred = segment_frame(network_input(frame, contrast, PreprocessParams()), frame, models, InferParams())
     p, t = sitk.GetArrayViewFromImage(pred), sitk.GetArrayViewFromImage(truth)
-    return {"seconds": time.perf_counter() - t0, **{s: dice(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES}}
+    return {"seconds": time.perf_counter() - t0, **{s: dice(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES},
+            **{f"{s}_volume_ratio": volume_ratio(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES}}
 
 
 def label_map_rows(args, models, seeds: list[int]) -> list[dict]:
@@ -152,6 +159,11 @@ def print_table(rows: list[dict]) -> None:
             v = np.array([r[s] for r in sel])
             cells.append(f"{np.nanmean(v):.3f} (min {np.nanmin(v):.3f})")
         print(f"| {contrast} | {len(sel)} | " + " | ".join(cells) + " |")
+    for contrast in sorted({r["contrast"] for r in rows}):
+        sel = [r for r in rows if r["contrast"] == contrast]
+        ratios = {s: np.array([r[f"{s}_volume_ratio"] for r in sel]) for s in ("LV", "LV_myocardium", "LA", "Ao")}
+        print(f"{contrast} volume predicted / true, mean (range): " + ", ".join(
+            f"{s} {np.nanmean(v):.3f} ({np.nanmin(v):.3f}-{np.nanmax(v):.3f})" for s, v in ratios.items()))
     print("targets: " + ", ".join(f"{s} >= {t}" for s, t in TARGETS.items()))
 
 
