@@ -92,6 +92,7 @@ def test_fat_shell_hugs_the_heart_and_is_nearly_as_bright_as_blood_when_asked():
     flat = dict(texture_std=(0.0, 0.0), blur_px=(0.0, 0.0), bias_amplitude=(0.0, 0.0), noise_std=(0.0, 0.0),
                 gamma_log_std=0.0, low_percentile=(0.0, 0.0), high_percentile=(100.0, 100.0),
                 padding_probability=0.0, tied_blood_probability=1.0, dark_blood_probability=0.0)
+
     def shelled(ratio):
         return SynthParams(**flat, fat_shell_probability=1.0, fat_shell_px=(6.0, 6.0), fat_bright_probability=1.0,
                            fat_bright_ratio=(ratio, ratio))

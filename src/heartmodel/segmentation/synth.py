@@ -4,9 +4,11 @@ Given a 2D slice of class indices (0 background, 1..7 heart structures), draw an
 contrast, noise, blur, bias field and resolution are random, so a network trained on them learns
 shape and context rather than one scanner's intensities, and works on CT and MR alike. The
 background (lungs, body wall, spine, fat: not in a heart label map) is split into random smooth
-pseudo-tissues. Two realistic modes are mixed in because both real CT (contrast-enhanced blood)
-and bright-blood MR give every blood pool nearly the same intensity, so chambers must be told
-apart by shape: `tied_blood_probability` draws one blood intensity for all cavities.
+pseudo-tissues, and in some images one more tissue hugs the heart (the fat round it, nearly as
+bright as blood on bright-blood MR). Two realistic modes are mixed in because both real CT
+(contrast-enhanced blood) and bright-blood MR give every blood pool nearly the same intensity, so
+chambers must be told apart by shape: `tied_blood_probability` draws one blood intensity for all
+cavities.
 The output is normalised to [-1, 1] like the pipeline's network input (CT-like window or MR-like
 percentiles), with optional out-of-field-of-view padding at -1.
 """
