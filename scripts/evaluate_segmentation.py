@@ -152,6 +152,7 @@ def label_map_rows(args, models, seeds: list[int]) -> list[dict]:
 def print_table(rows: list[dict]) -> None:
     print("| contrast | frames | " + " | ".join(STRUCTURES) + " |")
     print("| --- | --- | " + " | ".join("---" for _ in STRUCTURES) + " |")
+    volume_lines = []  # printed after the table, which must stay one block of rows
     for contrast in sorted({r["contrast"] for r in rows}):
         sel = [r for r in rows if r["contrast"] == contrast]
         cells = []
@@ -159,11 +160,10 @@ def print_table(rows: list[dict]) -> None:
             v = np.array([r[s] for r in sel])
             cells.append(f"{np.nanmean(v):.3f} (min {np.nanmin(v):.3f})")
         print(f"| {contrast} | {len(sel)} | " + " | ".join(cells) + " |")
-    for contrast in sorted({r["contrast"] for r in rows}):
-        sel = [r for r in rows if r["contrast"] == contrast]
         ratios = {s: np.array([r[f"{s}_volume_ratio"] for r in sel]) for s in ("LV", "LV_myocardium", "LA", "Ao")}
-        print(f"{contrast} volume predicted / true, mean (range): " + ", ".join(
+        volume_lines.append(f"{contrast} volume predicted / true, mean (range): " + ", ".join(
             f"{s} {np.nanmean(v):.3f} ({np.nanmin(v):.3f}-{np.nanmax(v):.3f})" for s, v in ratios.items()))
+    print("\n".join(volume_lines))
     print("targets: " + ", ".join(f"{s} >= {t}" for s, t in TARGETS.items()))
 
 
