@@ -209,7 +209,7 @@ properties:
       edge_mm: {type: number, exclusiveMinimum: 0}
       backend: {type: string, enum: [auto, gmsh, pytetwild]}
       min_dihedral_deg: {type: number, minimum: 0, maximum: 70}
-      optimize_passes: {type: integer, minimum: 0}
+      optimizers: {type: array, items: {type: string, enum: [default, Netgen, Relocate3D]}}
       sliver_target_deg: {type: number, minimum: 0, maximum: 70}
       sliver_peel_rounds: {type: integer, minimum: 0}
       pytetwild_epsilon: {type: number, exclusiveMinimum: 0}

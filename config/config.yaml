@@ -176,7 +176,7 @@ tetmesh:
   edge_mm: 1.5                    # target tet edge length
   backend: auto                   # auto (gmsh if installed, else pytetwild) | gmsh | pytetwild
   min_dihedral_deg: 5.0           # refuse a mesh with a smaller dihedral angle
-  optimize_passes: 2              # gmsh optimisation passes when the angle is still too small
+  optimizers: [default, default, Netgen]  # gmsh optimisers tried in turn while the angle is still too small
   sliver_target_deg: 8.0          # free nodes of tets with a smaller dihedral angle are moved (sliver repair)
   sliver_peel_rounds: 5           # rounds of removing flat boundary tets no node move can fix; 0 = never
   pytetwild_epsilon: 0.001        # fTetWild envelope (fraction of the bounding-box diagonal)

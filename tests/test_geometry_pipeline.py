@@ -1,5 +1,7 @@
 """Label map -> mesh-complete on a small oblique, anisotropic synthetic heart: validity and accuracy."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import vtk
@@ -17,6 +19,8 @@ from heartmodel.geometry.tetmesh import (TetmeshParams, boundary_faces, from_vtu
 from heartmodel.geometry.trim import cap_loops
 from heartmodel.geometry.planes import Plane
 from heartmodel.geometry.quality import signed_tet_volumes
+
+DATA = Path(__file__).parent / "data"
 
 SCALE = 0.7
 
@@ -161,6 +165,26 @@ def test_gmsh_route_keeps_the_surface_exactly():
     assert np.array_equal(tm.points[:len(model.points)], model.points)
     assert tm.info["boundary_deviation_mm"]["max"] == 0.0
     assert len(tm.faces) == len(model.triangles)
+
+
+@pytest.mark.skipif(not gmsh_available(), reason="gmsh not installed")
+def test_netgen_pass_frees_a_sliver_the_default_optimiser_keeps():
+    # The remeshed surface of a coarse CT phantom's model (v6 networks' labels, the Slurm test's
+    # 3 mm tets): two default gmsh passes leave a sliver between two interior nodes (4.35 deg).
+    from heartmodel.errors import StageError
+    from heartmodel.geometry.meshutil import from_polydata
+    from heartmodel.geometry.quality import dihedral_angles
+    from heartmodel.vtkio import read_mesh
+
+    model = from_polydata(read_mesh(DATA / "sliver_surface_3mm.vtp"))
+    with pytest.raises(StageError, match="dihedral angle"):
+        tetrahedralize(model, TetmeshParams(edge_mm=3.0, backend="gmsh", optimizers=("default", "default")))
+    tm = tetrahedralize(model, TetmeshParams(edge_mm=3.0, backend="gmsh"))
+    assert dihedral_angles(tm.points, tm.tets).min() >= 5.0
+    assert (signed_tet_volumes(tm.points, tm.tets) > 0).all()
+    assert np.array_equal(tm.points[:len(model.points)], model.points)  # the surface kept exactly
+    assert len(tm.faces) == len(model.triangles)
+    assert np.array_equal(np.sort(tm.face_ids), np.sort(model.face_ids))
 
 
 @pytest.mark.skipif(not gmsh_available(), reason="gmsh not installed")

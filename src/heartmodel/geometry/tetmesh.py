@@ -31,7 +31,9 @@ class TetmeshParams:
     edge_mm: float = 1.5                 # target tet edge length inside
     backend: str = "auto"                # auto | gmsh | pytetwild
     min_dihedral_deg: float = 5.0        # refuse meshes with a smaller dihedral angle
-    optimize_passes: int = 2             # gmsh optimisation passes tried when the angle is still too small
+    # gmsh optimisers tried in turn while the angle is still too small; Netgen's (swaps and
+    # smoothing, ~10x slower) last: it freed a 3 mm mesh whose sliver two default passes kept
+    optimizers: tuple[str, ...] = ("default", "default", "Netgen")
     sliver_target_deg: float = 8.0       # free nodes of tets with a smaller dihedral angle are moved
     sliver_peel_rounds: int = 5          # rounds of removing flat tets pinned to the boundary; 0 = never
     pytetwild_epsilon: float = 1e-3      # fTetWild envelope, fraction of the bounding-box diagonal
@@ -48,7 +50,7 @@ class TetmeshParams:
         unknown = set(cfg) - set(types)
         if unknown:
             raise ValueError(f"unknown tetmesh keys: {sorted(unknown)}")
-        conv = {"int": int, "float": float, "str": str, int: int, float: float, str: str}
+        conv = {"int": int, "float": float, "str": str, "tuple[str, ...]": lambda v: tuple(map(str, v))}
         return cls(**{k: conv[types[k]](v) for k, v in cfg.items()})
 
 
@@ -121,20 +123,32 @@ def _gmsh_tets(model: TriMesh, params: TetmeshParams, log) -> tuple[np.ndarray, 
         else:
             raise StageError(f"gmsh could not mesh the volume ({'; '.join(errors)})")
         points, tets = _gmsh_arrays(gmsh)
-        fixed = np.zeros(len(points), bool)
-        fixed[np.searchsorted(np.sort(gmsh.model.mesh.getNodes()[0]), np.arange(1, n + 1))] = True
-        points = improve_slivers(points, _orient(points, tets), fixed, params.sliver_target_deg, log=log)
-        for attempt in range(params.optimize_passes):
+        points = improve_slivers(points, _orient(points, tets), _surface_nodes(gmsh, n),
+                                 params.sliver_target_deg, log=log)
+        for attempt, method in enumerate(params.optimizers):
             worst = dihedral_angles(points, tets).min()
             if worst >= params.min_dihedral_deg:
                 break
-            log(f"gmsh: min dihedral {worst:.2f} deg, gmsh optimisation pass {attempt + 1}")
-            gmsh.model.mesh.optimize("", force=True)
-            points, tets = _gmsh_arrays(gmsh)
-            points = improve_slivers(points, _orient(points, tets), fixed, params.sliver_target_deg, log=log)
+            log(f"gmsh: min dihedral {worst:.2f} deg, optimisation pass {attempt + 1} ({method})")
+            try:
+                gmsh.model.mesh.optimize("" if method == "default" else method, force=True)
+            except Exception as exc:  # e.g. a gmsh built without Netgen
+                log(f"gmsh optimiser {method} failed: {exc}")
+                continue
+            points, tets = _gmsh_arrays(gmsh)  # Netgen's swaps change the interior nodes
+            points = improve_slivers(points, _orient(points, tets), _surface_nodes(gmsh, n),
+                                     params.sliver_target_deg, log=log)
         return points, tets
     finally:
         gmsh.finalize()
+
+
+def _surface_nodes(gmsh, n_surface: int) -> np.ndarray:
+    """Mask of the input surface's nodes (gmsh tags 1..n) among the nodes sorted by tag."""
+    tags = np.sort(gmsh.model.mesh.getNodes()[0])
+    fixed = np.zeros(len(tags), bool)
+    fixed[np.searchsorted(tags, np.arange(1, n_surface + 1))] = True
+    return fixed
 
 
 def _gmsh_arrays(gmsh) -> tuple[np.ndarray, np.ndarray]:
