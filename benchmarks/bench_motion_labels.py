@@ -69,10 +69,16 @@ class LVMotion:
     hypokinetic sector of `hypokinesis` severity around `sector_deg`) and twists r by
     `twist_deg` x h / length. w fades from 1 within `radius_mm` of the LV centre to 0 (Gaussian),
     so far tissue stays put.
+
+    `cavity` (the blood pool's radius per height and angle, `cavity_profile`) makes the wall
+    thicken as myocardium does: within the cavity's radius R r still shrinks by `contraction`,
+    beyond it r^2 loses what the cavity lost (R^2 (1 - (1 - c)^2)), so the wall keeps the area of
+    each cross-section (without it the wall thins with the cavity: at an LV EF of 0.6 the
+    myocardium kept 41 % of its volume).
     """
 
     def __init__(self, apex, base, shortening, contraction, radius_mm, fade_mm, twist_deg=0.0, asymmetry=0.0,
-                 hypokinesis=0.0, sector_deg=0.0, sector_width_deg=60.0):
+                 hypokinesis=0.0, sector_deg=0.0, sector_width_deg=60.0, cavity=None):
         self.apex = np.asarray(apex, float)
         self.length = float(np.linalg.norm(np.asarray(base) - self.apex))
         self.axis = (np.asarray(base) - self.apex) / self.length
@@ -86,6 +92,7 @@ class LVMotion:
         self.hypokinesis, self.sector = hypokinesis, np.radians(sector_deg)
         self.sector_width = np.radians(sector_width_deg)
         self.radius, self.fade = radius_mm, fade_mm
+        self.cavity = cavity
 
     def weight(self, x):
         d = np.linalg.norm(x - self.centre, axis=-1)
@@ -101,10 +108,28 @@ class LVMotion:
         c = self.contraction * (1.0 + self.asymmetry * (t - 0.5)) * (1.0 - self.hypokinesis * sector)
         angle = self.twist * t
         twisted = np.cos(angle)[..., None] * radial + np.sin(angle)[..., None] * np.cross(self.axis, radial)
+        factor = 1.0 - c
+        if self.cavity is not None:   # the wall keeps its cross-section's area: it thickens
+            rho = np.linalg.norm(radial, axis=-1)
+            cavity_r = self._cavity_radius(t, phi)
+            outside = np.sqrt(np.maximum(rho ** 2 - cavity_r ** 2 * (1.0 - factor ** 2), 0.0)) / np.maximum(rho, 1e-9)
+            factor = np.where(rho <= cavity_r, factor, outside)
         # beyond the base (the LA, the aortic root) the descent stays the base's: what lies above
         # moves with the valve planes (fading with w), never more than they do
         return -self.shortening * np.minimum(h, self.length)[..., None] * self.axis \
-            + (1.0 - c)[..., None] * twisted - radial
+            + factor[..., None] * twisted - radial
+
+    def _cavity_radius(self, t, phi):
+        """Bilinear in height (clamped) and angle (periodic) on the `cavity_profile` grid."""
+        from scipy import ndimage
+
+        t_centres, phi_centres, radius = self.cavity
+        wrapped = np.concatenate([radius[:, -1:], radius, radius[:, :1]], axis=1)
+        step = phi_centres[1] - phi_centres[0]
+        coords = [np.interp(t, t_centres, np.arange(len(t_centres))),
+                  (phi - phi_centres[0]) % (2 * np.pi) / step + 1.0]
+        return ndimage.map_coordinates(wrapped, [c.ravel() for c in coords], order=1,
+                                       mode="nearest").reshape(np.shape(t))
 
     def forward(self, x, scale=1.0):
         return x + scale * self.weight(x)[..., None] * self._displacement(x)
@@ -116,8 +141,11 @@ class LVMotion:
         near = np.linalg.norm(y - self.centre, axis=-1) < self.radius + 4.0 * self.fade
         yn = y[near]
         xn = yn.copy() if start is None else start[near]
-        for _ in range(iterations):       # fixed point: the map's gradient stays below 1
-            xn = yn - scale * self.weight(xn)[..., None] * self._displacement(xn)
+        # fixed point x <- x + a (y - forward(x)): converges while forward's Jacobian has its
+        # eigenvalues in (0, 2 / a); the thickening wall stretches by up to 1 / (1 - c), so damped
+        damping, iterations = (1.0, iterations) if self.cavity is None else (0.6, 2 * iterations)
+        for _ in range(iterations):
+            xn = xn + damping * (yn - self.forward(xn, scale))
         residual = np.abs(self.forward(xn, scale) - yn).max(initial=0.0)
         if residual > 0.05:
             raise RuntimeError(f"motion inverse did not converge ({residual:.2f} mm): motion too strong")
@@ -135,6 +163,26 @@ def lv_axis(label_map: sitk.Image):
     base = index_points(label_map, np.argwhere(base_mask)).mean(axis=0)
     apex = lv_pts[np.argmax(np.linalg.norm(lv_pts - base, axis=1))]
     return apex, base
+
+
+def cavity_profile(label_map: sitk.Image, frame: "LVMotion", heights: int = 16,
+                   sectors: int = 12) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The LV blood pool's radius about `frame`'s long axis per height (fraction of apex -> base)
+    and angle sector: sqrt(2 area / sector angle), the radius of the circular sector of the
+    cavity's area there, so an off-centre or oval cavity keeps its own outline. Smoothed over
+    neighbouring bins; (height centres, angle centres, radii [height, sector])."""
+    from scipy import ndimage
+
+    a = sitk.GetArrayViewFromImage(label_map)
+    r = index_points(label_map, np.argwhere(a == lab.LV)) - frame.apex
+    t = r @ frame.axis / frame.length
+    radial = r - (r @ frame.axis)[:, None] * frame.axis
+    phi = np.arctan2(radial @ frame.e2, radial @ frame.e1)
+    counts, t_edges, phi_edges = np.histogram2d(t, phi, bins=(heights, sectors), range=((0, 1), (-np.pi, np.pi)))
+    area = counts * float(np.prod(label_map.GetSpacing())) / (frame.length / heights)
+    area = ndimage.uniform_filter(area, size=3, mode=("nearest", "wrap"))
+    radius = np.sqrt(2.0 * area / (2 * np.pi / sectors))
+    return 0.5 * (t_edges[:-1] + t_edges[1:]), 0.5 * (phi_edges[:-1] + phi_edges[1:]), radius
 
 
 def warp_labels(reference: sitk.Image, motion: "LVMotion", scale: float) -> sitk.Image:
@@ -245,8 +293,9 @@ def read_map(path: Path) -> sitk.Image:
 
 def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path, registration: dict,
               segment: str | None = None, weights: Path | None = None, seed: int = 0, name: str = "",
-              elastix: bool = False, only_frames: list[int] | None = None) -> dict:
-    """Register and propagate one known cycle; per-frame lines and a summary dict."""
+              elastix: bool = False, only_frames: list[int] | None = None, wall: str = "thinning") -> dict:
+    """Register and propagate one known cycle; per-frame lines and a summary dict. `wall`:
+    "thinning" (the wall contracts radially with the cavity) or "thickening" (it keeps its area)."""
     segmenter = Segmenter(segment, weights, seed, labels_img) if segment else None
     true_reference = cleanup_label_map(labels_img)
     apex, base = lv_axis(true_reference)
@@ -254,11 +303,14 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     known = {k: v for k, v in motion_args.items() if k != "lv_ef"}
     lv = index_points(true_reference, np.argwhere(sitk.GetArrayViewFromImage(true_reference) == lab.LV)[::7])
 
+    cavity = cavity_profile(true_reference, LVMotion(apex, base, 0.0, 0.0, 1.0, 1.0)) if wall == "thickening" else None
+
     def lv_motion(**change) -> LVMotion:
-        return LVMotion(apex, base, radius_mm=0.6 * length, fade_mm=0.4 * length, **{**known, **change})
+        return LVMotion(apex, base, radius_mm=0.6 * length, fade_mm=0.4 * length, cavity=cavity,
+                        **{**known, **change})
 
     summary = {"cycle": name, "contrast": segment or "truth", "frames": frames, "completed": 0,
-               "base_descent_mm": motion_args.get("shortening", 0) * length}
+               "base_descent_mm": motion_args.get("shortening", 0) * length, "wall": wall}
     if "lv_ef" in motion_args:   # the radial contraction that gives the LV blood pool this EF
         known["contraction"] = calibrated_contraction(lv, lv_motion, motion_args["lv_ef"])
         summary["contraction"] = known["contraction"]
@@ -268,7 +320,8 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     summary["true_lv_ef_pct"] = 100.0 * ejection_fraction(motion, lv)
     dice = []
     keep_cache_only_for(work, {"motion": motion_args, "frames": frames, "segment": segment, "seed": seed,
-                               "weights": str(weights) if segment else None, "motion_model": MOTION_MODEL})
+                               "weights": str(weights) if segment else None, "motion_model": MOTION_MODEL,
+                               **({"wall": wall} if wall != "thinning" else {})})  # earlier caches stay valid
     params = RegistrationParams.from_config(registration)
     if params.source != "segmentation" and segmenter is None:
         raise SystemExit(f"registration source '{params.source}' needs --segment (the rendered scans)")
@@ -515,6 +568,9 @@ def main():
                     help="index of the first cycle of the family (split a family over processes or jobs)")
     ap.add_argument("--json", type=Path, help="write the cycle summaries here")
     ap.add_argument("--only-frames", type=int, nargs="+", help="register only these frames (e.g. end systole)")
+    ap.add_argument("--wall", choices=["thinning", "thickening"], default="thinning",
+                    help="thinning: the wall contracts radially with the cavity (the families run so far); "
+                         "thickening: each cross-section of the wall keeps its area, as myocardium does")
     ap.add_argument("--elastix", action="store_true",
                     help="also move the mesh with itk-elastix and the authors' recipe, side by side "
                          "(pip install itk-elastix)")
@@ -528,7 +584,7 @@ def main():
         labels_img = maps[0]
         motion = {"shortening": args.shortening, "contraction": args.contraction, "twist_deg": args.twist}
         rows.append(run_cycle(labels_img, motion, args.frames, work, registration, args.segment, args.weights,
-                              args.seed, args.label_map[0].name, args.elastix, args.only_frames))
+                              args.seed, args.label_map[0].name, args.elastix, args.only_frames, args.wall))
     for i in range(args.first, args.first + args.cycles):
         rng = np.random.default_rng([args.seed, 4711, i])
         path, labels_img = args.label_map[i % len(maps)], maps[i % len(maps)]
@@ -541,7 +597,7 @@ def main():
         print(f"{name}: motion {json.dumps({k: round(v, 3) for k, v in motion.items()})}", flush=True)
         (work / name).mkdir(exist_ok=True)
         rows.append(run_cycle(labels_img, motion, args.frames, work / name, registration, contrast, args.weights,
-                              args.seed * 1000 + i, name, args.elastix, args.only_frames))
+                              args.seed * 1000 + i, name, args.elastix, args.only_frames, args.wall))
         rows[-1]["motion"] = motion
         write_rows(rows, args.json)   # after every cycle: a stopped family keeps the cycles it finished
     print_summaries(rows)
