@@ -3,12 +3,16 @@
     python benchmarks/bench_motion_labels.py LABEL_MAP [--frames 6] [--shortening 0.12]
         [--contraction 0.18] [--out DIR] [--segment CT|MR [--weights DIR] [--seed N]]
         [--registration KEY=JSON ...] [--cycles N [--first K]] [--elastix] [--only-frames K ...]
+        [--wall thinning|thickening]
 
 The phantom's motion (benchmarks/bench_motion.py) follows the phantom's own shapes; this takes
 any MM-WHS-style label map (yours, or a manual one) as end diastole and makes a cycle from it
 with a smooth, invertible, known map around the LV: long-axis shortening towards the apex and
 radial contraction towards the long axis, both fading out with distance from the LV. Every
-frame's label map is the reference pulled through the inverse map. The reference model is
+frame's label map is the reference pulled through the inverse map. With `--wall thickening` the
+radial contraction beyond the blood pool keeps each cross-section of the wall's area, so the
+myocardium thickens at end systole as it does in a heart (the default, `thinning`, contracts the
+wall with the cavity and is what the families recorded before 2026-12-22 used). The reference model is
 built with the geometry stages, each frame registered and propagated as the workflow does, and
 the moved mesh compared with the true positions of its nodes. Figures, not asserts.
 
