@@ -147,10 +147,14 @@ class LVMotion:
         xn = yn.copy() if start is None else start[near]
         # fixed point x <- x + a (y - forward(x)): converges while forward's Jacobian has its
         # eigenvalues in (0, 2 / a); the thickening wall stretches by up to 1 / (1 - c), so damped
-        damping, iterations = (1.0, iterations) if self.cavity is None else (0.6, 2 * iterations)
-        for _ in range(iterations):
-            xn = xn + damping * (yn - self.forward(xn, scale))
-        residual = np.abs(self.forward(xn, scale) - yn).max(initial=0.0)
+        # and, slower to converge across the cavity's rim, given up to 8 rounds until within 0.01 mm
+        damping, rounds = (1.0, 1) if self.cavity is None else (0.6, 8)
+        for _ in range(rounds):
+            for _ in range(iterations):
+                xn = xn + damping * (yn - self.forward(xn, scale))
+            residual = np.abs(self.forward(xn, scale) - yn).max(initial=0.0)
+            if residual <= 0.01:
+                break
         if residual > 0.05:
             raise RuntimeError(f"motion inverse did not converge ({residual:.2f} mm): motion too strong")
         x[near] = xn
