@@ -1,0 +1,48 @@
+"""The known motion of benchmarks/bench_motion_labels.py: what its figures are measured against."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import SimpleITK as sitk
+
+from heartmodel import labels as lab
+from heartmodel.geometry.synthetic import synthetic_label_map
+from heartmodel.imageio import index_points
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import bench_motion_labels as bench  # noqa: E402
+
+
+def _myocardium_volume_ratio(motion, points, step_mm=0.5):
+    jacobian = np.empty((len(points), 3, 3))
+    for axis in range(3):
+        step = np.eye(3)[axis] * step_mm
+        jacobian[:, :, axis] = (motion.forward(points + step) - motion.forward(points - step)) / (2 * step_mm)
+    return float(np.linalg.det(jacobian).mean())
+
+
+def test_thickening_wall_keeps_the_myocardium_and_reaches_the_ejection_fraction():
+    labels, _ = synthetic_label_map(spacing=(1.2, 1.2, 1.2))
+    a = sitk.GetArrayViewFromImage(labels)
+    apex, base = bench.lv_axis(labels)
+    length = float(np.linalg.norm(base - apex))
+    lv = index_points(labels, np.argwhere(a == lab.LV)[::5])
+    myo = index_points(labels, np.argwhere(a == lab.LV_MYO)[::5])
+    cavity = bench.cavity_profile(labels, bench.LVMotion(apex, base, 0.0, 0.0, 1.0, 1.0))
+    shortening = 0.1
+    ratios = {}
+    for wall, profile in (("thinning", None), ("thickening", cavity)):
+        def motion(**change):
+            return bench.LVMotion(apex, base, **{"shortening": shortening, "contraction": 0.3, "twist_deg": 8.0,
+                                                 "radius_mm": 0.6 * length, "fade_mm": 0.4 * length,
+                                                 "cavity": profile, **change})
+        end_systole = motion(contraction=bench.calibrated_contraction(lv, motion, 0.6))
+        assert abs(bench.ejection_fraction(end_systole, lv) - 0.6) < 0.01
+        ratios[wall] = _myocardium_volume_ratio(end_systole, myo)
+        moved = end_systole.forward(myo)
+        assert np.abs(end_systole.inverse(moved) - myo).max() < 0.05  # the frames' label maps need it
+    # a wall that contracts with the cavity loses most of its volume (0.40 here); the thickening
+    # one keeps about what the long-axis shortening leaves (0.85 against 1 - 0.1)
+    assert ratios["thinning"] < 0.6
+    assert 0.8 < ratios["thickening"] <= 1.0 - shortening
