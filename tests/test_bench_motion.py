@@ -14,14 +14,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import bench_motion_labels as bench  # noqa: E402
 
 
-def _myocardium_volume_ratio(motion, points, step_mm=0.5):
-    jacobian = np.empty((len(points), 3, 3))
-    for axis in range(3):
-        step = np.eye(3)[axis] * step_mm
-        jacobian[:, :, axis] = (motion.forward(points + step) - motion.forward(points - step)) / (2 * step_mm)
-    return float(np.linalg.det(jacobian).mean())
-
-
 def test_thickening_wall_keeps_the_myocardium_and_reaches_the_ejection_fraction():
     labels, _ = synthetic_label_map(spacing=(1.2, 1.2, 1.2))
     a = sitk.GetArrayViewFromImage(labels)
@@ -39,7 +31,7 @@ def test_thickening_wall_keeps_the_myocardium_and_reaches_the_ejection_fraction(
                                                  "cavity": profile, **change})
         end_systole = motion(contraction=bench.calibrated_contraction(lv, motion, 0.6))
         assert abs(bench.ejection_fraction(end_systole, lv) - 0.6) < 0.01
-        ratios[wall] = _myocardium_volume_ratio(end_systole, myo)
+        ratios[wall] = 1.0 - bench.ejection_fraction(end_systole, myo)  # mean Jacobian: the volume kept
         moved = end_systole.forward(myo)
         assert np.abs(end_systole.inverse(moved) - myo).max() < 0.05  # the frames' label maps need it
     # a wall that contracts with the cavity loses most of its volume (0.40 here); the thickening
