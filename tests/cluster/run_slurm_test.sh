@@ -245,8 +245,10 @@ SchedulerType=sched/backfill
 SelectType=select/cons_tres
 SelectTypeParameters=CR_CPU_Memory
 ReturnToService=2
-# Finished jobs stay visible to squeue/scontrol this long (the status checks use squeue).
-MinJobAge=600
+# Finished jobs stay visible to squeue/scontrol this long (the status checks use squeue, and the
+# submission check reads \`scontrol show job\` after the run): longer than a whole run may take
+# (--timeout, 1800 s), since at 600 a 677 s run on a busy machine had its first job purged.
+MinJobAge=3600
 KillWait=5
 NodeName=$NODE NodeAddr=127.0.0.1 $HARDWARE State=UNKNOWN
 PartitionName=debug Nodes=$NODE Default=YES MaxTime=INFINITE State=UP
