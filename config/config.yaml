@@ -123,6 +123,9 @@ segmentation:
       chamber_field_mm: 4.0       # grid of that displacement field
       fov_cut_probability: 0.3    # one side of the grid cuts into the heart (vessel or apex beyond the scan)
       fov_cut_fraction: [0.1, 0.35]  # of the heart's extent along that axis
+      systole_probability: 0.0    # the LV wall thickened inwards, as at end systole, in this share ...
+      systole_thickening_mm: [2.0, 7.0]  # ... by this much
+      systole_min_cavity: 0.3     # ... keeping at least this fraction of the LV cavity
 
 # --- geometry (stages 3-7) -----------------------------------------------------
 cleanup:

@@ -129,3 +129,27 @@ def test_mmwhs_maps_keep_their_label_values():
     heart = toy_heart_labels(size=(40, 36, 34), spacing=(3.0, 3.2, 3.5))
     out = augment_mmwhs(heart, np.random.default_rng(0), COARSE)
     assert set(np.unique(sitk.GetArrayViewFromImage(out))) == set(L.CLASS_TO_LABEL)
+
+
+@pytest.mark.parametrize("thickening", [3.0, 30.0])
+def test_systolic_wall_thickens_inwards_and_keeps_the_openings(toy, thickening):
+    from heartmodel import labels as L
+    from heartmodel.geometry.cleanup import touches
+    from heartmodel.segmentation.shape_augment import thickened_wall
+
+    myo, lv, la, ao = (L.CLASS_TO_LABEL.index(v) for v in (L.LV_MYO, L.LV, L.LA, L.AO))
+    out = thickened_wall(toy, thickening, min_cavity=0.3)
+    a, b = sitk.GetArrayViewFromImage(toy), sitk.GetArrayViewFromImage(out)
+    changed = a != b
+    assert changed.any() and (a[changed] == lv).all() and (b[changed] == myo).all()  # cavity -> wall only
+    kept = (b == lv).sum() / (a == lv).sum()
+    assert 0.3 <= kept < (0.9 if thickening < 10 else 0.4), kept   # 30 mm: stopped at the cavity's floor
+    # the wall grew by about the thickening (2.5-2.8 mm voxels): inward, where the cavity was
+    depth = sitk.GetArrayViewFromImage(sitk.SignedMaurerDistanceMap(
+        sitk.Equal(toy, myo), insideIsPositive=False, squaredDistance=False, useImageSpacing=True))
+    if thickening < 10:
+        assert depth[changed].max() <= thickening + 1e-6
+    open_before = [o for o in (la, ao) if touches(a == lv, a == o)]   # the toy's LV meets its aorta only
+    assert open_before
+    for opening in open_before:   # the valves stay open
+        assert touches(b == lv, b == opening)

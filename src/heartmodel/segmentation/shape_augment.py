@@ -40,6 +40,9 @@ class ShapeAugmentParams:
     chamber_field_mm: float = 4.0                 # grid of the chamber displacement field
     fov_cut_probability: float = 0.3              # one side of the grid cuts into the heart
     fov_cut_fraction: tuple[float, float] = (0.1, 0.35)  # of the heart's extent along that axis
+    systole_probability: float = 0.0              # the LV wall thickened inwards (end systole) ...
+    systole_thickening_mm: tuple[float, float] = (2.0, 7.0)  # ... by this much (uniform)
+    systole_min_cavity: float = 0.3               # ... keeping at least this fraction of the cavity
 
 
 def augment_label_map(classes: sitk.Image, rng: np.random.Generator,
@@ -50,7 +53,38 @@ def augment_label_map(classes: sitk.Image, rng: np.random.Generator,
     (not scanned), so the slicing treats them like a field-of-view border.
     """
     transform, grid = augmentation_transform(classes, rng, params)
-    return sitk.Resample(classes, grid, transform, sitk.sitkNearestNeighbor, OUTSIDE, sitk.sitkUInt8)
+    out = sitk.Resample(classes, grid, transform, sitk.sitkNearestNeighbor, OUTSIDE, sitk.sitkUInt8)
+    # drawn only when asked for, so that the draws of a recipe without it stay as they were
+    if params.systole_probability > 0 and rng.random() < params.systole_probability:
+        out = thickened_wall(out, float(rng.uniform(*params.systole_thickening_mm)), params.systole_min_cavity)
+    return out
+
+
+def thickened_wall(classes: sitk.Image, thickening_mm: float, min_cavity: float = 0.3) -> sitk.Image:
+    """The LV cavity within `thickening_mm` of the myocardium made myocardium: the small cavity
+    and thick wall of end systole, which a deformation of an end-diastolic map does not give (it
+    moves the wall with the cavity). At least `min_cavity` of the cavity stays; the cavity next to
+    the LA and the aorta stays, so the valves stay open and the wall tapers towards them."""
+    myo, lv = L.CLASS_TO_LABEL.index(L.LV_MYO), L.CLASS_TO_LABEL.index(L.LV)
+    openings = [L.CLASS_TO_LABEL.index(v) for v in (L.LA, L.AO)]
+    array = sitk.GetArrayFromImage(classes)
+    cavity = array == lv
+    if not cavity.any() or not (array == myo).any():
+        return classes
+
+    def distance_to(mask: np.ndarray) -> np.ndarray:
+        image = sitk.GetImageFromArray(mask.astype(np.uint8))
+        image.CopyInformation(classes)
+        return sitk.GetArrayFromImage(sitk.SignedMaurerDistanceMap(
+            image, insideIsPositive=False, squaredDistance=False, useImageSpacing=True))
+
+    from_wall = distance_to(array == myo)
+    depth = min(thickening_mm, float(np.quantile(from_wall[cavity], 1.0 - min_cavity)))
+    far_from_openings = distance_to(np.isin(array, openings)) > depth if np.isin(array, openings).any() else True
+    array[cavity & (from_wall <= depth) & far_from_openings] = myo
+    out = sitk.GetImageFromArray(array)
+    out.CopyInformation(classes)
+    return out
 
 
 def augment_mmwhs(label: sitk.Image, rng: np.random.Generator,
