@@ -35,11 +35,13 @@ sys.path.insert(0, str(ROOT / "src"))
 from heartmodel import labels as L  # noqa: E402
 from heartmodel.phantom import PhantomParams, generate_phantom  # noqa: E402
 from heartmodel.preprocess import PreprocessParams, network_input  # noqa: E402
+from heartmodel.qc.evaluation import boundary_offset  # noqa: E402
 from heartmodel.segmentation.infer import InferParams, load_models, segment_frame  # noqa: E402
 from heartmodel.segmentation.sources import random_phantom_params  # noqa: E402
 
 TRAINING_SEEDS = set(range(10000, 10020)) | set(range(20000, 20003))
 STRUCTURES = ["LV", "LA", "Ao", "LV_myocardium", "RA", "RV", "PA"]
+OFFSET_STRUCTURES = ["LV", "LV_myocardium", "LA", "Ao"]
 TARGETS = {"LV": 0.95, "LA": 0.90, "Ao": 0.90}
 
 
@@ -118,7 +120,16 @@ def segment_and_score(image: sitk.Image, truth: sitk.Image, contrast: str, model
     pred = segment_frame(network_input(frame, contrast, PreprocessParams()), frame, models, InferParams())
     p, t = sitk.GetArrayViewFromImage(pred), sitk.GetArrayViewFromImage(truth)
     return {"seconds": time.perf_counter() - t0, **{s: dice(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES},
-            **{f"{s}_volume_ratio": volume_ratio(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES}}
+            **{f"{s}_volume_ratio": volume_ratio(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES},
+            **{f"{s}_boundary_offset_mm": mean_offset(pred, truth, L.MMWHS_LABELS[s]) for s in OFFSET_STRUCTURES}}
+
+
+def mean_offset(pred: sitk.Image, truth: sitk.Image, value: int) -> float:
+    """Mean signed distance (mm) of the predicted surface from the true one: > 0 lies outside."""
+    a, b = sitk.Equal(pred, value), sitk.Equal(truth, value)
+    if not (sitk.GetArrayViewFromImage(a).any() and sitk.GetArrayViewFromImage(b).any()):
+        return float("nan")
+    return float(boundary_offset(a, b).mean())
 
 
 def label_map_rows(args, models, seeds: list[int]) -> list[dict]:
@@ -163,6 +174,9 @@ def print_table(rows: list[dict]) -> None:
         ratios = {s: np.array([r[f"{s}_volume_ratio"] for r in sel]) for s in ("LV", "LV_myocardium", "LA", "Ao")}
         volume_lines.append(f"{contrast} volume predicted / true, mean (range): " + ", ".join(
             f"{s} {np.nanmean(v):.3f} ({np.nanmin(v):.3f}-{np.nanmax(v):.3f})" for s, v in ratios.items()))
+        offsets = {s: np.array([r.get(f"{s}_boundary_offset_mm", np.nan) for r in sel]) for s in OFFSET_STRUCTURES}
+        volume_lines.append(f"{contrast} surface offset from the true one (mm, > 0 outside), mean (range): " + ", ".join(
+            f"{s} {np.nanmean(v):+.2f} ({np.nanmin(v):+.2f} to {np.nanmax(v):+.2f})" for s, v in offsets.items()))
     print("\n".join(volume_lines))
     print("targets: " + ", ".join(f"{s} >= {t}" for s, t in TARGETS.items()))
 

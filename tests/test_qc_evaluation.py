@@ -71,6 +71,25 @@ def test_offset_spheres_match_the_analytic_overlap():
     assert row["assd_mm"] == pytest.approx(reference_metrics(a, b, spacing)["assd_mm"], rel=1e-5)
 
 
+@pytest.mark.parametrize("grown_mm", [0.0, 2.0, -2.0])
+def test_boundary_offset_says_how_far_and_which_way_the_wall_sits(grown_mm):
+    """A ball grown by g mm all round: its surface lies g mm outside the truth's. A ball shifted by
+    d lies as far in as out, and ASSD says 'off' as for the grown one; the offset is the mean of
+    |c + R n| - R over the sphere, d^2 / 3R (0.33 mm here)."""
+    spacing = (0.4, 0.5, 0.6)
+    shape = (60, 72, 90)
+    k, j, i = np.indices(shape)
+    xyz = np.stack([i * spacing[0], j * spacing[1], k * spacing[2]], axis=-1)
+    centre, radius = np.array([18.0, 18.0, 18.0]), 9.0
+    truth = np.linalg.norm(xyz - centre, axis=-1) <= radius
+    seg = np.linalg.norm(xyz - centre, axis=-1) <= radius + grown_mm
+    shifted = np.linalg.norm(xyz - centre - (3.0, 0, 0), axis=-1) <= radius
+    grid = oblique_grid(shape, spacing)
+    assert structure_metrics(seg, truth, grid)["boundary_offset_mm"] == pytest.approx(grown_mm, abs=0.3)
+    assert structure_metrics(shifted, truth, grid)["boundary_offset_mm"] == pytest.approx(3.0 ** 2 / (3 * radius), abs=0.1)
+    assert structure_metrics(shifted, truth, grid)["assd_mm"] > 1.0
+
+
 def test_labels_on_another_grid_are_resampled_and_missing_labels_reported():
     seg = synthetic.heart_labels(synthetic.frame_grid())
     finer = synthetic.frame_grid(size=(80, 72, 52), spacing=(0.5, 0.625, 0.9))

@@ -24,7 +24,7 @@ from . import meshstats
 from .sources import CasePaths, find_key, finite, per_frame, read_json
 
 OVERLAP_COLUMNS = ["case", "frame", "structure", "label", "dice", "jaccard", "assd_mm", "hausdorff_mm",
-                   "hd95_mm", "volume_ml", "truth_volume_ml", "volume_error_pct"]
+                   "hd95_mm", "boundary_offset_mm", "volume_ml", "truth_volume_ml", "volume_error_pct"]
 VOLUME_COLUMNS = ["case", "frame", "truth_lv_volume_ml", "seg_lv_volume_ml", "seg_lv_error_pct",
                   "pipeline_lv_volume_ml", "pipeline_lv_error_pct", "model_volume_ml",
                   "truth_model_volume_ml", "model_volume_error_pct"]
@@ -117,14 +117,27 @@ def surface_distances(a: sitk.Image, b: sitk.Image) -> tuple[np.ndarray, np.ndar
     return one_way(a, b), one_way(b, a)
 
 
+def boundary_offset(source: sitk.Image, target: sitk.Image) -> np.ndarray:
+    """Signed distances (mm) from the contour voxels of `source` to `target`'s contour: positive
+    outside `target`, negative inside, 0 on it. Their mean says which way a segmentation's wall
+    sits (an over-call all round by one voxel: + one voxel), which Dice and ASSD do not."""
+    target_contour = sitk.LabelContour(target, fullyConnected=True)
+    distance = sitk.GetArrayFromImage(sitk.Abs(sitk.SignedMaurerDistanceMap(
+        target_contour, insideIsPositive=False, squaredDistance=False, useImageSpacing=True)))
+    inside = sitk.GetArrayFromImage(target).astype(bool) & ~sitk.GetArrayFromImage(target_contour).astype(bool)
+    contour = sitk.GetArrayFromImage(sitk.LabelContour(source, fullyConnected=True)) > 0
+    return np.where(inside, -distance, distance)[contour].astype(float)
+
+
 def structure_metrics(seg: np.ndarray, truth: np.ndarray, grid: sitk.Image, percentile: float = 95.0) -> dict:
-    """Dice, Jaccard, ASSD, Hausdorff and HDxx of two boolean masks on `grid` ([z, y, x] arrays)."""
+    """Dice, Jaccard, ASSD, Hausdorff, HDxx and the mean boundary offset (`boundary_offset`) of two
+    boolean masks on `grid` ([z, y, x] arrays)."""
     voxel_ml = float(np.prod(grid.GetSpacing())) / 1000.0
     out = {"volume_ml": float(seg.sum()) * voxel_ml, "truth_volume_ml": float(truth.sum()) * voxel_ml}
     nan = float("nan")
     if not seg.any() or not truth.any():
         out.update(dice=0.0 if (seg.any() or truth.any()) else nan, jaccard=0.0 if (seg.any() or truth.any()) else nan,
-                   assd_mm=nan, hausdorff_mm=nan, hd95_mm=nan)
+                   assd_mm=nan, hausdorff_mm=nan, hd95_mm=nan, boundary_offset_mm=nan)
         return _with_error(out)
     index, size = _crop_box(seg, truth)
     images = []
@@ -138,7 +151,8 @@ def structure_metrics(seg: np.ndarray, truth: np.ndarray, grid: sitk.Image, perc
     both = np.concatenate([d_ab, d_ba])
     out.update(dice=overlap.GetDiceCoefficient(1), jaccard=overlap.GetJaccardCoefficient(1),
                assd_mm=float(both.mean()), hausdorff_mm=float(max(d_ab.max(), d_ba.max())),
-               hd95_mm=float(max(np.percentile(d_ab, percentile), np.percentile(d_ba, percentile))))
+               hd95_mm=float(max(np.percentile(d_ab, percentile), np.percentile(d_ba, percentile))),
+               boundary_offset_mm=float(boundary_offset(images[0], images[1]).mean()))
     return _with_error(out)
 
 
@@ -348,7 +362,7 @@ def format_table(evaluations: list[CaseEvaluation]) -> str:
     overlap = pd.DataFrame([r for e in evaluations for r in e.overlap], columns=OVERLAP_COLUMNS)
     if overlap.empty:
         return "no segmentation with a truth label map to evaluate"
-    measures = ["dice", "jaccard", "assd_mm", "hausdorff_mm", "hd95_mm", "volume_error_pct"]
+    measures = ["dice", "jaccard", "assd_mm", "hausdorff_mm", "hd95_mm", "boundary_offset_mm", "volume_error_pct"]
     table = overlap.groupby(["case", "structure"], sort=False)[measures].mean()
     table.insert(0, "frames", overlap.groupby(["case", "structure"], sort=False)["frame"].count())
     lines = [table.to_string(float_format=lambda v: f"{v:.3f}")]
