@@ -86,8 +86,9 @@ def test_boundary_offset_says_how_far_and_which_way_the_wall_sits(grown_mm):
     shifted = np.linalg.norm(xyz - centre - (3.0, 0, 0), axis=-1) <= radius
     grid = oblique_grid(shape, spacing)
     assert structure_metrics(seg, truth, grid)["boundary_offset_mm"] == pytest.approx(grown_mm, abs=0.3)
-    assert structure_metrics(shifted, truth, grid)["boundary_offset_mm"] == pytest.approx(3.0 ** 2 / (3 * radius), abs=0.1)
-    assert structure_metrics(shifted, truth, grid)["assd_mm"] > 1.0
+    shifted_row = structure_metrics(shifted, truth, grid)
+    assert shifted_row["boundary_offset_mm"] == pytest.approx(3.0 ** 2 / (3 * radius), abs=0.1)
+    assert shifted_row["assd_mm"] > 1.0
 
 
 def test_labels_on_another_grid_are_resampled_and_missing_labels_reported():

@@ -103,30 +103,17 @@ def _crop_box(a: np.ndarray, b: np.ndarray, margin: int = 3) -> tuple[list[int],
     return [int(v) for v in lo[::-1]], [int(v) for v in (hi - lo)[::-1]]
 
 
-def surface_distances(a: sitk.Image, b: sitk.Image) -> tuple[np.ndarray, np.ndarray]:
-    """Distances (mm) from the contour voxels of a to b's contour, and of b to a's."""
-    def one_way(source, target):
-        # the surface: object voxels with a background voxel among their 26 neighbours, the
-        # border the Maurer distance map measures to (so both directions use the same surface).
-        # GetArrayFromImage (a copy): a view of a temporary image would dangle.
-        contour = sitk.GetArrayFromImage(sitk.LabelContour(source, fullyConnected=True)) > 0
-        distance = sitk.Abs(sitk.SignedMaurerDistanceMap(target, insideIsPositive=False, squaredDistance=False,
-                                                         useImageSpacing=True))
-        return sitk.GetArrayFromImage(distance)[contour].astype(float)
-
-    return one_way(a, b), one_way(b, a)
-
-
 def boundary_offset(source: sitk.Image, target: sitk.Image) -> np.ndarray:
     """Signed distances (mm) from the contour voxels of `source` to `target`'s contour: positive
     outside `target`, negative inside, 0 on it. Their mean says which way a segmentation's wall
     sits (an over-call all round by one voxel: + one voxel), which Dice and ASSD do not."""
-    target_contour = sitk.LabelContour(target, fullyConnected=True)
-    distance = sitk.GetArrayFromImage(sitk.Abs(sitk.SignedMaurerDistanceMap(
-        target_contour, insideIsPositive=False, squaredDistance=False, useImageSpacing=True)))
-    inside = sitk.GetArrayFromImage(target).astype(bool) & ~sitk.GetArrayFromImage(target_contour).astype(bool)
+    # the surface: object voxels with a background voxel among their 26 neighbours, the border
+    # the Maurer distance map measures to (so both directions use the same surface).
+    # GetArrayFromImage (a copy): a view of a temporary image would dangle.
     contour = sitk.GetArrayFromImage(sitk.LabelContour(source, fullyConnected=True)) > 0
-    return np.where(inside, -distance, distance)[contour].astype(float)
+    distance = sitk.SignedMaurerDistanceMap(target, insideIsPositive=False, squaredDistance=False,
+                                            useImageSpacing=True)
+    return sitk.GetArrayFromImage(distance)[contour].astype(float)
 
 
 def structure_metrics(seg: np.ndarray, truth: np.ndarray, grid: sitk.Image, percentile: float = 95.0) -> dict:
@@ -147,12 +134,13 @@ def structure_metrics(seg: np.ndarray, truth: np.ndarray, grid: sitk.Image, perc
         images.append(sitk.RegionOfInterest(image, size, index))
     overlap = sitk.LabelOverlapMeasuresImageFilter()
     overlap.Execute(images[1], images[0])   # (target = truth, source = segmentation)
-    d_ab, d_ba = surface_distances(images[0], images[1])
+    offset = boundary_offset(images[0], images[1])
+    d_ab, d_ba = np.abs(offset), np.abs(boundary_offset(images[1], images[0]))
     both = np.concatenate([d_ab, d_ba])
     out.update(dice=overlap.GetDiceCoefficient(1), jaccard=overlap.GetJaccardCoefficient(1),
                assd_mm=float(both.mean()), hausdorff_mm=float(max(d_ab.max(), d_ba.max())),
                hd95_mm=float(max(np.percentile(d_ab, percentile), np.percentile(d_ba, percentile))),
-               boundary_offset_mm=float(boundary_offset(images[0], images[1]).mean()))
+               boundary_offset_mm=float(offset.mean()))
     return _with_error(out)
 
 

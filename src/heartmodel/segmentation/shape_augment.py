@@ -80,7 +80,8 @@ def thickened_wall(classes: sitk.Image, thickening_mm: float, min_cavity: float 
 
     from_wall = distance_to(array == myo)
     depth = min(thickening_mm, float(np.quantile(from_wall[cavity], 1.0 - min_cavity)))
-    far_from_openings = distance_to(np.isin(array, openings)) > depth if np.isin(array, openings).any() else True
+    opening = np.isin(array, openings)
+    far_from_openings = distance_to(opening) > depth if opening.any() else True
     array[cavity & (from_wall <= depth) & far_from_openings] = myo
     out = sitk.GetImageFromArray(array)
     out.CopyInformation(classes)
