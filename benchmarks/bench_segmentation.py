@@ -1,6 +1,7 @@
 """Time the `segment` stage on one 256³ frame: wall time and peak memory (RSS) of the whole job.
 
     python benchmarks/bench_segmentation.py --threads 2 [--weights resources/models] [--repeat 2]
+        [--input-size N]
 
 The frame is a phantom CT image resampled onto an oblique, anisotropic 256³ grid; its network
 input (256³) is made with the pipeline's preprocess functions. Each run is a fresh process that
@@ -29,7 +30,7 @@ sys.path.insert(0, {src!r})
 import SimpleITK as sitk
 sitk.ProcessObject.SetGlobalDefaultNumberOfThreads({threads})
 from heartmodel.segmentation.infer import InferParams, segment_files
-params = InferParams(weights_dir={weights!r}, channels_last={channels_last})
+params = InferParams(weights_dir={weights!r}, channels_last={channels_last}, input_size={input_size})
 segment_files({network!r}, {frame!r}, {out!r}, params, threads={threads})
 print(json.dumps({{"wall_s": time.perf_counter() - t0,
                    "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
@@ -67,7 +68,12 @@ def main(argv=None) -> int:
     parser.add_argument("--weights", default=str(ROOT / "resources" / "models"))
     parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--channels-last", action="store_true")
+    parser.add_argument("--input-size", type=int, default=None,
+                        help="network input side (segmentation.input_size; default: the config's)")
     args = parser.parse_args(argv)
+    from heartmodel.segmentation.infer import InferParams
+
+    input_size = InferParams().input_size if args.input_size is None else args.input_size
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         frame, net = make_inputs(tmp)
@@ -75,7 +81,8 @@ def main(argv=None) -> int:
         for _ in range(args.repeat):
             code = CHILD.format(src=str(ROOT / "src"), threads=args.threads, weights=args.weights,
                                 network=str(net), frame=str(frame), out=str(tmp / "labels.nii.gz"),
-                                channels_last=args.channels_last)
+                                channels_last=args.channels_last,
+                                input_size=input_size)
             t0 = time.perf_counter()
             env = dict(os.environ, OMP_NUM_THREADS=str(args.threads))
             done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -89,7 +96,7 @@ def main(argv=None) -> int:
             print(f"threads {args.threads}: wall {result['process_wall_s']:.1f} s (in-process "
                   f"{result['wall_s']:.1f} s), peak RSS {result['peak_rss_mb']:.0f} MB", flush=True)
     best = min(results, key=lambda r: r["process_wall_s"])
-    print(json.dumps({"threads": args.threads, "best_wall_s": round(best["process_wall_s"], 2),
+    print(json.dumps({"threads": args.threads, "input_size": input_size, "best_wall_s": round(best["process_wall_s"], 2),
                       "peak_rss_mb": round(max(r["peak_rss_mb"] for r in results))}))
     return 0
 

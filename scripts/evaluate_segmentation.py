@@ -74,6 +74,8 @@ def main(argv=None) -> int:
     parser.add_argument("--randomised", action="store_true", help="random anatomy/grid/imaging parameters")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", help="write the per-frame results here")
+    parser.add_argument("--input-size", type=int, default=0,
+                        help="network input side (segmentation.input_size; 0: the size trained at)")
     parser.add_argument("--label-maps", help="folder of real label maps to render instead of phantoms")
     parser.add_argument("--include", default="*", help="with --label-maps: file-name glob")
     parser.add_argument("--variants", type=int, default=0, help="with --label-maps: deformed anatomies per map")
@@ -84,11 +86,12 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     sitk.ProcessObject.SetGlobalDefaultNumberOfThreads(args.threads)
     models = load_models(args.weights)
+    infer = InferParams(input_size=args.input_size)
     seeds = parse_seeds(args.seeds)
     if TRAINING_SEEDS & set(seeds):
         parser.error(f"seeds {sorted(TRAINING_SEEDS & set(seeds))} were used in training")
     if args.label_maps:
-        rows = label_map_rows(args, models, seeds)
+        rows = label_map_rows(args, models, seeds, infer)
         print_table(rows)
         if args.json:
             Path(args.json).write_text(json.dumps(rows, indent=1), encoding="utf-8")
@@ -102,7 +105,7 @@ def main(argv=None) -> int:
             case = generate_phantom(params, seed=seed)
             for k, (image, truth) in enumerate(zip(case.images, case.labels)):
                 row = {"contrast": contrast, "seed": seed, "frame": k,
-                       **segment_and_score(image, truth, contrast, models)}
+                       **segment_and_score(image, truth, contrast, models, infer)}
                 rows.append(row)
                 print(f"{contrast} seed {seed} frame {k}: " + " ".join(f"{s} {row[s]:.3f}" for s in STRUCTURES)
                       + f"  ({row['seconds']:.1f} s)", file=sys.stderr, flush=True)
@@ -114,10 +117,11 @@ def main(argv=None) -> int:
     return 1 if failed else 0
 
 
-def segment_and_score(image: sitk.Image, truth: sitk.Image, contrast: str, models) -> dict:
+def segment_and_score(image: sitk.Image, truth: sitk.Image, contrast: str, models,
+                      infer: InferParams = InferParams()) -> dict:
     t0 = time.perf_counter()
     frame = sitk.Cast(image, sitk.sitkFloat32)
-    pred = segment_frame(network_input(frame, contrast, PreprocessParams()), frame, models, InferParams())
+    pred = segment_frame(network_input(frame, contrast, PreprocessParams()), frame, models, infer)
     p, t = sitk.GetArrayViewFromImage(pred), sitk.GetArrayViewFromImage(truth)
     return {"seconds": time.perf_counter() - t0, **{s: dice(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES},
             **{f"{s}_volume_ratio": volume_ratio(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES},
@@ -132,7 +136,7 @@ def mean_offset(pred: sitk.Image, truth: sitk.Image, value: int) -> float:
     return float(boundary_offset(a, b).mean())
 
 
-def label_map_rows(args, models, seeds: list[int]) -> list[dict]:
+def label_map_rows(args, models, seeds: list[int], infer: InferParams) -> list[dict]:
     import fnmatch
 
     from heartmodel.imageio import is_image_file
@@ -152,7 +156,7 @@ def label_map_rows(args, models, seeds: list[int]) -> list[dict]:
                 for contrast in args.contrasts.split(","):
                     image, truth = render_label_map(shape, rng, LabelRenderParams(contrast=contrast))
                     row = {"map": path.name, "contrast": contrast, "seed": seed, "variant": variant,
-                           **segment_and_score(image, truth, contrast, models)}
+                           **segment_and_score(image, truth, contrast, models, infer)}
                     rows.append(row)
                     print(f"{path.name} {contrast} seed {seed} variant {variant}: "
                           + " ".join(f"{s} {row[s]:.3f}" for s in STRUCTURES) + f"  ({row['seconds']:.1f} s)",

@@ -242,6 +242,30 @@ def test_component_filter_gives_stray_islands_to_the_runner_up():
     assert winners[1, 18, 18] == 0
 
 
+def test_component_filter_tracks_the_winners_as_a_fresh_argmax_would():
+    """filter_components keeps one argmax up to date instead of recomputing it per structure:
+    the result must equal the per-call recomputation on probabilities with many islands."""
+    from scipy import ndimage
+
+    from heartmodel.segmentation.infer import filter_components, keep_large_components
+
+    rng = np.random.default_rng(3)
+    noise = ndimage.gaussian_filter(rng.random((L.N_CLASSES, 40, 40, 40)), (0, 1.5, 1.5, 1.5))
+    tracked = torch.from_numpy(noise.astype(np.float32))
+    fresh = tracked.clone()
+    fractions = {"LV": 1.0, "LA": 1.0, "Ao": 0.35}
+    filter_components(tracked, fractions)
+    classes = [(L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[k]), f) for k, f in fractions.items()]
+    for _ in range(4):
+        if not any([keep_large_components(fresh, c, f) for c, f in classes]):
+            break
+    assert torch.equal(tracked, fresh)
+    winners = tracked.argmax(0).numpy()
+    for c, f in classes:
+        sizes = np.bincount(ndimage.label(winners == c, np.ones((3, 3, 3), bool))[0].ravel())[1:]
+        assert len(sizes) >= 1 and (sizes >= f * sizes.max()).all()
+
+
 def test_component_filter_repeats_until_no_structure_has_a_stray_island():
     from heartmodel.segmentation.infer import filter_components
 

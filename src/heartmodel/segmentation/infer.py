@@ -175,23 +175,31 @@ def _argmax_upsampled(probs: torch.Tensor, size: int) -> torch.Tensor:
 
 
 @torch.inference_mode()
-def keep_large_components(probs: torch.Tensor, c: int, min_fraction: float = 1.0) -> bool:
+def keep_large_components(probs: torch.Tensor, c: int, min_fraction: float = 1.0,
+                          winner: np.ndarray | None = None) -> bool:
     """In place: where a class wins in a 3D component (26-connected) smaller than `min_fraction`
     of its largest one, its probability is zeroed, so those voxels go to the runner-up class
     (usually a neighbour or background). Stray islands disappear; an aorta whose arch leaves the
-    field of view (ascending and descending parts apart) keeps both parts. 1.0: largest only."""
+    field of view (ascending and descending parts apart) keeps both parts. 1.0: largest only.
+    `winner`: `probs.argmax(0)` as numpy, kept up to date in place (the full argmax is the
+    costly part: ~0.4 s at 160^3)."""
     from scipy import ndimage
 
-    components, n = ndimage.label(probs.argmax(0).numpy() == c, np.ones((3, 3, 3), bool))
+    if winner is None:
+        winner = probs.argmax(0).numpy()
+    components, n = ndimage.label(winner == c, np.ones((3, 3, 3), bool))
     if n <= 1:
         return False
     sizes = np.bincount(components.ravel())
     sizes[0] = 0
-    small = np.flatnonzero(sizes < min_fraction * sizes.max())
-    small = small[small > 0]
-    if len(small) == 0:
+    small = np.zeros(n + 1, bool)
+    small[1:] = sizes[1:] < min_fraction * sizes.max()
+    if not small.any():
         return False
-    probs[c][torch.from_numpy(np.isin(components, small))] = 0.0
+    where = np.nonzero(small[components])
+    index = tuple(torch.from_numpy(w) for w in where)
+    probs[c][index] = 0.0
+    winner[where] = probs[(slice(None), *index)].argmax(0).numpy()
     return True
 
 
@@ -200,8 +208,9 @@ def filter_components(probs: torch.Tensor, min_fractions: dict, max_rounds: int 
     from one class can make a new stray island of another (e.g. a pulmonary-artery part first
     called aorta becomes "LV", its runner-up, once the aorta's stray part is dropped)."""
     classes = {L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[name]): float(f) for name, f in min_fractions.items()}
+    winner = probs.argmax(0).numpy()
     for _ in range(max_rounds):
-        changed = [keep_large_components(probs, c, f) for c, f in classes.items()]
+        changed = [keep_large_components(probs, c, f, winner) for c, f in classes.items()]
         if not any(changed):
             return
 
