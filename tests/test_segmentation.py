@@ -161,7 +161,8 @@ def oblique_frame_labels(direction=OBLIQUE):
     return toy_heart_labels(size=(44, 40, 18), spacing=(2.9, 3.1, 6.5), direction=direction, seed=3)
 
 
-# oblique (resliced onto patient axes) and axis-permuted with a flip (exact reorientation only)
+# oblique (resliced onto patient axes) and axis-permuted with a flip (exact reorientation only);
+# at the models' own input size (0): the oracle's class-coded intensities do not survive averaging
 @pytest.mark.parametrize("direction", [OBLIQUE, np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float)])
 def test_inference_returns_exactly_the_frame_grid_and_its_labels(direction):
     truth = oblique_frame_labels(direction)
@@ -173,7 +174,7 @@ def test_inference_returns_exactly_the_frame_grid_and_its_labels(direction):
     net_grid = network_grid(frame, 64)
     network = sitk.Resample(encoded, net_grid, sitk.Transform(), sitk.sitkNearestNeighbor, -1.0)
     models = [ViewModel(v, IntensityOracle(), 64) for v in VIEWS]
-    out = segment_frame(network, frame, models, InferParams(batch_size=7))
+    out = segment_frame(network, frame, models, InferParams(batch_size=7, input_size=0))
     assert out.GetSize() == frame.GetSize()
     assert out.GetSpacing() == frame.GetSpacing()
     assert out.GetOrigin() == frame.GetOrigin()
@@ -196,7 +197,7 @@ def test_saved_weights_drive_inference_at_their_input_size(tmp_path):
     frame = sitk.Image(truth.GetSize(), sitk.sitkFloat32)
     frame.CopyInformation(truth)
     network = sitk.Resample(frame, network_grid(frame, 32), sitk.Transform(), sitk.sitkLinear, -1.0)
-    out = segment_frame(network, frame, models, InferParams(channels_last=True))
+    out = segment_frame(network, frame, models, InferParams(channels_last=True, input_size=0))
     assert out.GetSize() == frame.GetSize() and out.GetDirection() == frame.GetDirection()
     assert count_parameters(models[0].model) > 0
 

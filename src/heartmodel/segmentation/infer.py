@@ -39,7 +39,7 @@ class InferParams:
     weights_dir: str = "resources/models"
     views: tuple[str, ...] = VIEWS
     batch_size: int = 16                # slices per forward pass
-    input_size: int = 0                 # 0: the size the weights were trained at
+    input_size: int = 144               # 0: the size the weights were trained at (shipped: 128; model card)
     skip_empty_slices: bool = True      # slices wholly beyond the scan (or all -1) are background, not run
     channels_last: bool = False         # memory layout of the convolutions (measure: CPU dependent)
     # structure -> keep only its 3D components at least this fraction of its largest one
