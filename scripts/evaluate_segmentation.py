@@ -74,7 +74,7 @@ def main(argv=None) -> int:
     parser.add_argument("--randomised", action="store_true", help="random anatomy/grid/imaging parameters")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", help="write the per-frame results here")
-    parser.add_argument("--input-size", type=int, default=0,
+    parser.add_argument("--input-size", type=int, default=InferParams().input_size,
                         help="network input side (segmentation.input_size; 0: the size trained at)")
     parser.add_argument("--label-maps", help="folder of real label maps to render instead of phantoms")
     parser.add_argument("--include", default="*", help="with --label-maps: file-name glob")
