@@ -255,12 +255,13 @@ def test_component_filter_tracks_the_winners_as_a_fresh_argmax_would():
     tracked = torch.from_numpy(noise.astype(np.float32))
     fresh = tracked.clone()
     fractions = {"LV": 1.0, "LA": 1.0, "Ao": 0.35}
-    filter_components(tracked, fractions)
+    returned = filter_components(tracked, fractions)
     classes = [(L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[k]), f) for k, f in fractions.items()]
     for _ in range(4):
         if not any([keep_large_components(fresh, c, f) for c, f in classes]):
             break
     assert torch.equal(tracked, fresh)
+    assert np.array_equal(returned, fresh.argmax(0).numpy())
     winners = tracked.argmax(0).numpy()
     for c, f in classes:
         sizes = np.bincount(ndimage.label(winners == c, np.ones((3, 3, 3), bool))[0].ravel())[1:]

@@ -140,15 +140,16 @@ def _axis_map(n_fine: int, n_coarse: int):
     return nearest, lo, hi, frac
 
 
-def _argmax_upsampled(probs: torch.Tensor, size: int) -> torch.Tensor:
+def _argmax_upsampled(probs: torch.Tensor, size: int, winner: np.ndarray | None = None) -> torch.Tensor:
     """argmax over classes of the probabilities upsampled (trilinear) to size³, as uint8.
 
     Same result as interpolating all classes everywhere, at a fraction of the cost: away from
     label boundaries every trilinear neighbour has the same winner, so only fine voxels whose
-    coarse 3x3x3 neighbourhood holds more than one label are interpolated.
+    coarse 3x3x3 neighbourhood holds more than one label are interpolated. `winner`:
+    `probs.argmax(0)` when the caller has it (the component filter's).
     """
     m = probs.shape[1]
-    coarse = probs.argmax(0).to(torch.uint8)
+    coarse = (probs.argmax(0) if winner is None else torch.from_numpy(winner)).to(torch.uint8)
     if m == size:
         return coarse
     nearest, lo, hi, frac = _axis_map(size, m)
@@ -203,16 +204,18 @@ def keep_large_components(probs: torch.Tensor, c: int, min_fraction: float = 1.0
     return True
 
 
-def filter_components(probs: torch.Tensor, min_fractions: dict, max_rounds: int = 4) -> None:
+def filter_components(probs: torch.Tensor, min_fractions: dict, max_rounds: int = 4) -> np.ndarray:
     """`keep_large_components` for each structure, repeated until nothing changes: voxels taken
     from one class can make a new stray island of another (e.g. a pulmonary-artery part first
-    called aorta becomes "LV", its runner-up, once the aorta's stray part is dropped)."""
+    called aorta becomes "LV", its runner-up, once the aorta's stray part is dropped).
+    Returns the filtered probabilities' argmax over classes (numpy)."""
     classes = {L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[name]): float(f) for name, f in min_fractions.items()}
     winner = probs.argmax(0).numpy()
     for _ in range(max_rounds):
         changed = [keep_large_components(probs, c, f, winner) for c, f in classes.items()]
         if not any(changed):
-            return
+            break
+    return winner
 
 
 def _cube_geometry(image: sitk.Image, size: int, direction=None) -> sitk.Image:
@@ -268,8 +271,8 @@ def segment_network_volume(network: sitk.Image, models: list[ViewModel], params:
             volume = F.interpolate(volume[None, None], size=(input_size,) * 3, mode=mode, **kwargs)[0, 0]
     scanned = None if frame is None else torch.from_numpy(_scanned_voxels(frame, small))
     probs = predict_probabilities(volume, models, params, scanned)
-    filter_components(probs, params.component_filter or {})
-    classes = _argmax_upsampled(probs, n).numpy()
+    winner = filter_components(probs, params.component_filter or {})
+    classes = _argmax_upsampled(probs, n, winner).numpy()
     values = np.asarray(L.CLASS_TO_LABEL, np.uint16)[classes]
     labels = sitk.GetImageFromArray(values)
     fine = _cube_geometry(small, n)
