@@ -1,7 +1,7 @@
 """Time the `segment` stage on one 256³ frame: wall time and peak memory (RSS) of the whole job.
 
     python benchmarks/bench_segmentation.py --threads 2 [--weights resources/models] [--repeat 2]
-        [--input-size N]
+        [--input-size N] [--[no-]channels-last]
 
 The frame is a phantom CT image resampled onto an oblique, anisotropic 256³ grid; its network
 input (256³) is made with the pipeline's preprocess functions. Each run is a fresh process that
@@ -67,13 +67,15 @@ def main(argv=None) -> int:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--weights", default=str(ROOT / "resources" / "models"))
     parser.add_argument("--repeat", type=int, default=2)
-    parser.add_argument("--channels-last", action="store_true")
+    parser.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=None,
+                        help="convolution memory layout (segmentation.channels_last; default: the config's)")
     parser.add_argument("--input-size", type=int, default=None,
                         help="network input side (segmentation.input_size; default: the config's)")
     args = parser.parse_args(argv)
     from heartmodel.segmentation.infer import InferParams
 
     input_size = InferParams().input_size if args.input_size is None else args.input_size
+    channels_last = InferParams().channels_last if args.channels_last is None else args.channels_last
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         frame, net = make_inputs(tmp)
@@ -81,7 +83,7 @@ def main(argv=None) -> int:
         for _ in range(args.repeat):
             code = CHILD.format(src=str(ROOT / "src"), threads=args.threads, weights=args.weights,
                                 network=str(net), frame=str(frame), out=str(tmp / "labels.nii.gz"),
-                                channels_last=args.channels_last,
+                                channels_last=channels_last,
                                 input_size=input_size)
             t0 = time.perf_counter()
             env = dict(os.environ, OMP_NUM_THREADS=str(args.threads))
@@ -96,7 +98,8 @@ def main(argv=None) -> int:
             print(f"threads {args.threads}: wall {result['process_wall_s']:.1f} s (in-process "
                   f"{result['wall_s']:.1f} s), peak RSS {result['peak_rss_mb']:.0f} MB", flush=True)
     best = min(results, key=lambda r: r["process_wall_s"])
-    print(json.dumps({"threads": args.threads, "input_size": input_size, "best_wall_s": round(best["process_wall_s"], 2),
+    print(json.dumps({"threads": args.threads, "input_size": input_size, "channels_last": channels_last,
+                      "best_wall_s": round(best["process_wall_s"], 2),
                       "peak_rss_mb": round(max(r["peak_rss_mb"] for r in results))}))
     return 0
 

@@ -41,9 +41,9 @@ segmentation:
   views: [axial, coronal, sagittal]  # ensemble members (softmax averaged)
   threads: 2                      # torch/ITK threads of one `segment` job
   batch_size: 16                  # slices per forward pass
-  input_size: 144                 # network input side in voxels; 0 = the size the weights were trained at (128)
+  input_size: 160                 # network input side in voxels; 0 = the size the weights were trained at (128)
   skip_empty_slices: true         # slices wholly beyond the scan (or all -1) are background, not run
-  channels_last: false            # convolution memory layout (measured slower at 128 px on 2 CPU cores)
+  channels_last: true             # convolution memory layout: identical labels, ~25 % faster on 2 CPU cores
   component_filter: {LV: 1.0, LA: 1.0, Ao: 0.35}  # keep 3D components >= this fraction of the largest (1.0: largest only)
   reslice_above_deg: 5.0          # oblique scans (more than this from the patient axes): reslice to true axial/coronal/sagittal
   import:                         # label maps given with a case (import_labels rule)

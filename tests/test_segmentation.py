@@ -312,3 +312,21 @@ def test_slices_wholly_beyond_the_scan_are_not_run_and_are_background():
     assert (winners[3:6] != 0).all()
     # beyond the scan only the views whose slices cross it voted (2 of 3): still their class
     assert torch.allclose(probs[0, :3], torch.tensor(1.0 / 3))
+
+
+def test_channels_last_layout_gives_the_probabilities_of_the_default_layout():
+    from heartmodel.segmentation.infer import predict_probabilities
+
+    torch.manual_seed(1)
+    models = []
+    for view in VIEWS:
+        model = UNet2D(TINY).eval()
+        for p in model.parameters():  # random weights, so classes really differ voxel by voxel
+            p.data.normal_(0, 0.5)
+        models.append(ViewModel(view, fold_batchnorm(model), 16))
+    volume = torch.rand(16, 16, 16) * 2 - 1
+    contiguous = predict_probabilities(volume, models, InferParams(channels_last=False))
+    channels_last = predict_probabilities(volume, models, InferParams(channels_last=True))
+    assert contiguous.std() > 0.01  # the networks are not constant
+    assert torch.allclose(contiguous, channels_last, atol=1e-5)
+    assert torch.equal(contiguous.argmax(0), channels_last.argmax(0))

@@ -39,9 +39,9 @@ class InferParams:
     weights_dir: str = "resources/models"
     views: tuple[str, ...] = VIEWS
     batch_size: int = 16                # slices per forward pass
-    input_size: int = 144               # 0: the size the weights were trained at (shipped: 128; model card)
+    input_size: int = 160               # 0: the size the weights were trained at (shipped: 128; model card)
     skip_empty_slices: bool = True      # slices wholly beyond the scan (or all -1) are background, not run
-    channels_last: bool = False         # memory layout of the convolutions (measure: CPU dependent)
+    channels_last: bool = True          # convolution memory layout: same labels, ~25 % faster on 2 cores (model card)
     # structure -> keep only its 3D components at least this fraction of its largest one
     # (1.0: largest only; the aorta may be two parts when the arch leaves the field of view)
     component_filter: dict = field(default_factory=lambda: {"LV": 1.0, "LA": 1.0, "Ao": 0.35})
