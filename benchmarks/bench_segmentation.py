@@ -1,7 +1,7 @@
 """Time the `segment` stage on one 256³ frame: wall time and peak memory (RSS) of the whole job.
 
     python benchmarks/bench_segmentation.py --threads 2 [--weights resources/models] [--repeat 2]
-        [--input-size N] [--[no-]channels-last]
+        [--input-size N] [--[no-]channels-last] [--roi-locate-size N]
 
 The frame is a phantom CT image resampled onto an oblique, anisotropic 256³ grid; its network
 input (256³) is made with the pipeline's preprocess functions. Each run is a fresh process that
@@ -30,7 +30,8 @@ sys.path.insert(0, {src!r})
 import SimpleITK as sitk
 sitk.ProcessObject.SetGlobalDefaultNumberOfThreads({threads})
 from heartmodel.segmentation.infer import InferParams, segment_files
-params = InferParams(weights_dir={weights!r}, channels_last={channels_last}, input_size={input_size})
+params = InferParams(weights_dir={weights!r}, channels_last={channels_last}, input_size={input_size},
+                     roi_locate_size={roi_locate_size})
 segment_files({network!r}, {frame!r}, {out!r}, params, threads={threads})
 print(json.dumps({{"wall_s": time.perf_counter() - t0,
                    "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
@@ -69,6 +70,8 @@ def main(argv=None) -> int:
     parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=None,
                         help="convolution memory layout (segmentation.channels_last; default: the config's)")
+    parser.add_argument("--roi-locate-size", type=int, default=None,
+                        help="segmentation.roi_locate_size (default: the config's)")
     parser.add_argument("--input-size", type=int, default=None,
                         help="network input side (segmentation.input_size; default: the config's)")
     args = parser.parse_args(argv)
@@ -76,6 +79,7 @@ def main(argv=None) -> int:
 
     input_size = InferParams().input_size if args.input_size is None else args.input_size
     channels_last = InferParams().channels_last if args.channels_last is None else args.channels_last
+    roi_locate_size = InferParams().roi_locate_size if args.roi_locate_size is None else args.roi_locate_size
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         frame, net = make_inputs(tmp)
@@ -84,7 +88,7 @@ def main(argv=None) -> int:
             code = CHILD.format(src=str(ROOT / "src"), threads=args.threads, weights=args.weights,
                                 network=str(net), frame=str(frame), out=str(tmp / "labels.nii.gz"),
                                 channels_last=channels_last,
-                                input_size=input_size)
+                                input_size=input_size, roi_locate_size=roi_locate_size)
             t0 = time.perf_counter()
             env = dict(os.environ, OMP_NUM_THREADS=str(args.threads))
             done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -99,6 +103,7 @@ def main(argv=None) -> int:
                   f"{result['wall_s']:.1f} s), peak RSS {result['peak_rss_mb']:.0f} MB", flush=True)
     best = min(results, key=lambda r: r["process_wall_s"])
     print(json.dumps({"threads": args.threads, "input_size": input_size, "channels_last": channels_last,
+                      "roi_locate_size": roi_locate_size,
                       "best_wall_s": round(best["process_wall_s"], 2),
                       "peak_rss_mb": round(max(r["peak_rss_mb"] for r in results))}))
     return 0

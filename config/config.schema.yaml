@@ -81,6 +81,9 @@ properties:
       skip_empty_slices: {type: boolean}
       channels_last: {type: boolean}
       reslice_above_deg: {type: number, minimum: 0, maximum: 180}
+      roi_locate_size: {type: integer, minimum: 0}
+      roi_margin_mm: {type: number, minimum: 0}
+      roi_min_voxel_mm: {type: number, minimum: 0}
       component_filter:
         type: object
         propertyNames: {enum: [LV_myocardium, LA, LV, RA, RV, Ao, PA]}

@@ -46,6 +46,9 @@ segmentation:
   channels_last: true             # convolution memory layout: identical labels, ~25 % faster on 2 CPU cores
   component_filter: {LV: 1.0, LA: 1.0, Ao: 0.35}  # keep 3D components >= this fraction of the largest (1.0: largest only)
   reslice_above_deg: 5.0          # oblique scans (more than this from the patient axes): reslice to true axial/coronal/sagittal
+  roi_locate_size: 96             # > 0: a first pass at this size finds the heart; input_size then covers only a cube round it
+  roi_margin_mm: 20.0             # ... that cube: the heart's bounding box + this on every side
+  roi_min_voxel_mm: 1.2           # ... and its voxels no smaller than this (the networks were trained on 0.9-2.0 mm)
   import:                         # label maps given with a case (import_labels rule)
     table: auto                   # auto | mmwhs | mmwhs_1to7 | totalseg_heartchambers_highres | {value: LV/500, ...}
     unknown_values: error         # error | ignore (unknown values become background)

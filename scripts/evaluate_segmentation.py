@@ -76,7 +76,11 @@ def main(argv=None) -> int:
     parser.add_argument("--json", help="write the per-frame results here")
     parser.add_argument("--input-size", type=int, default=InferParams().input_size,
                         help="network input side (segmentation.input_size; 0: the size trained at)")
+    parser.add_argument("--roi-locate-size", type=int, default=InferParams().roi_locate_size,
+                        help="segmentation.roi_locate_size (0: no first pass, the whole cube)")
     parser.add_argument("--label-maps", help="folder of real label maps to render instead of phantoms")
+    parser.add_argument("--margin-mm", default=None,
+                        help="with --label-maps: field of view beyond the heart, LO,HI mm (default: the renderer's)")
     parser.add_argument("--include", default="*", help="with --label-maps: file-name glob")
     parser.add_argument("--variants", type=int, default=0, help="with --label-maps: deformed anatomies per map")
     args = parser.parse_args(argv)
@@ -86,7 +90,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     sitk.ProcessObject.SetGlobalDefaultNumberOfThreads(args.threads)
     models = load_models(args.weights)
-    infer = InferParams(input_size=args.input_size)
+    infer = InferParams(input_size=args.input_size, roi_locate_size=args.roi_locate_size)
     seeds = parse_seeds(args.seeds)
     if TRAINING_SEEDS & set(seeds):
         parser.error(f"seeds {sorted(TRAINING_SEEDS & set(seeds))} were used in training")
@@ -145,6 +149,7 @@ def label_map_rows(args, models, seeds: list[int], infer: InferParams) -> list[d
     from heartmodel.segmentation.shape_augment import augment_mmwhs
 
     rows = []
+    margin = {"margin_mm": tuple(float(v) for v in args.margin_mm.split(","))} if args.margin_mm else {}
     paths = sorted(p for p in Path(args.label_maps).iterdir()
                    if is_image_file(p) and fnmatch.fnmatch(p.name, args.include))
     for path in paths:
@@ -154,7 +159,8 @@ def label_map_rows(args, models, seeds: list[int], infer: InferParams) -> list[d
                 rng = np.random.default_rng([seed, 31337, variant])
                 shape = augment_mmwhs(mmwhs, rng) if variant else mmwhs
                 for contrast in args.contrasts.split(","):
-                    image, truth = render_label_map(shape, rng, LabelRenderParams(contrast=contrast))
+                    render = LabelRenderParams(contrast=contrast, **margin)
+                    image, truth = render_label_map(shape, rng, render)
                     row = {"map": path.name, "contrast": contrast, "seed": seed, "variant": variant,
                            **segment_and_score(image, truth, contrast, models, infer)}
                     rows.append(row)

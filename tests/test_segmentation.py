@@ -330,3 +330,63 @@ def test_channels_last_layout_gives_the_probabilities_of_the_default_layout():
     assert contiguous.std() > 0.01  # the networks are not constant
     assert torch.allclose(contiguous, channels_last, atol=1e-5)
     assert torch.equal(contiguous.argmax(0), channels_last.argmax(0))
+
+
+def test_heart_cube_holds_the_heart_with_its_margin_and_voxel_floor():
+    from heartmodel.segmentation.infer import _cube_geometry, _heart_cube
+
+    located = _cube_geometry(sitk.Image([40] * 3, sitk.sitkFloat32), 40)   # 40 mm cube of 1 mm voxels
+    winner = np.zeros((40, 40, 40), np.int64)
+    winner[20:30, 5:15, 8:14] = 3                  # the heart [z, y, x], off centre
+    winner[2, 37, 37] = 5                          # a speck: not part of it
+    cube = _heart_cube(located, winner, margin_mm=2.0, size=16)
+    assert cube.GetSize() == (16, 16, 16)
+    assert np.isclose(cube.GetSpacing()[0] * 16, 18.0)   # longest side 10 mm + 2 x (2 mm + 2 voxels)
+    first = np.asarray(cube.TransformContinuousIndexToPhysicalPoint([-0.5] * 3))
+    last = np.asarray(cube.TransformContinuousIndexToPhysicalPoint([15.5] * 3))
+    assert (first <= np.array([8, 5, 20]) - 0.5 + 1e-9).all() and (last >= np.array([13, 14, 29]) + 0.5 - 1e-9).all()
+    assert (first >= -0.5 - 1e-9).all() and (last <= 39.5 + 1e-9).all()   # inside the located cube
+    floored = _heart_cube(located, winner, margin_mm=2.0, size=16, min_voxel_mm=1.5)
+    assert np.isclose(floored.GetSpacing()[0], 1.5)
+    assert _heart_cube(located, np.zeros_like(winner), 2.0, 16) is None
+
+
+def test_a_first_pass_narrows_a_wide_field_of_view_to_the_heart(caplog):
+    import logging
+
+    truth = toy_heart_labels(size=(60, 56, 50), spacing=(2.0, 2.0, 2.4), direction=OBLIQUE, seed=3)
+    # the same heart in a field of view three times as wide
+    frame = sitk.Image([3 * n for n in truth.GetSize()], sitk.sitkFloat32)
+    frame.SetSpacing(truth.GetSpacing())
+    frame.SetDirection(truth.GetDirection())
+    frame.SetOrigin(truth.TransformContinuousIndexToPhysicalPoint([-n for n in truth.GetSize()]))
+    truth = sitk.Resample(truth, frame, sitk.Transform(), sitk.sitkNearestNeighbor, 0)
+    classes = sitk.GetArrayFromImage(classes_from_mmwhs(truth)).astype(np.float32)
+    encoded = sitk.GetImageFromArray(classes / (L.N_CLASSES - 1) * 2.0 - 1.0)
+    encoded.CopyInformation(truth)
+    network = sitk.Resample(encoded, network_grid(frame, 128), sitk.Transform(), sitk.sitkNearestNeighbor, -1.0)
+    models = [ViewModel(v, IntensityOracle(), 48) for v in VIEWS]
+    a, b = None, sitk.GetArrayViewFromImage(truth)
+    scores = {}
+    for locate in (0, 32):
+        with caplog.at_level(logging.INFO, logger="heartmodel.segmentation.infer"):
+            out = segment_frame(network, frame, models, InferParams(input_size=0, roi_locate_size=locate,
+                                                                    roi_margin_mm=10.0, roi_min_voxel_mm=0.0))
+        assert out.GetSize() == frame.GetSize() and out.GetDirection() == frame.GetDirection()
+        a = sitk.GetArrayViewFromImage(out)
+        scores[locate] = [2 * ((a == v) & (b == v)).sum() / ((a == v).sum() + (b == v).sum()) for v in (L.LV, L.LA, L.AO)]
+    assert "heart found by a 32³ first pass" in caplog.text
+    # 48³ over the heart's cube instead of the whole (3.7 mm voxels, not 7.5): closer to the truth
+    assert min(scores[32]) > 0.85, scores
+    assert np.mean(scores[32]) > np.mean(scores[0]) + 0.02, scores
+
+
+def test_an_input_size_the_unet_cannot_halve_is_a_clear_error():
+    from heartmodel.errors import StageError
+
+    models = [ViewModel(v, fold_batchnorm(UNet2D(TINY)), 16) for v in VIEWS]   # 3 levels: multiples of 4
+    network = sitk.Image([16] * 3, sitk.sitkFloat32) - 1.0
+    with pytest.raises(StageError, match="roi_locate_size 10 is not a multiple of 4"):
+        segment_frame(network, network, models, InferParams(input_size=16, roi_locate_size=10))
+    with pytest.raises(StageError, match="input_size 18 is not a multiple of 4"):
+        segment_frame(network, network, models, InferParams(input_size=18))

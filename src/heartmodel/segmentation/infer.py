@@ -4,10 +4,12 @@ The network volume (preprocess stage: [-1, 1], isotropic, the frame's direction)
 reoriented to LPS by an exact axis permutation/flip (`DICOMOrient`). If the scan is still
 oblique, it is resliced (linear) onto a grid aligned with the patient axes, so the axial, coronal
 and sagittal networks see the anatomy as they were trained; otherwise it is area-averaged to the
-networks' input size. Each view slices the volume along one axis, the three softmax volumes are
-averaged, stray components of LV / LA / aorta are dropped, the probabilities are upsampled
-(trilinear, near boundaries only) to the network resolution, and the argmax is mapped to MM-WHS
-values and resampled (nearest) onto the frame's grid.
+networks' input size. With `roi_locate_size`, a coarse first pass over the whole cube finds the
+heart and the networks then see a cube round it at their input size (finer voxels where the
+field of view is much wider than the heart). Each view slices the volume along one axis, the
+three softmax volumes are averaged, stray components of LV / LA / aorta are dropped, the
+probabilities are upsampled (trilinear, near boundaries only) to the network resolution, and the
+argmax is mapped to MM-WHS values and resampled (nearest) onto the frame's grid.
 """
 
 from __future__ import annotations
@@ -46,6 +48,11 @@ class InferParams:
     # (1.0: largest only; the aorta may be two parts when the arch leaves the field of view)
     component_filter: dict = field(default_factory=lambda: {"LV": 1.0, "LA": 1.0, "Ao": 0.35})
     reslice_above_deg: float = 5.0      # oblique scans: reslice onto patient axes (180: never)
+    # > 0: a first pass at this size over the whole cube finds the heart, and the networks then
+    # see only a cube round it (its bounding box + roi_margin_mm) at input_size: finer voxels
+    roi_locate_size: int = 96
+    roi_margin_mm: float = 20.0
+    roi_min_voxel_mm: float = 1.2       # ... and no smaller than input_size x this (trained on 0.9-2.0 mm)
 
     @classmethod
     def from_config(cls, section: dict) -> "InferParams":
@@ -218,19 +225,25 @@ def filter_components(probs: torch.Tensor, min_fractions: dict, max_rounds: int 
     return winner
 
 
-def _cube_geometry(image: sitk.Image, size: int, direction=None) -> sitk.Image:
-    """An empty size³ grid over the same cube as `image` (same centre and side), optionally with
-    another direction. Voxel centres follow the area-averaging convention (align_corners=False)."""
-    n = image.GetSize()[0]
-    spacing = image.GetSpacing()[0] * n / size
-    old_dir = np.asarray(image.GetDirection()).reshape(3, 3)
-    centre = np.asarray(image.GetOrigin()) + old_dir @ np.full(3, image.GetSpacing()[0] * (n - 1) / 2.0)
-    new_dir = old_dir if direction is None else np.asarray(direction, float).reshape(3, 3)
+def _cube(centre, side: float, size: int, direction) -> sitk.Image:
+    """An empty size³ grid of the cube with this centre, side (mm) and direction. Voxel centres
+    follow the area-averaging convention (align_corners=False)."""
+    direction = np.asarray(direction, float).reshape(3, 3)
+    spacing = side / size
     grid = sitk.Image([size] * 3, sitk.sitkFloat32)
     grid.SetSpacing([spacing] * 3)
-    grid.SetDirection(new_dir.ravel().tolist())
-    grid.SetOrigin((centre - new_dir @ np.full(3, spacing * (size - 1) / 2.0)).tolist())
+    grid.SetDirection(direction.ravel().tolist())
+    grid.SetOrigin((np.asarray(centre, float) - direction @ np.full(3, spacing * (size - 1) / 2.0)).tolist())
     return grid
+
+
+def _cube_geometry(image: sitk.Image, size: int, direction=None) -> sitk.Image:
+    """An empty size³ grid over the same cube as `image` (same centre and side), optionally with
+    another direction."""
+    n = image.GetSize()[0]
+    old_dir = np.asarray(image.GetDirection()).reshape(3, 3)
+    centre = np.asarray(image.GetOrigin()) + old_dir @ np.full(3, image.GetSpacing()[0] * (n - 1) / 2.0)
+    return _cube(centre, image.GetSpacing()[0] * n, size, old_dir if direction is None else direction)
 
 
 def _rotation_deg(direction) -> float:
@@ -240,46 +253,102 @@ def _rotation_deg(direction) -> float:
 
 def segment_network_volume(network: sitk.Image, models: list[ViewModel], params: InferParams,
                            frame: sitk.Image | None = None) -> sitk.Image:
-    """MM-WHS labels (UInt16) on a 256³-like grid over the network cube, in patient (LPS) axes.
+    """MM-WHS labels (UInt16) on a fine grid over the network cube (or the heart's cube within
+    it, `roi_locate_size`), in patient (LPS) axes.
 
     `frame` (its grid only): slices of the cube wholly beyond the scan are not segmented.
 
     The axes are first permuted/flipped to the nearest LPS order (exact). If the scan is oblique
-    (more than `reslice_above_deg` left after that), the downsampled volume is resliced (linear)
-    onto a grid aligned with the patient axes, so the views really are axial, coronal and
-    sagittal as in training; the corners of the cube that leave that grid count as background.
+    (more than `reslice_above_deg` left after that), the volume is resliced (linear) onto a grid
+    aligned with the patient axes, so the views really are axial, coronal and sagittal as in
+    training; the corners of the cube that leave that grid count as background.
     """
     size = network.GetSize()
     if len(set(size)) != 1:
         raise StageError(f"network input must be a cube, got size {size}")
     oriented = sitk.DICOMOrient(network, ORIENTATION)
     input_size = params.input_size or models[0].input_size
-    n = size[0]
+    divisor = getattr(getattr(models[0].model, "config", None), "divisor", 1)   # the U-Net halves it per level
+    for key, value in (("input_size", input_size), ("roi_locate_size", params.roi_locate_size)):
+        if value % divisor:
+            raise StageError(f"segmentation.{key} {value} is not a multiple of {divisor}, "
+                             "which the networks' down-sampling levels need")
     oblique = _rotation_deg(oriented.GetDirection())
-    if oblique > params.reslice_above_deg:
-        # linear point samples of the fine volume on patient axes (as the training slices are drawn)
-        small = _cube_geometry(oriented, input_size, np.eye(3))
-        volume = torch.from_numpy(sitk.GetArrayFromImage(sitk.Resample(
-            oriented, small, sitk.Transform(), sitk.sitkLinear, -1.0, sitk.sitkFloat32)))
+    resliced = oblique > params.reslice_above_deg
+    if resliced:
         log.info("oblique scan (%.0f deg from the patient axes): resliced to axial/coronal/sagittal", oblique)
+    whole = _cube_geometry(oriented, input_size, np.eye(3) if resliced else None)
+    if params.roi_locate_size > 0:
+        located = _cube_geometry(whole, params.roi_locate_size)
+        _, winner = _segment_cube(oriented, located, models, params, frame, sample=resliced)
+        grid = _heart_cube(located, winner, params.roi_margin_mm, input_size, params.roi_min_voxel_mm)
+        if grid is None:
+            log.info("the %d³ first pass found no heart: the whole cube is segmented", params.roi_locate_size)
+            grid = whole
+        elif grid.GetSpacing()[0] >= whole.GetSpacing()[0] * (1 - 1e-6):
+            log.info("the heart found by a %d³ first pass fills the cube: the whole cube is segmented",
+                     params.roi_locate_size)
+            grid = whole
+        else:
+            log.info("heart found by a %d³ first pass: a %.0f mm cube round it is segmented at %d³ (%.2f mm voxels, "
+                     "%.2f for the whole cube)", params.roi_locate_size, grid.GetSpacing()[0] * input_size,
+                     input_size, grid.GetSpacing()[0], whole.GetSpacing()[0])
     else:
-        small = _cube_geometry(oriented, input_size)
-        volume = torch.from_numpy(sitk.GetArrayFromImage(oriented).astype(np.float32, copy=False))
-        if input_size != n:
-            mode = "area" if input_size < n else "trilinear"
-            kwargs = {} if mode == "area" else {"align_corners": False}
-            volume = F.interpolate(volume[None, None], size=(input_size,) * 3, mode=mode, **kwargs)[0, 0]
-    scanned = None if frame is None else torch.from_numpy(_scanned_voxels(frame, small))
-    probs = predict_probabilities(volume, models, params, scanned)
-    winner = filter_components(probs, params.component_filter or {})
-    classes = _argmax_upsampled(probs, n, winner).numpy()
-    values = np.asarray(L.CLASS_TO_LABEL, np.uint16)[classes]
-    labels = sitk.GetImageFromArray(values)
-    fine = _cube_geometry(small, n)
-    labels.SetSpacing(fine.GetSpacing())
-    labels.SetOrigin(fine.GetOrigin())
-    labels.SetDirection(fine.GetDirection())
+        grid = whole
+    probs, winner = _segment_cube(oriented, grid, models, params, frame, sample=resliced or grid is not whole)
+    # labels at (at least) the network volume's resolution
+    fine_size = max(input_size, int(round(grid.GetSpacing()[0] * input_size / oriented.GetSpacing()[0])))
+    classes = _argmax_upsampled(probs, fine_size, winner).numpy()
+    labels = sitk.GetImageFromArray(np.asarray(L.CLASS_TO_LABEL, np.uint16)[classes])
+    labels.CopyInformation(_cube_geometry(grid, fine_size))
     return labels
+
+
+def _segment_cube(oriented: sitk.Image, grid: sitk.Image, models: list[ViewModel], params: InferParams,
+                  frame: sitk.Image | None, sample: bool) -> tuple[torch.Tensor, np.ndarray]:
+    """Filtered mean softmax of the networks on `grid`, a cube in the oriented volume, and its
+    argmax. `sample`: the volume is sampled (linear) on it; else `grid` is the oriented volume's
+    own cube and it is area-averaged."""
+    n = oriented.GetSize()[0]
+    if not sample:
+        volume = torch.from_numpy(sitk.GetArrayFromImage(oriented).astype(np.float32, copy=False))
+        m = grid.GetSize()[0]
+        if m != n:
+            mode = "area" if m < n else "trilinear"
+            kwargs = {} if mode == "area" else {"align_corners": False}
+            volume = F.interpolate(volume[None, None], size=(m,) * 3, mode=mode, **kwargs)[0, 0]
+    else:
+        # linear point samples of the fine volume (as the training slices are drawn)
+        volume = torch.from_numpy(sitk.GetArrayFromImage(sitk.Resample(
+            oriented, grid, sitk.Transform(), sitk.sitkLinear, -1.0, sitk.sitkFloat32)))
+    scanned = None if frame is None else torch.from_numpy(_scanned_voxels(frame, grid))
+    probs = predict_probabilities(volume, models, params, scanned)
+    return probs, filter_components(probs, params.component_filter or {})
+
+
+def _heart_cube(located: sitk.Image, winner: np.ndarray, margin_mm: float, size: int,
+                min_voxel_mm: float = 0.0) -> sitk.Image | None:
+    """A size³ cube over the heart found by a first pass on `located` (every labelled class; its
+    26-connected parts of at least 5 % of the largest, as a coarse pass may split it), its
+    bounding box grown by `margin_mm` and two of `located`'s voxels, its voxels no smaller than
+    `min_voxel_mm`, kept within `located`'s cube; None if no heart was found."""
+    from scipy import ndimage
+
+    components, n = ndimage.label(winner != 0, np.ones((3, 3, 3), bool))
+    if n == 0:
+        return None
+    sizes = np.bincount(components.ravel())
+    sizes[0] = 0
+    where = np.nonzero((sizes >= 0.05 * sizes.max())[components])   # [z, y, x]
+    lo = np.array([w.min() for w in where][::-1], float) - 0.5     # voxel edges, [x, y, z]
+    hi = np.array([w.max() for w in where][::-1], float) + 0.5
+    m, spacing = located.GetSize()[0], located.GetSpacing()[0]
+    # the margin, plus two coarse voxels: a coarse pass can miss a thin edge of the heart
+    side_vox = max(float((hi - lo).max()) + 2.0 * (margin_mm / spacing + 2.0), size * min_voxel_mm / spacing)
+    side_vox = min(float(m), side_vox)
+    centre = np.clip((lo + hi) / 2.0, side_vox / 2.0 - 0.5, m - 0.5 - side_vox / 2.0)
+    centre_mm = located.TransformContinuousIndexToPhysicalPoint(centre.tolist())
+    return _cube(centre_mm, side_vox * spacing, size, located.GetDirection())
 
 
 def _scanned_voxels(frame: sitk.Image, grid: sitk.Image) -> np.ndarray:
