@@ -78,6 +78,8 @@ def main(argv=None) -> int:
                         help="network input side (segmentation.input_size; 0: the size trained at)")
     parser.add_argument("--roi-locate-size", type=int, default=InferParams().roi_locate_size,
                         help="segmentation.roi_locate_size (0: no first pass, the whole cube)")
+    parser.add_argument("--mr-percentiles", default=None,
+                        help="preprocess.mr_percentiles as LO,HI (default: the config's)")
     parser.add_argument("--label-maps", help="folder of real label maps to render instead of phantoms")
     parser.add_argument("--margin-mm", default=None,
                         help="with --label-maps: field of view beyond the heart, LO,HI mm (default: the renderer's)")
@@ -91,11 +93,13 @@ def main(argv=None) -> int:
     sitk.ProcessObject.SetGlobalDefaultNumberOfThreads(args.threads)
     models = load_models(args.weights)
     infer = InferParams(input_size=args.input_size, roi_locate_size=args.roi_locate_size)
+    preprocess = (PreprocessParams(mr_percentiles=tuple(float(v) for v in args.mr_percentiles.split(",")))
+                  if args.mr_percentiles else PreprocessParams())
     seeds = parse_seeds(args.seeds)
     if TRAINING_SEEDS & set(seeds):
         parser.error(f"seeds {sorted(TRAINING_SEEDS & set(seeds))} were used in training")
     if args.label_maps:
-        rows = label_map_rows(args, models, seeds, infer)
+        rows = label_map_rows(args, models, seeds, infer, preprocess)
         print_table(rows)
         if args.json:
             Path(args.json).write_text(json.dumps(rows, indent=1), encoding="utf-8")
@@ -109,7 +113,7 @@ def main(argv=None) -> int:
             case = generate_phantom(params, seed=seed)
             for k, (image, truth) in enumerate(zip(case.images, case.labels)):
                 row = {"contrast": contrast, "seed": seed, "frame": k,
-                       **segment_and_score(image, truth, contrast, models, infer)}
+                       **segment_and_score(image, truth, contrast, models, infer, preprocess)}
                 rows.append(row)
                 print(f"{contrast} seed {seed} frame {k}: " + " ".join(f"{s} {row[s]:.3f}" for s in STRUCTURES)
                       + f"  ({row['seconds']:.1f} s)", file=sys.stderr, flush=True)
@@ -122,10 +126,10 @@ def main(argv=None) -> int:
 
 
 def segment_and_score(image: sitk.Image, truth: sitk.Image, contrast: str, models,
-                      infer: InferParams = InferParams()) -> dict:
+                      infer: InferParams = InferParams(), preprocess: PreprocessParams = PreprocessParams()) -> dict:
     t0 = time.perf_counter()
     frame = sitk.Cast(image, sitk.sitkFloat32)
-    pred = segment_frame(network_input(frame, contrast, PreprocessParams()), frame, models, infer)
+    pred = segment_frame(network_input(frame, contrast, preprocess), frame, models, infer)
     p, t = sitk.GetArrayViewFromImage(pred), sitk.GetArrayViewFromImage(truth)
     return {"seconds": time.perf_counter() - t0, **{s: dice(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES},
             **{f"{s}_volume_ratio": volume_ratio(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES},
@@ -140,7 +144,7 @@ def mean_offset(pred: sitk.Image, truth: sitk.Image, value: int) -> float:
     return float(boundary_offset(a, b).mean())
 
 
-def label_map_rows(args, models, seeds: list[int], infer: InferParams) -> list[dict]:
+def label_map_rows(args, models, seeds: list[int], infer: InferParams, preprocess: PreprocessParams) -> list[dict]:
     import fnmatch
 
     from heartmodel.imageio import is_image_file
@@ -162,7 +166,7 @@ def label_map_rows(args, models, seeds: list[int], infer: InferParams) -> list[d
                     render = LabelRenderParams(contrast=contrast, **margin)
                     image, truth = render_label_map(shape, rng, render)
                     row = {"map": path.name, "contrast": contrast, "seed": seed, "variant": variant,
-                           **segment_and_score(image, truth, contrast, models, infer)}
+                           **segment_and_score(image, truth, contrast, models, infer, preprocess)}
                     rows.append(row)
                     print(f"{path.name} {contrast} seed {seed} variant {variant}: "
                           + " ".join(f"{s} {row[s]:.3f}" for s in STRUCTURES) + f"  ({row['seconds']:.1f} s)",
