@@ -77,9 +77,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     from heartmodel.segmentation.infer import InferParams
 
-    input_size = InferParams().input_size if args.input_size is None else args.input_size
-    channels_last = InferParams().channels_last if args.channels_last is None else args.channels_last
-    roi_locate_size = InferParams().roi_locate_size if args.roi_locate_size is None else args.roi_locate_size
+    defaults = InferParams()
+    input_size = defaults.input_size if args.input_size is None else args.input_size
+    channels_last = defaults.channels_last if args.channels_last is None else args.channels_last
+    roi_locate_size = defaults.roi_locate_size if args.roi_locate_size is None else args.roi_locate_size
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         frame, net = make_inputs(tmp)

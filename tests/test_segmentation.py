@@ -366,7 +366,7 @@ def test_a_first_pass_narrows_a_wide_field_of_view_to_the_heart(caplog):
     encoded.CopyInformation(truth)
     network = sitk.Resample(encoded, network_grid(frame, 128), sitk.Transform(), sitk.sitkNearestNeighbor, -1.0)
     models = [ViewModel(v, IntensityOracle(), 48) for v in VIEWS]
-    a, b = None, sitk.GetArrayViewFromImage(truth)
+    b = sitk.GetArrayViewFromImage(truth)
     scores = {}
     for locate in (0, 32):
         with caplog.at_level(logging.INFO, logger="heartmodel.segmentation.infer"):
