@@ -417,7 +417,8 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     return summary
 
 
-ELASTIX = RegistrationParams(method="elastix", elastix_prealign_resolutions=4)   # the recipe, whatever the defaults
+ELASTIX = RegistrationParams(method="elastix", elastix_prealign_resolutions=4,   # the recipe, whatever the defaults
+                             elastix_prealign_coarsening=1)
 
 
 class Track:

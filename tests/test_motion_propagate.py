@@ -111,8 +111,9 @@ def test_bent_cap_is_planarised_without_crushing_its_rim(case):
     the wall nodes below it; fading the correction over a few node rings does not."""
     _, model, grid, _ = case
     field = field_from(grid, cap_dome(model, depth_mm=9.0, falloff_mm=10.0))
-    with pytest.raises(StageError, match="fold.*at the mitral cap rim"):    # the rim tets cannot be repaired
+    with pytest.raises(StageError, match="fold.*at the mitral cap rim") as failure:   # rim tets: no repair
         propagate_mesh(model, field, PropagationParams(cap_blend_rings=0))
+    assert "the cap planarisation (the field alone keeps every tet" in str(failure.value)
     blended = propagate_mesh(model, field, PropagationParams())
     assert blended.info["collapsed_tets_initial"] == 0
     assert blended.info["cap_planarity_mm"]["mitral"] < 1e-9
@@ -143,6 +144,7 @@ def test_folding_boundary_fails_clearly(case):
         propagate_mesh(model, field, PropagationParams(), what="frame 03")
     message = str(failure.value)
     assert message.startswith("frame 03") and "min Jacobian" in message and "LPS (" in message
+    assert "the registration field collapses" in message
     assert re.search(r"collapses \d+ tets .*\((\d+ (wall|interior|(mitral|aortic) cap( rim)?)(, )?)+\)", message)
 
 

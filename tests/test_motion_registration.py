@@ -56,6 +56,7 @@ METHODS = {
     "bspline": dict(method="bspline", shrink_factors=[2, 1], bspline_iterations=15, bspline_mesh_size=5),
     "elastix": dict(method="elastix", elastix_iterations=128),
     "elastix_bspline_only": dict(method="elastix", elastix_iterations=128, elastix_prealign_resolutions=0),
+    "elastix_coarse_prealign": dict(method="elastix", elastix_iterations=128, elastix_prealign_coarsening=2),
     "syn": dict(method="syn"),
 }
 
@@ -160,6 +161,21 @@ def test_scans_beside_the_labels_pull_towards_the_true_wall(heart):
 def test_a_negative_number_of_elastix_prealign_levels_is_a_config_error():
     with pytest.raises(StageError, match="elastix_prealign_resolutions must be >= 0"):
         RegistrationParams.from_config({"elastix_prealign_resolutions": -1})
+    with pytest.raises(StageError, match="elastix_prealign_coarsening must be >= 1"):
+        RegistrationParams.from_config({"elastix_prealign_coarsening": 0})
+
+
+def test_elastix_keeps_a_coarse_prealignment_in_its_field(heart):
+    """The pre-alignment run on the coarser grid starts the B-spline run; the field is their chain,
+    so a shift the B-spline alone never sees (it only refines) is in it with the right sign."""
+    h, grid, ref, model = heart
+    direction = np.asarray(grid.GetDirection()).reshape(3, 3)
+    shift = direction @ (np.asarray(grid.GetSpacing()) * np.array([3, -2, 2]))
+    moved = sitk.Resample(ref, ref, sitk.TranslationTransform(3, (-shift).tolist()), sitk.sitkNearestNeighbor, 0)
+    params = RegistrationParams(method="elastix", elastix_iterations=32, elastix_prealign_coarsening=2)
+    disp, outside = sample_field(register_frame(ref, moved, params).field, model.points)
+    assert outside == 0
+    np.testing.assert_allclose(np.median(disp, axis=0), shift, atol=0.4)
 
 
 def test_scans_with_labels_need_elastix_and_the_scans():

@@ -22,6 +22,11 @@ from ..errors import StageError
 LABEL_INTENSITIES = ((lab.LV_MYO, 100.0), (lab.LA, 110.0), (lab.LV, 120.0), (lab.AO, 130.0))
 
 
+def itk_module():
+    import itk   # loaded on first use: ITK's Python modules take ~12 s
+    return itk
+
+
 def elastix_available() -> bool:
     # find the module without loading it: ITK's Python modules take ~12 s to load
     try:
@@ -33,7 +38,8 @@ def elastix_available() -> bool:
 def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, final_grid_voxels: int = 18,
                          iterations: int = 256, grid_factor: float = 0.8, seed: int = 1,
                          images: tuple[sitk.Image, sitk.Image] | None = None,
-                         image_weight: float = 0.5, prealign_resolutions: int = 4) -> sitk.Image:
+                         image_weight: float = 0.5, prealign_resolutions: int = 4,
+                         prealign_coarsening: int = 1) -> sitk.Image:
     """Displacement (VectorFloat64, mm) on `fixed`'s grid sending fixed points into `moving`.
 
     `fixed` and `moving` share a grid (the cropped reference); label maps get the authors'
@@ -42,48 +48,82 @@ def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     transform (elastix's multi-metric registration, the metric weighted `image_weight`, the
     labels 1 - that). `prealign_resolutions`: pyramid levels of the translation and affine
     stages (4, elastix's default, is the recipe; 0 leaves both out, the B-spline alone).
+    `prealign_coarsening` > 1: those two stages see the maps on a grid this many times coarser,
+    in a first elastix run whose transform starts the B-spline's (1, the recipe: one run, one grid).
     """
     if not elastix_available():
         raise StageError("registration.method 'elastix' needs itk-elastix (pip install itk-elastix)")
-    import itk
+    itk = itk_module()
 
     spacing = grid_factor * min(fixed.GetSpacing())
-    size = [int(np.ceil(n * s / spacing)) for n, s in zip(fixed.GetSize(), fixed.GetSpacing())]
-    interpolator = sitk.sitkNearestNeighbor if is_label else sitk.sitkLinear
 
-    def to_itk(resampled: sitk.Image):
-        out = itk.image_from_array(sitk.GetArrayFromImage(resampled))
-        out.SetOrigin(resampled.GetOrigin())
-        out.SetSpacing(resampled.GetSpacing())
-        out.SetDirection(itk.matrix_from_array(np.asarray(resampled.GetDirection()).reshape(3, 3)))
-        return out
+    def channels_on(step: float) -> list[tuple]:
+        interpolator = sitk.sitkNearestNeighbor if is_label else sitk.sitkLinear
+        sources = [_label_intensities(im) if is_label else im for im in (fixed, moving)]
+        pairs = [tuple(_on_grid(im, fixed, step, interpolator) for im in sources)]
+        if images is not None:
+            pairs.append(tuple(_on_grid(im, fixed, step, sitk.sitkLinear) for im in intensity_pair(*images)))
+        return pairs
 
-    def converted(image: sitk.Image):
-        return to_itk(sitk.Resample(image, size, sitk.Transform(), sitk.sitkLinear, fixed.GetOrigin(),
-                                    [spacing] * 3, fixed.GetDirection(), 0.0, sitk.sitkFloat32))
-
-    def prepared(image: sitk.Image):
-        if is_label:
-            a = sitk.GetArrayViewFromImage(image)
-            values = np.zeros(a.shape, np.float32)
-            for label, intensity in LABEL_INTENSITIES:
-                values[a == label] = intensity
-            source = sitk.GetImageFromArray(values)
-            source.CopyInformation(image)
+    channels = channels_on(spacing)
+    maps = dict(n_channels=len(channels), prealign_resolutions=prealign_resolutions, iterations=iterations,
+                final_grid_voxels=final_grid_voxels, seed=seed, image_weight=image_weight)
+    prealign = ("translation", "affine") if prealign_resolutions > 0 else ()
+    try:
+        if prealign and int(prealign_coarsening) > 1:
+            initial = _run(channels_on(spacing * int(prealign_coarsening)), _parameter_maps(prealign, **maps))
+            transform = _run(channels, _parameter_maps(("bspline",), **maps), initial)   # keeps the chain
         else:
-            source = sitk.Cast(image, sitk.sitkFloat32)
-        resampled = sitk.Resample(source, size, sitk.Transform(), interpolator, fixed.GetOrigin(), [spacing] * 3,
-                                  fixed.GetDirection(), 0.0, sitk.sitkFloat32)
-        return to_itk(resampled)
+            transform = _run(channels, _parameter_maps(prealign + ("bspline",), **maps))
+        # transformix evaluates the whole chain on the reference grid at half its resolution
+        # (the B-spline is smooth on the scale of its ~15 mm grid); it is interpolated after
+        coarse = sitk.BinShrink(fixed, [2, 2, 2])
+        for index in range(transform.GetNumberOfParameterMaps()):
+            for key, value in _grid_parameters(coarse).items():
+                transform.SetParameter(index, key, value)
+        with tempfile.TemporaryDirectory() as scratch:   # transformix writes its field into a folder
+            field = itk.transformix_deformation_field(channels[0][1], transform, output_directory=scratch + "/")
+            values = np.array(itk.array_from_image(field), np.float64)
+    except RuntimeError as exc:
+        raise StageError(f"elastix failed: {str(exc).strip().splitlines()[-1][:300]}") from None
+    if values.shape[:3] != tuple(reversed(coarse.GetSize())):
+        raise StageError(f"transformix returned a field of shape {values.shape[:3]}, not the grid asked for")
+    displacement = sitk.GetImageFromArray(values, isVector=True)
+    displacement.CopyInformation(coarse)
+    # beyond the coarse grid's outer voxel centres the nearest values are kept
+    return sitk.Resample(displacement, fixed, sitk.Transform(), sitk.sitkLinear, 0.0, sitk.sitkVectorFloat64,
+                         useNearestNeighborExtrapolator=True)
 
-    fixed_itk = prepared(fixed)
-    moving_itk = prepared(moving)
-    channels = [(fixed_itk, moving_itk)]
-    if images is not None:
-        channels.append(tuple(converted(im) for im in intensity_pair(*images)))
-    parameters = itk.ParameterObject.New()
-    stages = ("translation", "affine", "bspline") if prealign_resolutions > 0 else ("bspline",)
-    for name in stages:
+
+def _to_itk(image: sitk.Image):
+    out = itk_module().image_from_array(sitk.GetArrayFromImage(image))
+    out.SetOrigin(image.GetOrigin())
+    out.SetSpacing(image.GetSpacing())
+    out.SetDirection(itk_module().matrix_from_array(np.asarray(image.GetDirection()).reshape(3, 3)))
+    return out
+
+
+def _on_grid(image: sitk.Image, reference: sitk.Image, step: float, interpolator: int):
+    """`image` on an isotropic grid of `step` mm over the reference's extent, as an ITK image."""
+    size = [int(np.ceil(n * s / step)) for n, s in zip(reference.GetSize(), reference.GetSpacing())]
+    return _to_itk(sitk.Resample(image, size, sitk.Transform(), interpolator, reference.GetOrigin(), [step] * 3,
+                                 reference.GetDirection(), 0.0, sitk.sitkFloat32))
+
+
+def _label_intensities(labels: sitk.Image) -> sitk.Image:
+    a = sitk.GetArrayViewFromImage(labels)
+    values = np.zeros(a.shape, np.float32)
+    for label, intensity in LABEL_INTENSITIES:
+        values[a == label] = intensity
+    out = sitk.GetImageFromArray(values)
+    out.CopyInformation(labels)
+    return out
+
+
+def _parameter_maps(names: tuple[str, ...], n_channels: int, prealign_resolutions: int, iterations: int,
+                    final_grid_voxels: int, seed: int, image_weight: float):
+    parameters = itk_module().ParameterObject.New()
+    for name in names:
         pm = parameters.GetDefaultParameterMap(name)
         if name != "bspline":
             pm["NumberOfResolutions"] = [str(int(prealign_resolutions))]
@@ -97,40 +137,29 @@ def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
             pm["MaximumNumberOfSamplingAttempts"] = ["4"]
             pm["FinalGridSpacingInVoxels"] = [str(int(final_grid_voxels))]
             pm["FinalBSplineInterpolationOrder"] = ["2"]
-        if len(channels) > 1:   # one metric (and sampler, pyramid, interpolator) per channel
+        if n_channels > 1:   # one metric (and sampler, pyramid, interpolator) per channel
             pm["Registration"] = ["MultiMetricMultiResolutionRegistration"]
             for key in ("Metric", "ImageSampler", "Interpolator", "FixedImagePyramid", "MovingImagePyramid"):
-                pm[key] = list(pm[key][:1]) * len(channels)
+                pm[key] = list(pm[key][:1]) * n_channels
             pm["Metric0Weight"] = [repr(1.0 - float(image_weight))]
             pm["Metric1Weight"] = [repr(float(image_weight))]
         parameters.AddParameterMap(pm)
-    try:
-        method = itk.ElastixRegistrationMethod.New(fixed_itk, moving_itk)
-        for fixed_channel, moving_channel in channels[1:]:
-            method.AddFixedImage(fixed_channel)
-            method.AddMovingImage(moving_channel)
-        method.SetParameterObject(parameters)
-        method.SetLogToConsole(False)
-        method.UpdateLargestPossibleRegion()
-        transform = method.GetTransformParameterObject()
-        # transformix evaluates the whole chain on the reference grid at half its resolution
-        # (the B-spline is smooth on the scale of its ~15 mm grid); it is interpolated after
-        coarse = sitk.BinShrink(fixed, [2, 2, 2])
-        for index in range(transform.GetNumberOfParameterMaps()):
-            for key, value in _grid_parameters(coarse).items():
-                transform.SetParameter(index, key, value)
-        with tempfile.TemporaryDirectory() as scratch:   # transformix writes its field into a folder
-            field = itk.transformix_deformation_field(moving_itk, transform, output_directory=scratch + "/")
-            values = np.array(itk.array_from_image(field), np.float64)
-    except RuntimeError as exc:
-        raise StageError(f"elastix failed: {str(exc).strip().splitlines()[-1][:300]}") from None
-    if values.shape[:3] != tuple(reversed(coarse.GetSize())):
-        raise StageError(f"transformix returned a field of shape {values.shape[:3]}, not the grid asked for")
-    displacement = sitk.GetImageFromArray(values, isVector=True)
-    displacement.CopyInformation(coarse)
-    # beyond the coarse grid's outer voxel centres the nearest values are kept
-    return sitk.Resample(displacement, fixed, sitk.Transform(), sitk.sitkLinear, 0.0, sitk.sitkVectorFloat64,
-                         useNearestNeighborExtrapolator=True)
+    return parameters
+
+
+def _run(channels: list[tuple], parameters, initial=None):
+    """One elastix run over (fixed, moving) channel pairs; its transform parameter object (with
+    `initial`'s maps ahead of its own when given)."""
+    method = itk_module().ElastixRegistrationMethod.New(*channels[0])
+    for fixed_channel, moving_channel in channels[1:]:
+        method.AddFixedImage(fixed_channel)
+        method.AddMovingImage(moving_channel)
+    method.SetParameterObject(parameters)
+    if initial is not None:
+        method.SetInitialTransformParameterObject(initial)
+    method.SetLogToConsole(False)
+    method.UpdateLargestPossibleRegion()
+    return method.GetTransformParameterObject()
 
 
 def intensity_pair(fixed: sitk.Image, moving: sitk.Image) -> tuple[sitk.Image, sitk.Image]:

@@ -137,21 +137,29 @@ def propagate_mesh(model: MeshModel, field: sitk.Image, params: PropagationParam
     try:
         points, info = repair(model, planar, params, what)
     except StageError as error:
-        raise StageError(f"{error}; {describe_fold(model, planar, params.min_volume_ratio)}") from None
+        where = describe_fold(model, planar, params.min_volume_ratio, model.points + disp)
+        raise StageError(f"{error}; {where}") from None
     _, planarity = project_caps(model, points)
     info.update({"max_displacement_mm": float(np.linalg.norm(points - model.points, axis=1).max()),
                  "cap_planarity_mm": planarity})
     return PropagationResult(points=points, info=info)
 
 
-def describe_fold(model: MeshModel, points: np.ndarray, min_ratio: float) -> str:
+def describe_fold(model: MeshModel, points: np.ndarray, min_ratio: float,
+                  field_points: np.ndarray | None = None) -> str:
     """Where the moved mesh (field + cap planarisation, before repair) collapses tets: at the wall,
-    a cap rim or inside.
+    a cap rim or inside; and which of the two collapses them when `field_points` (the nodes moved
+    by the field alone) are given.
 
     A tet's volume ratio is the Jacobian determinant of the piecewise-linear map the field gives
     the mesh; a tet counts where a boundary face's node is one of its nodes.
     """
     ratio = model.volumes(points) / model.volumes()
+    culprit = "the registration field"
+    if field_points is not None:
+        field_ratio = float((model.volumes(field_points) / model.volumes()).min())
+        if field_ratio >= min_ratio:    # the field alone keeps every tet: the planarisation crushes them
+            culprit = f"the cap planarisation (the field alone keeps every tet >= {field_ratio:.3f} of its volume)"
     bad = np.nonzero(ratio < min_ratio)[0]
     worst = int(np.argmin(ratio))
     where_of = {name: np.zeros(model.n_points, bool) for name in ("wall", *CAP_NAMES) if name in model.faces}
@@ -170,7 +178,7 @@ def describe_fold(model: MeshModel, points: np.ndarray, min_ratio: float) -> str
         places[place(tet)] = places.get(place(tet), 0) + 1
     centre = points[model.tets[worst]].mean(axis=0)
     counted = ", ".join(f"{n} {p}" for p, n in sorted(places.items(), key=lambda kv: -kv[1])) or "none"
-    return (f"the registration field collapses {len(bad)} tets below {min_ratio} of their volume ({counted}); "
+    return (f"{culprit} collapses {len(bad)} tets below {min_ratio} of their volume ({counted}); "
             f"min Jacobian {ratio[worst]:.3f} at the {place(worst)}, "
             f"LPS ({centre[0]:.1f}, {centre[1]:.1f}, {centre[2]:.1f}) mm")
 

@@ -56,6 +56,7 @@ class RegistrationParams:
     elastix_iterations: int = 256       # ... iterations per resolution
     elastix_grid_factor: float = 0.8    # ... its grid spacing = this x the finest spacing of the frame
     elastix_prealign_resolutions: int = 4   # ... pyramid levels of its translation and affine stages (0: none)
+    elastix_prealign_coarsening: int = 1    # ... those stages on a grid this many times coarser (1: the recipe)
     image_weight: float = 0.5           # source segmentation+image: weight of the scans' metric (labels: 1 - it)
     syn_metric: str = "meansquares"     # method syn (antspyx): meansquares | cc
     syn_iterations: list = field(default_factory=lambda: [100, 70, 20])   # ... per shrink factor
@@ -85,6 +86,9 @@ class RegistrationParams:
         if int(self.elastix_prealign_resolutions) < 0:
             raise StageError("registration.elastix_prealign_resolutions must be >= 0 (0: no translation "
                              f"or affine stage), not {self.elastix_prealign_resolutions}")
+        if int(self.elastix_prealign_coarsening) < 1:
+            raise StageError("registration.elastix_prealign_coarsening must be >= 1 (1: the B-spline's grid), "
+                             f"not {self.elastix_prealign_coarsening}")
         if not 0.0 <= float(self.image_weight) <= 1.0:
             raise StageError(f"registration.image_weight must lie in [0, 1], not {self.image_weight}")
         if self.method not in METHODS:
@@ -226,7 +230,8 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
                                             params.elastix_iterations, params.elastix_grid_factor, params.seed,
                                             images=tuple(scans) if scans else None,
                                             image_weight=params.image_weight,
-                                            prealign_resolutions=params.elastix_prealign_resolutions)
+                                            prealign_resolutions=params.elastix_prealign_resolutions,
+                                            prealign_coarsening=params.elastix_prealign_coarsening)
     elif params.method == "bspline":
         displacement = bspline_stage(fixed, moving, affine, params)
     elif params.method == "syn":
