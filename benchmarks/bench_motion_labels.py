@@ -429,7 +429,7 @@ class Track:
         self.tag = f" [{label}]" if label else ""
         v0 = model.volumes(model.points).sum()
         self.est, self.true = [v0], [v0]
-        self.seconds, self.ratios, self.corrections, self.collapsed = [], [], [], []
+        self.seconds, self.ratios, self.corrections, self.collapsed, self.kept = [], [], [], [], []
         self.volume_errors, self.normal_errors, self.failures = [], [], []
 
     def add(self, moved, truth: np.ndarray, seconds: float) -> str:
@@ -443,13 +443,14 @@ class Track:
         self.ratios.append(moved.info["min_volume_ratio"])
         self.corrections.append(moved.info.get("boundary_correction_mm", 0.0))
         self.collapsed.append(moved.info.get("collapsed_tets_initial", 0))
+        self.kept.append(moved.info.get("nodes_kept_inside_caps", 0))
         self.volume_errors.append(100 * (v_est - v_true) / v_true)
         self.normal_errors.append(normal.mean())
         return (f"registration {seconds:4.1f} s; volume {self.volume_errors[-1]:+5.2f} % (mitral cap's nodes "
                 f"{from_caps['mitral']:+5.2f}, aortic {from_caps['aortic']:+5.2f}); wall normal error mean "
                 f"{normal.mean():.2f} max {normal.max():.2f} mm; tets collapsed before repair {self.collapsed[-1]}; "
                 f"min tet volume ratio {self.ratios[-1]:.3f}; boundary correction "
-                f"{self.corrections[-1]:.2f} mm")
+                f"{self.corrections[-1]:.2f} mm; nodes kept inside the caps {self.kept[-1]}")
 
     def summary(self) -> dict:
         p = f"{self.label}_" if self.label else ""
@@ -457,6 +458,7 @@ class Track:
         return {
             f"{p}completed": len(self.est), f"{p}min_tet_ratio": min(self.ratios, default=float("nan")),
             f"{p}collapsed_before_repair": int(max(self.collapsed, default=0)),
+            f"{p}frames_kept_inside_caps": int(np.count_nonzero(self.kept)),
             f"{p}max_boundary_correction_mm": max(self.corrections, default=0.0),
             f"{p}max_abs_volume_error_pct": max(np.abs(self.volume_errors), default=float("nan")),
             f"{p}ef_pct": 100 * (1 - min(self.est) / v0), "true_ef_pct": 100 * (1 - min(self.true) / v0),
@@ -532,13 +534,14 @@ def random_cycle(rng: np.random.Generator, length_mm: float = 80.0) -> dict:
 
 
 SUMMARY_COLUMNS = ["cycle", "contrast", "frames", "completed", "true_lv_ef_pct", "model_volume_error_pct",
-                   "min_tet_ratio", "collapsed_before_repair", "max_boundary_correction_mm",
+                   "min_tet_ratio", "collapsed_before_repair", "frames_kept_inside_caps", "max_boundary_correction_mm",
                    "max_abs_volume_error_pct", "ef_pct", "true_ef_pct", "wall_normal_error_mm", "registration_s",
                    "segmentation_s", "dice_LV", "dice_LA", "dice_Ao", "dice_LV_min", "dice_LA_min", "dice_Ao_min"]
 
 
-ELASTIX_COLUMNS = ["completed", "min_tet_ratio", "collapsed_before_repair", "max_boundary_correction_mm",
-                   "max_abs_volume_error_pct", "ef_pct", "wall_normal_error_mm", "registration_s"]
+ELASTIX_COLUMNS = ["completed", "min_tet_ratio", "collapsed_before_repair", "frames_kept_inside_caps",
+                   "max_boundary_correction_mm", "max_abs_volume_error_pct", "ef_pct", "wall_normal_error_mm",
+                   "registration_s"]
 
 
 def print_summaries(rows: list[dict]) -> None:

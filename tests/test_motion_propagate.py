@@ -120,6 +120,24 @@ def test_bent_cap_is_planarised_without_crushing_its_rim(case):
     assert (model.volumes(blended.points) >= 0.02 * model.volumes()).all()
 
 
+def test_a_cap_planarised_past_its_rim_keeps_the_wall_below_it(case):
+    """A deep, wide bend (12 mm): the field keeps every tet, the faded planarisation turns slivers
+    at the rim inside out; the wall nodes near the cap pushed back under its plane keep them."""
+    from heartmodel.motion.propagate import planarise_caps
+    _, model, grid, _ = case
+    field = field_from(grid, cap_dome(model, depth_mm=12.0, falloff_mm=20.0))
+    moved = model.points + sample_field(field, model.points)[0]
+    reference = model.volumes()
+    assert (model.volumes(moved) / reference).min() > 0.5
+    planar, _ = planarise_caps(model, moved, PropagationParams().cap_blend_rings)
+    assert (model.volumes(planar) / reference).min() < 0       # the failure is real
+    result = propagate_mesh(model, field, PropagationParams())
+    assert result.info["nodes_kept_inside_caps"] > 0 and result.info["boundary_correction_mm"] == 0
+    assert (model.volumes(result.points) >= 0.4 * reference).all()
+    assert result.info["cap_planarity_mm"]["mitral"] < 1e-9
+    assert abs(model.volumes(result.points).sum() / model.volumes(planar).sum() - 1) < 0.005
+
+
 def test_a_bend_of_the_cap_alone_is_undone_at_the_cap(case):
     """A field bending only the cap (sharp fall-off) is best undone at the cap nodes: the
     planarisation keeps whichever leaves the larger smallest tet volume."""

@@ -16,6 +16,9 @@ def main(ctx):
     if result.info["collapsed_tets_initial"]:
         ctx.warn(f"{result.info['collapsed_tets_initial']} tets collapsed under the registration and "
                  f"were repaired (boundary correction {result.info['boundary_correction_mm']:.3f} mm)")
+    if result.info["nodes_kept_inside_caps"]:
+        ctx.warn(f"planarising the caps turned tets at a rim inside out; {result.info['nodes_kept_inside_caps']} "
+                 "wall nodes near the caps were pushed back inside the cap planes")
     ctx.logger.info("frame %s: %s", ctx.frame, result.info)
     write_mesh(moved_grid(model, result.points), snakemake.output.mesh)
     write_json(snakemake.output.info, result.info)

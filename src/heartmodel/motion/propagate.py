@@ -89,8 +89,7 @@ def planarise_caps(model: MeshModel, points: np.ndarray, blend_rings: int) -> tu
     if blend_rings <= 0:
         return projected, planarity
     blended = _blend_cap_correction(model, points, projected, blend_rings)
-    reference = model.volumes()
-    if (model.volumes(blended) / reference).min() >= (model.volumes(projected) / reference).min():
+    if _min_ratio(model, blended) >= _min_ratio(model, projected):
         return blended, planarity
     return projected, planarity
 
@@ -98,16 +97,9 @@ def planarise_caps(model: MeshModel, points: np.ndarray, blend_rings: int) -> tu
 def _blend_cap_correction(model: MeshModel, points: np.ndarray, projected: np.ndarray,
                           blend_rings: int) -> np.ndarray:
     """`projected` with the cap nodes' correction extended harmonically over the rings around them."""
-    caps = np.zeros(model.n_points, bool)
-    for name in CAP_NAMES:
-        if name in model.faces:
-            caps[model.faces[name]] = True
+    caps = _cap_nodes(model)
     adjacency = model.adjacency()
-    ring = np.where(caps, 0, -1)
-    frontier = caps
-    for r in range(1, blend_rings + 2):
-        frontier = ((adjacency @ frontier.astype(np.float32)) > 0) & (ring < 0)
-        ring[frontier] = r
+    ring = _rings_from(caps, adjacency, blend_rings + 1)
     free = np.nonzero((ring >= 1) & (ring <= blend_rings))[0]
     if not len(free):
         return projected
@@ -118,6 +110,59 @@ def _blend_cap_correction(model: MeshModel, points: np.ndarray, projected: np.nd
     blended = projected.copy()
     blended[free] += spla.spsolve(laplacian[free][:, free].tocsc(), rhs).reshape(len(free), 3)
     return blended
+
+
+def _cap_nodes(model: MeshModel) -> np.ndarray:
+    caps = np.zeros(model.n_points, bool)
+    for name in CAP_NAMES:
+        if name in model.faces:
+            caps[model.faces[name]] = True
+    return caps
+
+
+def _rings_from(seeds: np.ndarray, adjacency: sp.csr_matrix, rings: int) -> np.ndarray:
+    """Node ring index from the seed nodes (0) out to `rings`; -1 beyond."""
+    ring = np.where(seeds, 0, -1)
+    frontier = seeds
+    for r in range(1, rings + 1):
+        frontier = ((adjacency @ frontier.astype(np.float32)) > 0) & (ring < 0)
+        ring[frontier] = r
+    return ring
+
+
+def keep_inside_caps(model: MeshModel, planar: np.ndarray, rings: int, keep: float = 0.5) -> tuple[np.ndarray, int]:
+    """Nodes within `rings` of a planar cap pushed back along its normal to keep at least `keep` of
+    their reference depth inside its plane.
+
+    Planarising a bent opening can carry a cap past the wall node just below its rim: the sliver
+    between them (four surface nodes) turns inside out, and the repair, which keeps the caps
+    planar, cannot undo it. Returns the points and how many nodes moved."""
+    points = planar.copy()
+    inner = model.points.mean(axis=0)
+    adjacency = model.adjacency()
+    moved = np.zeros(model.n_points, bool)
+    caps = _cap_nodes(model)
+    for name in CAP_NAMES:
+        if name not in model.faces:
+            continue
+        cap = model.faces[name]
+        seeds = np.zeros(model.n_points, bool)
+        seeds[cap] = True
+        near = np.nonzero((_rings_from(seeds, adjacency, rings) >= 1) & ~caps)[0]
+        c0, n0 = fit_plane(model.points[cap])
+        c1, n1 = fit_plane(points[cap])
+        n0 = n0 if np.dot(inner - c0, n0) < 0 else -n0          # outward
+        n1 = n1 if np.dot(n0, n1) > 0 else -n1
+        depth = (model.points[near] - c0) @ n0                   # < 0 inside
+        now = (points[near] - c1) @ n1
+        push = np.clip(np.where(depth < 0, now - keep * depth, 0.0), 0.0, None)
+        points[near] -= push[:, None] * n1[None, :]
+        moved[near[push > 0]] = True
+    return points, int(moved.sum())
+
+
+def _min_ratio(model: MeshModel, points: np.ndarray) -> float:
+    return float((model.volumes(points) / model.volumes()).min())
 
 
 def collapsed_tets(model: MeshModel, points: np.ndarray, min_ratio: float,
@@ -134,6 +179,11 @@ def propagate_mesh(model: MeshModel, field: sitk.Image, params: PropagationParam
         raise StageError(f"{what}: {outside} mesh nodes lie outside the registration field; "
                          f"increase registration.crop_margin_mm")
     planar, _ = planarise_caps(model, model.points + disp, params.cap_blend_rings)
+    kept_inside = 0
+    if len(collapsed_tets(model, planar, params.min_volume_ratio)) and params.cap_blend_rings > 0:
+        inside, n_moved = keep_inside_caps(model, planar, params.cap_blend_rings)
+        if _min_ratio(model, inside) > _min_ratio(model, planar):    # else the repair has its try
+            planar, kept_inside = inside, n_moved
     try:
         points, info = repair(model, planar, params, what)
     except StageError as error:
@@ -141,6 +191,7 @@ def propagate_mesh(model: MeshModel, field: sitk.Image, params: PropagationParam
         raise StageError(f"{error}; {where}") from None
     _, planarity = project_caps(model, points)
     info.update({"max_displacement_mm": float(np.linalg.norm(points - model.points, axis=1).max()),
+                 "nodes_kept_inside_caps": kept_inside,
                  "cap_planarity_mm": planarity})
     return PropagationResult(points=points, info=info)
 
