@@ -56,7 +56,7 @@ METHODS = {
     "bspline": dict(method="bspline", shrink_factors=[2, 1], bspline_iterations=15, bspline_mesh_size=5),
     "elastix": dict(method="elastix", elastix_iterations=128),
     "elastix_bspline_only": dict(method="elastix", elastix_iterations=128, elastix_prealign_resolutions=0),
-    "elastix_coarse_prealign": dict(method="elastix", elastix_iterations=128, elastix_prealign_coarsening=2),
+    "elastix_recipe_one_grid": dict(method="elastix", elastix_iterations=128, elastix_prealign_coarsening=1),
     "syn": dict(method="syn"),
 }
 

@@ -1,4 +1,5 @@
-"""Registration with elastix (itk-elastix), the authors' recipe: the default method.
+"""Registration with elastix (itk-elastix), the authors' recipe: the default method (by default its
+translation and affine stages on a 2x coarser grid, `prealign_coarsening`).
 
 Kong & Shadden registered the processed segmentations with elastix: translation -> affine ->
 B-spline, AdvancedMeanSquares, 256 iterations, final B-spline grid 18 voxels, the label maps

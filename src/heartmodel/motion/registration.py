@@ -56,7 +56,7 @@ class RegistrationParams:
     elastix_iterations: int = 256       # ... iterations per resolution
     elastix_grid_factor: float = 0.8    # ... its grid spacing = this x the finest spacing of the frame
     elastix_prealign_resolutions: int = 4   # ... pyramid levels of its translation and affine stages (0: none)
-    elastix_prealign_coarsening: int = 1    # ... those stages on a grid this many times coarser (1: the recipe)
+    elastix_prealign_coarsening: int = 2    # ... those stages on a grid this many times coarser (1: the recipe)
     image_weight: float = 0.5           # source segmentation+image: weight of the scans' metric (labels: 1 - it)
     syn_metric: str = "meansquares"     # method syn (antspyx): meansquares | cc
     syn_iterations: list = field(default_factory=lambda: [100, 70, 20])   # ... per shrink factor
