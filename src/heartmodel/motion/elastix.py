@@ -58,13 +58,15 @@ def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
 
     spacing = grid_factor * min(fixed.GetSpacing())
 
+    interpolator = sitk.sitkNearestNeighbor if is_label else sitk.sitkLinear
+    sources = [tuple(_label_intensities(im) if is_label else im for im in (fixed, moving))]
+    if images is not None:
+        sources.append(intensity_pair(*images))
+
     def channels_on(step: float) -> list[tuple]:
-        interpolator = sitk.sitkNearestNeighbor if is_label else sitk.sitkLinear
-        sources = [_label_intensities(im) if is_label else im for im in (fixed, moving)]
-        pairs = [tuple(_on_grid(im, fixed, step, interpolator) for im in sources)]
-        if images is not None:
-            pairs.append(tuple(_on_grid(im, fixed, step, sitk.sitkLinear) for im in intensity_pair(*images)))
-        return pairs
+        # every channel on a `step` mm grid: the first (labels) as they are interpolated, scans linearly
+        return [tuple(_on_grid(im, fixed, step, interpolator if k == 0 else sitk.sitkLinear) for im in pair)
+                for k, pair in enumerate(sources)]
 
     channels = channels_on(spacing)
     maps = dict(n_channels=len(channels), prealign_resolutions=prealign_resolutions, iterations=iterations,

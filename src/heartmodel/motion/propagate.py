@@ -208,7 +208,7 @@ def describe_fold(model: MeshModel, points: np.ndarray, min_ratio: float,
     ratio = model.volumes(points) / model.volumes()
     culprit = "the registration field"
     if field_points is not None:
-        field_ratio = float((model.volumes(field_points) / model.volumes()).min())
+        field_ratio = _min_ratio(model, field_points)
         if field_ratio >= min_ratio:    # the field alone keeps every tet: the planarisation crushes them
             culprit = f"the cap planarisation (the field alone keeps every tet >= {field_ratio:.3f} of its volume)"
     bad = np.nonzero(ratio < min_ratio)[0]
@@ -258,12 +258,12 @@ def repair(model: MeshModel, points: np.ndarray, params: PropagationParams,
             raise StageError(
                 f"{what}: repairing collapsed tets would move boundary nodes by {correction:.2f} mm "
                 f"(limit registration.propagation.max_boundary_correction_mm = "
-                f"{params.max_boundary_correction_mm}); the registration folds the mesh")
+                f"{params.max_boundary_correction_mm}); the moved mesh folds")
     if len(bad):
         ratio = (model.volumes(points) / ref_vol).min()
         raise StageError(f"{what}: {len(bad)} tets stay collapsed or inverted after relaxation "
                          f"(min volume ratio {ratio:.3f} < {params.min_volume_ratio}); "
-                         f"the registration folds the mesh (try a larger registration.field_sigma_mm)")
+                         f"the moved mesh folds (try a larger registration.field_sigma_mm)")
     info["min_volume_ratio"] = float((model.volumes(points) / ref_vol).min())
     return points, info
 
