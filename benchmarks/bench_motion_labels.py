@@ -253,13 +253,14 @@ class Segmenter:
         return sitk.Cast(image, sitk.sitkFloat32), truth_on_grid
 
     def __call__(self, truth: sitk.Image, frame: int) -> tuple[sitk.Image, sitk.Image, dict]:
-        from heartmodel.preprocess import PreprocessParams, network_input
+        from heartmodel.preprocess import PreprocessParams, heart_cube_normaliser, network_input
         from heartmodel.segmentation.infer import InferParams, segment_frame
 
         scan, truth_on_grid = self.render(truth, frame)
         t = time.perf_counter()
-        predicted = segment_frame(network_input(scan, self.contrast, PreprocessParams()), scan, self.models,
-                                  InferParams())
+        preprocess = PreprocessParams()
+        predicted = segment_frame(network_input(scan, self.contrast, preprocess), scan, self.models,
+                                  InferParams(), heart_cube_normaliser(scan, self.contrast, preprocess))
         self.seconds.append(time.perf_counter() - t)
         p, q = sitk.GetArrayViewFromImage(predicted), sitk.GetArrayViewFromImage(truth_on_grid)
         dice = {}

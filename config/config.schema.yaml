@@ -57,6 +57,7 @@ properties:
         items: {type: number, minimum: 0, maximum: 100}
         minItems: 2
         maxItems: 2
+      mr_percentiles_over: {type: string, enum: [image, heart_cube]}
       max_voxels: {type: integer, minimum: 1}
       spacing_range_mm:
         type: array

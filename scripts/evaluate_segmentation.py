@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT / "src"))
 
 from heartmodel import labels as L  # noqa: E402
 from heartmodel.phantom import PhantomParams, generate_phantom  # noqa: E402
-from heartmodel.preprocess import PreprocessParams, network_input  # noqa: E402
+from heartmodel.preprocess import PreprocessParams, heart_cube_normaliser, network_input  # noqa: E402
 from heartmodel.qc.evaluation import boundary_offset  # noqa: E402
 from heartmodel.segmentation.infer import InferParams, load_models, segment_frame  # noqa: E402
 from heartmodel.segmentation.sources import random_phantom_params  # noqa: E402
@@ -80,6 +80,8 @@ def main(argv=None) -> int:
                         help="segmentation.roi_locate_size (0: no first pass, the whole cube)")
     parser.add_argument("--mr-percentiles", default=None,
                         help="preprocess.mr_percentiles as LO,HI (default: the config's)")
+    parser.add_argument("--mr-percentiles-over", choices=["image", "heart_cube"],
+                        default=PreprocessParams().mr_percentiles_over, help="preprocess.mr_percentiles_over")
     parser.add_argument("--label-maps", help="folder of real label maps to render instead of phantoms")
     parser.add_argument("--margin-mm", default=None,
                         help="with --label-maps: field of view beyond the heart, LO,HI mm (default: the renderer's)")
@@ -93,8 +95,9 @@ def main(argv=None) -> int:
     sitk.ProcessObject.SetGlobalDefaultNumberOfThreads(args.threads)
     models = load_models(args.weights)
     infer = InferParams(input_size=args.input_size, roi_locate_size=args.roi_locate_size)
-    preprocess = (PreprocessParams(mr_percentiles=tuple(float(v) for v in args.mr_percentiles.split(",")))
-                  if args.mr_percentiles else PreprocessParams())
+    percentiles = tuple(float(v) for v in args.mr_percentiles.split(",")) if args.mr_percentiles else None
+    preprocess = PreprocessParams(**({"mr_percentiles": percentiles} if percentiles else {}),
+                                  mr_percentiles_over=args.mr_percentiles_over)
     seeds = parse_seeds(args.seeds)
     if TRAINING_SEEDS & set(seeds):
         parser.error(f"seeds {sorted(TRAINING_SEEDS & set(seeds))} were used in training")
@@ -129,7 +132,8 @@ def segment_and_score(image: sitk.Image, truth: sitk.Image, contrast: str, model
                       infer: InferParams = InferParams(), preprocess: PreprocessParams = PreprocessParams()) -> dict:
     t0 = time.perf_counter()
     frame = sitk.Cast(image, sitk.sitkFloat32)
-    pred = segment_frame(network_input(frame, contrast, preprocess), frame, models, infer)
+    pred = segment_frame(network_input(frame, contrast, preprocess), frame, models, infer,
+                         heart_cube_normaliser(frame, contrast, preprocess))
     p, t = sitk.GetArrayViewFromImage(pred), sitk.GetArrayViewFromImage(truth)
     return {"seconds": time.perf_counter() - t0, **{s: dice(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES},
             **{f"{s}_volume_ratio": volume_ratio(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES},

@@ -6,8 +6,8 @@ import SimpleITK as sitk
 
 from heartmodel.cohort import FrameSource
 from heartmodel.errors import InputError
-from heartmodel.preprocess import (PreprocessParams, check_same_grid, load_frame, network_grid,
-                                   network_input, normalise_intensity, to_frame_grid)
+from heartmodel.preprocess import (PreprocessParams, check_same_grid, heart_cube_normaliser, load_frame,
+                                   network_grid, network_input, normalise_intensity, to_frame_grid)
 from imaging import oblique_image, write_dicom_series
 
 
@@ -97,6 +97,53 @@ def test_mr_normalisation_uses_percentiles():
     mid = (lo + hi) / 2
     assert normalise_intensity(np.array([lo, mid, hi, array.max()]), "CT").shape == (4,)
     assert out[np.unravel_index(np.argmin(np.abs(array - mid)), array.shape)] == pytest.approx(0, abs=0.01)
+
+
+def _wide_mr_field():
+    """An oblique, anisotropic MR-like frame: a small bright blood pool (1000) in dark myocardium
+    (300), the wide rest of the field dark (0) but for a shell of bright fat (600, 4 % of the
+    voxels) far from it, and a cube round the heart."""
+    frame = oblique_image(size=(96, 96, 60), spacing=(1.0, 1.0, 1.6))
+    z, y, x = np.indices((60, 96, 96))
+    r = np.sqrt((x - 48) ** 2 + (y - 48) ** 2 + ((z - 30) * 1.6) ** 2)
+    array = np.where(r < 5, 1000.0, np.where(r < 9, 300.0, 0.0)).astype(np.float32)
+    array[(r > 30) & (r < 33)] = 600.0
+    image = sitk.GetImageFromArray(array)
+    image.CopyInformation(frame)
+    cube = sitk.Image([16] * 3, sitk.sitkFloat32)
+    cube.SetSpacing([1.5] * 3)
+    cube.SetDirection(frame.GetDirection())
+    centre = np.asarray(frame.TransformContinuousIndexToPhysicalPoint([48.0, 48.0, 30.0]))
+    cube.SetOrigin((centre - np.asarray(frame.GetDirection()).reshape(3, 3) @ np.full(3, 1.5 * 7.5)).tolist())
+    return image, cube, frame.TransformContinuousIndexToPhysicalPoint([79.5, 48.0, 30.0])   # in the fat
+
+
+def test_mr_percentiles_over_the_heart_cube_keep_a_small_blood_pool_apart_from_the_fat():
+    frame, cube, fat_point = _wide_mr_field()
+    params = PreprocessParams(network_size=64)
+    blood = frame.TransformContinuousIndexToPhysicalPoint([48.0, 48.0, 30.0])
+    whole = network_input(frame, "MR", params)
+    assert sample(whole, blood) == pytest.approx(1.0) and sample(whole, fat_point) == pytest.approx(1.0)  # one value
+    over_cube = network_input(frame, "MR", params, heart_cube=cube)
+    assert sample(over_cube, blood) == pytest.approx(1.0)
+    assert sample(over_cube, fat_point) < 0.5                    # the fat is no longer as bright as the blood
+    assert over_cube.GetSize() == whole.GetSize() and over_cube.GetOrigin() == whole.GetOrigin()
+    ct = network_input(frame, "CT", params, heart_cube=cube)   # CT: a fixed HU window, no percentiles
+    np.testing.assert_array_equal(sitk.GetArrayFromImage(ct), sitk.GetArrayFromImage(network_input(frame, "CT", params)))
+
+
+def test_the_heart_cube_normaliser_applies_to_mr_only_and_reads_the_frame_when_asked(tmp_path):
+    frame, cube, _ = _wide_mr_field()
+    over_cube = PreprocessParams(network_size=64, mr_percentiles_over="heart_cube")
+    assert heart_cube_normaliser(frame, "CT", over_cube) is None
+    assert heart_cube_normaliser(frame, "MR", PreprocessParams(network_size=64)) is None   # the default: image
+    path = tmp_path / "frame.nii.gz"
+    normalise = heart_cube_normaliser(path, "MR", over_cube)   # not read yet: the file does not exist
+    sitk.WriteImage(frame, str(path))
+    np.testing.assert_allclose(sitk.GetArrayFromImage(normalise(cube)), sitk.GetArrayFromImage(   # NIfTI's
+        network_input(frame, "MR", over_cube, heart_cube=cube)), atol=1e-5)                      # float32 header
+    with pytest.raises(InputError, match="mr_percentiles_over must be"):
+        heart_cube_normaliser(frame, "MR", PreprocessParams(mr_percentiles_over="heart"))
 
 
 def test_ct_normalisation_window():

@@ -351,20 +351,26 @@ def test_heart_cube_holds_the_heart_with_its_margin_and_voxel_floor():
     assert _heart_cube(located, np.zeros_like(winner), 2.0, 16) is None
 
 
-def test_a_first_pass_narrows_a_wide_field_of_view_to_the_heart(caplog):
-    import logging
-
+def _toy_heart_scan(widen: int):
+    """A toy heart's labels, a frame `widen` times as wide round it, and its class-encoded network
+    volume (what IntensityOracle decodes)."""
     truth = toy_heart_labels(size=(60, 56, 50), spacing=(2.0, 2.0, 2.4), direction=OBLIQUE, seed=3)
-    # the same heart in a field of view three times as wide
-    frame = sitk.Image([3 * n for n in truth.GetSize()], sitk.sitkFloat32)
+    frame = sitk.Image([widen * n for n in truth.GetSize()], sitk.sitkFloat32)
     frame.SetSpacing(truth.GetSpacing())
     frame.SetDirection(truth.GetDirection())
-    frame.SetOrigin(truth.TransformContinuousIndexToPhysicalPoint([-n for n in truth.GetSize()]))
+    frame.SetOrigin(truth.TransformContinuousIndexToPhysicalPoint([-(widen - 1) // 2 * n for n in truth.GetSize()]))
     truth = sitk.Resample(truth, frame, sitk.Transform(), sitk.sitkNearestNeighbor, 0)
     classes = sitk.GetArrayFromImage(classes_from_mmwhs(truth)).astype(np.float32)
     encoded = sitk.GetImageFromArray(classes / (L.N_CLASSES - 1) * 2.0 - 1.0)
     encoded.CopyInformation(truth)
     network = sitk.Resample(encoded, network_grid(frame, 128), sitk.Transform(), sitk.sitkNearestNeighbor, -1.0)
+    return truth, frame, network
+
+
+def test_a_first_pass_narrows_a_wide_field_of_view_to_the_heart(caplog):
+    import logging
+
+    truth, frame, network = _toy_heart_scan(widen=3)   # the heart in a field of view three times as wide
     models = [ViewModel(v, IntensityOracle(), 48) for v in VIEWS]
     b = sitk.GetArrayViewFromImage(truth)
     scores = {}
@@ -379,6 +385,27 @@ def test_a_first_pass_narrows_a_wide_field_of_view_to_the_heart(caplog):
     # 48³ over the heart's cube instead of the whole (3.7 mm voxels, not 7.5): closer to the truth
     assert min(scores[32]) > 0.85, scores
     assert np.mean(scores[32]) > np.mean(scores[0]) + 0.02, scores
+
+
+def test_the_second_pass_sees_the_scan_renormalised_over_the_heart_cube():
+    models = [ViewModel(v, IntensityOracle(), 48) for v in VIEWS]
+    params = InferParams(input_size=0, roi_locate_size=32, roi_margin_mm=10.0, roi_min_voxel_mm=0.0)
+    truth, frame, network = _toy_heart_scan(widen=3)
+    cubes = []
+
+    def same_scan(cube):
+        cubes.append(cube)
+        return network
+
+    plain = sitk.GetArrayFromImage(segment_frame(network, frame, models, params))
+    renormalised = sitk.GetArrayFromImage(segment_frame(network, frame, models, params, same_scan))
+    assert len(cubes) == 1 and cubes[0].GetSpacing()[0] < 0.5 * network.GetSpacing()[0] * 128 / 48   # the heart's cube
+    np.testing.assert_array_equal(renormalised, plain)           # same volume back: same labels, same grid
+    blank = segment_frame(network, frame, models, params, lambda cube: network * 0.0 - 1.0)
+    assert not sitk.GetArrayViewFromImage(blank).any()            # the second pass reads what it returns
+    truth, frame, network = _toy_heart_scan(widen=1)             # the heart fills the cube: nothing to renormalise
+    segment_frame(network, frame, models, params, same_scan)
+    assert len(cubes) == 1
 
 
 def test_an_input_size_the_unet_cannot_halve_is_a_clear_error():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,6 +21,7 @@ class PreprocessParams:
     outside_fov: str = "replicate"           # network grid beyond the scan: replicate (edge voxel) | constant (-1)
     ct_clip_hu: tuple[float, float] = (-750.0, 750.0)
     mr_percentiles: tuple[float, float] = (20.0, 99.0)
+    mr_percentiles_over: str = "image"       # or "heart_cube": the segment stage's cube round the heart
     max_voxels: int = 1_000_000_000
     spacing_range_mm: tuple[float, float] = (0.05, 20.0)
 
@@ -53,15 +55,16 @@ def check_same_grid(image: sitk.Image, reference: sitk.Image, what: str) -> None
 
 
 def normalise_intensity(array: np.ndarray, modality: str, ct_clip=(-750.0, 750.0),
-                        mr_percentiles=(20.0, 99.0)) -> np.ndarray:
+                        mr_percentiles=(20.0, 99.0), mr_region: np.ndarray | None = None) -> np.ndarray:
     """Map intensities to [-1, 1]: CT clip to a HU window and divide by its larger magnitude;
-    MR clip to the given percentiles and rescale linearly."""
+    MR clip to the given percentiles (of the voxels in `mr_region`, a mask, if given) and
+    rescale linearly."""
     array = np.asarray(array, dtype=np.float32)
     if modality == "CT":
         lo, hi = ct_clip
         return (np.clip(array, lo, hi) / max(abs(lo), abs(hi))).astype(np.float32)
     if modality == "MR":
-        lo, hi = np.percentile(array, mr_percentiles)
+        lo, hi = np.percentile(array if mr_region is None else array[mr_region], mr_percentiles)
         if hi <= lo:
             raise InputError(f"MR intensities are constant between the {mr_percentiles} percentiles")
         return (2.0 * (np.clip(array, lo, hi) - lo) / (hi - lo) - 1.0).astype(np.float32)
@@ -101,8 +104,11 @@ def to_network_grid(image: sitk.Image, size: int = 256, spacing_mode: str = "max
                          replicate_edges)
 
 
-def network_input(frame: sitk.Image, modality: str, params: PreprocessParams = PreprocessParams()) -> sitk.Image:
+def network_input(frame: sitk.Image, modality: str, params: PreprocessParams = PreprocessParams(),
+                  heart_cube: sitk.Image | None = None) -> sitk.Image:
     """The normalised frame on the isotropic network grid.
+
+    `heart_cube` (a grid; MR only): the percentiles are those of the frame's voxels inside it.
 
     Beyond the field of view (`outside_fov`): `replicate` repeats the scan's edge voxels, so a
     vessel that leaves the scan still looks like one up to the border (a -1 band there made the
@@ -112,11 +118,41 @@ def network_input(frame: sitk.Image, modality: str, params: PreprocessParams = P
     """
     if params.outside_fov not in ("replicate", "constant"):
         raise InputError(f"preprocess.outside_fov must be 'replicate' or 'constant', not {params.outside_fov!r}")
+    region = None if heart_cube is None or modality != "MR" else _voxels_inside(frame, heart_cube)
     normalised = sitk.GetImageFromArray(normalise_intensity(
-        sitk.GetArrayViewFromImage(frame), modality, params.ct_clip_hu, params.mr_percentiles))
+        sitk.GetArrayViewFromImage(frame), modality, params.ct_clip_hu, params.mr_percentiles, region))
     normalised.CopyInformation(frame)
     return to_network_grid(normalised, params.network_size, params.network_spacing,
                            replicate_edges=params.outside_fov == "replicate")
+
+
+def heart_cube_normaliser(frame: sitk.Image | str | Path, modality: str,
+                          params: PreprocessParams) -> Callable[[sitk.Image], sitk.Image] | None:
+    """For the segment stage: given the cube round the heart found by its first pass, the frame's
+    network input normalised by the MR percentiles inside that cube (`mr_percentiles_over:
+    heart_cube`); None where the image-wide normalisation stands (CT, or `image`).
+
+    Why: in a wide MR field of view the blood is a few per cent of the voxels or less, and the
+    99th percentile of the whole image can fall below the blood, clipping it with the fat.
+    `frame` may be a path: it is read only if a cube is asked for."""
+    if params.mr_percentiles_over not in ("image", "heart_cube"):
+        raise InputError(f"preprocess.mr_percentiles_over must be 'image' or 'heart_cube', "
+                         f"not {params.mr_percentiles_over!r}")
+    if modality != "MR" or params.mr_percentiles_over == "image":
+        return None
+
+    def normalise(cube: sitk.Image) -> sitk.Image:
+        image = frame if isinstance(frame, sitk.Image) else sitk.ReadImage(str(frame), sitk.sitkFloat32)
+        return network_input(image, modality, params, heart_cube=cube)
+    return normalise
+
+
+def _voxels_inside(frame: sitk.Image, cube: sitk.Image, min_voxels: int = 1000) -> np.ndarray | None:
+    """Mask [z, y, x] of the frame's voxels inside `cube` (None if fewer than `min_voxels`)."""
+    ones = sitk.Image(cube.GetSize(), sitk.sitkUInt8) + 1
+    ones.CopyInformation(cube)
+    inside = sitk.GetArrayFromImage(sitk.Resample(ones, frame, sitk.Transform(), sitk.sitkNearestNeighbor, 0)) > 0
+    return inside if inside.sum() >= min_voxels else None
 
 
 def to_frame_grid(volume: sitk.Image, frame: sitk.Image, interpolator=sitk.sitkNearestNeighbor) -> sitk.Image:

@@ -17,6 +17,8 @@ rule segment:
         labels=f"{RESULTS}/{{case}}/segmentation/predicted/frame{{frame}}.nii.gz",
     params:
         segmentation={k: v for k, v in SEG.items() if k not in ("import", "training")},
+        modality=lambda wc: CASES[wc.case].modality,
+        preprocess=config["preprocess"],
     log:
         case_log("segment_frame{frame}"),
     benchmark:

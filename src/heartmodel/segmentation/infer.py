@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -252,11 +253,14 @@ def _rotation_deg(direction) -> float:
 
 
 def segment_network_volume(network: sitk.Image, models: list[ViewModel], params: InferParams,
-                           frame: sitk.Image | None = None) -> sitk.Image:
+                           frame: sitk.Image | None = None,
+                           renormalise: Callable[[sitk.Image], sitk.Image] | None = None) -> sitk.Image:
     """MM-WHS labels (UInt16) on a fine grid over the network cube (or the heart's cube within
     it, `roi_locate_size`), in patient (LPS) axes.
 
     `frame` (its grid only): slices of the cube wholly beyond the scan are not segmented.
+    `renormalise` (the heart's cube -> a network volume like `network`): the second pass sees the
+    scan normalised over the heart's cube (`preprocess.heart_cube_normaliser`), when one is found.
 
     The axes are first permuted/flipped to the nearest LPS order (exact). If the scan is oblique
     (more than `reslice_above_deg` left after that), the volume is resliced (linear) onto a grid
@@ -293,6 +297,9 @@ def segment_network_volume(network: sitk.Image, models: list[ViewModel], params:
             log.info("heart found by a %d³ first pass: a %.0f mm cube round it is segmented at %d³ (%.2f mm voxels, "
                      "%.2f for the whole cube)", params.roi_locate_size, grid.GetSpacing()[0] * input_size,
                      input_size, grid.GetSpacing()[0], whole.GetSpacing()[0])
+            if renormalise is not None:
+                oriented = sitk.DICOMOrient(renormalise(grid), ORIENTATION)
+                log.info("the scan is normalised by its intensities inside that cube for the second pass")
     else:
         grid = whole
     probs, winner = _segment_cube(oriented, grid, models, params, frame, sample=resliced or grid is not whole)
@@ -363,10 +370,12 @@ def _scanned_voxels(frame: sitk.Image, grid: sitk.Image) -> np.ndarray:
 
 
 def segment_frame(network: sitk.Image, frame: sitk.Image, models: list[ViewModel],
-                  params: InferParams = InferParams()) -> sitk.Image:
-    """MM-WHS labels (UInt16) with exactly the frame's size, spacing, origin and direction."""
+                  params: InferParams = InferParams(),
+                  renormalise: Callable[[sitk.Image], sitk.Image] | None = None) -> sitk.Image:
+    """MM-WHS labels (UInt16) with exactly the frame's size, spacing, origin and direction
+    (`renormalise`: see `segment_network_volume`)."""
     t0 = time.perf_counter()
-    labels = segment_network_volume(network, models, params, frame)
+    labels = segment_network_volume(network, models, params, frame, renormalise)
     t1 = time.perf_counter()
     out = sitk.Resample(labels, frame, sitk.Transform(), sitk.sitkNearestNeighbor, 0, LABEL_PIXEL_TYPE)
     log.info("networks %.1f s, resampling onto the frame grid %.1f s", t1 - t0, time.perf_counter() - t1)
@@ -374,7 +383,8 @@ def segment_frame(network: sitk.Image, frame: sitk.Image, models: list[ViewModel
 
 
 def segment_files(network_path: str | os.PathLike, frame_path: str | os.PathLike, output_path: str | os.PathLike,
-                  params: InferParams = InferParams(), threads: int = 1) -> sitk.Image:
+                  params: InferParams = InferParams(), threads: int = 1,
+                  renormalise: Callable[[sitk.Image], sitk.Image] | None = None) -> sitk.Image:
     """The `segment` rule's work: read the network input and the frame, segment, write atomically."""
     from ..imageio import write_image
 
@@ -388,6 +398,6 @@ def segment_files(network_path: str | os.PathLike, frame_path: str | os.PathLike
     frame.SetSpacing(reader.GetSpacing())
     frame.SetOrigin(reader.GetOrigin())
     frame.SetDirection(reader.GetDirection())
-    labels = segment_frame(network, frame, models, params)
+    labels = segment_frame(network, frame, models, params, renormalise)
     write_image(labels, output_path)
     return labels
