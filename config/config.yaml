@@ -32,7 +32,7 @@ preprocess:
   outside_fov: replicate          # network grid beyond the scan: replicate (edge voxels) | constant (-1)
   ct_clip_hu: [-750, 750]         # CT: clip, then divide by the larger magnitude
   mr_percentiles: [20, 99]        # MR: clip to these percentiles, rescale to [-1, 1]
-  mr_percentiles_over: image      # image | heart_cube: MR percentiles of the whole image or of the heart's cube
+  mr_percentiles_over: heart_cube # heart_cube | image: MR percentiles of the heart's cube (segment stage) or the scan
   max_voxels: 1000000000          # refuse larger volumes
   spacing_range_mm: [0.05, 20.0]  # plausible voxel spacings
 

@@ -134,9 +134,9 @@ def test_mr_percentiles_over_the_heart_cube_keep_a_small_blood_pool_apart_from_t
 
 def test_the_heart_cube_normaliser_applies_to_mr_only_and_reads_the_frame_when_asked(tmp_path):
     frame, cube, _ = _wide_mr_field()
-    over_cube = PreprocessParams(network_size=64, mr_percentiles_over="heart_cube")
+    over_cube = PreprocessParams(network_size=64)            # the default: heart_cube
     assert heart_cube_normaliser(frame, "CT", over_cube) is None
-    assert heart_cube_normaliser(frame, "MR", PreprocessParams(network_size=64)) is None   # the default: image
+    assert heart_cube_normaliser(frame, "MR", PreprocessParams(network_size=64, mr_percentiles_over="image")) is None
     path = tmp_path / "frame.nii.gz"
     normalise = heart_cube_normaliser(path, "MR", over_cube)   # not read yet: the file does not exist
     sitk.WriteImage(frame, str(path))

@@ -21,7 +21,7 @@ class PreprocessParams:
     outside_fov: str = "replicate"           # network grid beyond the scan: replicate (edge voxel) | constant (-1)
     ct_clip_hu: tuple[float, float] = (-750.0, 750.0)
     mr_percentiles: tuple[float, float] = (20.0, 99.0)
-    mr_percentiles_over: str = "image"       # or "heart_cube": the segment stage's cube round the heart
+    mr_percentiles_over: str = "heart_cube"  # or "image": the segment stage's cube round the heart, or the scan
     max_voxels: int = 1_000_000_000
     spacing_range_mm: tuple[float, float] = (0.05, 20.0)
 
