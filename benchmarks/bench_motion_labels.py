@@ -56,7 +56,7 @@ from heartmodel.geometry.pipeline import build_model  # noqa: E402
 from heartmodel.imageio import index_points  # noqa: E402
 from heartmodel.motion.model import load_mesh_complete  # noqa: E402
 from heartmodel.motion.propagate import PropagationParams, project_caps, propagate_mesh  # noqa: E402
-from heartmodel.motion.registration import RegistrationParams, register_frame  # noqa: E402
+from heartmodel.motion.registration import RegistrationParams, register_frame, register_to_reference  # noqa: E402
 from heartmodel.segmentation.labelmap_import import read_mmwhs  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -234,12 +234,13 @@ def heart_grid(label_map: sitk.Image, spacing_mm: float = 1.0, margin_mm: float 
 class Segmenter:
     """Scan rendering (fixed grid and intensities per cycle) + the networks, as the workflow runs them."""
 
-    def __init__(self, contrast: str, weights: Path, seed: int, ed_labels: sitk.Image):
+    def __init__(self, contrast: str, weights: Path, seed: int, ed_labels: sitk.Image,
+                 margin_mm: tuple[float, float] | None = None):
         from heartmodel.phantom.from_labels import LabelRenderParams, random_grid
         from heartmodel.segmentation.infer import load_models
 
         self.contrast, self.seed = contrast, seed
-        self.params = LabelRenderParams(contrast=contrast)
+        self.params = LabelRenderParams(contrast=contrast, **({"margin_mm": tuple(margin_mm)} if margin_mm else {}))
         self.grid = random_grid(ed_labels, np.random.default_rng([seed, 1]), self.params)
         self.models = load_models(weights)
         self.seconds = []
@@ -302,10 +303,12 @@ def read_map(path: Path) -> sitk.Image:
 
 def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path, registration: dict,
               segment: str | None = None, weights: Path | None = None, seed: int = 0, name: str = "",
-              elastix: bool = False, only_frames: list[int] | None = None, wall: str = "thinning") -> dict:
+              elastix: bool = False, only_frames: list[int] | None = None, wall: str = "thinning",
+              margin_mm: tuple[float, float] | None = None) -> dict:
     """Register and propagate one known cycle; per-frame lines and a summary dict. `wall`:
-    "thinning" (the wall contracts radially with the cavity) or "thickening" (it keeps its area)."""
-    segmenter = Segmenter(segment, weights, seed, labels_img) if segment else None
+    "thinning" (the wall contracts radially with the cavity) or "thickening" (it keeps its area).
+    `margin_mm`: the rendered scans' field of view beyond the heart (default: the renderer's)."""
+    segmenter = Segmenter(segment, weights, seed, labels_img, margin_mm) if segment else None
     true_reference = cleanup_label_map(labels_img)
     apex, base = lv_axis(true_reference)
     length = float(np.linalg.norm(base - apex))
@@ -330,7 +333,8 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     dice = []
     keep_cache_only_for(work, {"motion": motion_args, "frames": frames, "segment": segment, "seed": seed,
                                "weights": str(weights) if segment else None, "motion_model": MOTION_MODEL,
-                               **({"wall": wall} if wall != "thinning" else {})})  # earlier caches stay valid
+                               **({"wall": wall} if wall != "thinning" else {}),   # earlier caches stay valid
+                               **({"margin_mm": list(margin_mm)} if margin_mm else {})})
     params = RegistrationParams.from_config(registration)
     if params.source != "segmentation" and segmenter is None:
         raise SystemExit(f"registration source '{params.source}' needs --segment (the rendered scans)")
@@ -395,13 +399,9 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
                 t = time.perf_counter()
                 if track.label == "elastix":    # the authors' recipe (heartmodel.motion.elastix), on the labels
                     field = register_frame(reference, frame, ELASTIX, crop_points=model.points).field
-                elif params.source == "image":
-                    field = register_frame(*scans, params, crop_masks=[reference, frame],
-                                           crop_points=model.points).field
-                elif scans:
-                    field = register_frame(reference, frame, params, crop_points=model.points, images=scans).field
                 else:
-                    field = register_frame(reference, frame, params, crop_points=model.points).field
+                    field = register_to_reference(reference, frame, params, crop_points=model.points,
+                                                  scans=scans).field
                 seconds = time.perf_counter() - t
                 moved = propagate_mesh(model, field, PropagationParams(), what=f"frame {k}")
             except Exception as exc:  # a fold the repair refuses (or a frame without a model): go on
@@ -584,6 +584,9 @@ def main():
     ap.add_argument("--wall", choices=["thinning", "thickening"], default="thinning",
                     help="thinning: the wall contracts radially with the cavity (the families run so far); "
                          "thickening: each cross-section of the wall keeps its area, as myocardium does")
+    ap.add_argument("--margin-mm", type=float, nargs=2, metavar=("LO", "HI"),
+                    help="with --segment: the rendered scans reach this far beyond the heart (mm, drawn per "
+                         "axis; default: the renderer's 20-45), e.g. 80 120 for a wide MR field")
     ap.add_argument("--elastix", action="store_true",
                     help="also move the mesh with itk-elastix and the authors' recipe, side by side "
                          "(pip install itk-elastix)")
@@ -597,7 +600,8 @@ def main():
         labels_img = maps[0]
         motion = {"shortening": args.shortening, "contraction": args.contraction, "twist_deg": args.twist}
         rows.append(run_cycle(labels_img, motion, args.frames, work, registration, args.segment, args.weights,
-                              args.seed, args.label_map[0].name, args.elastix, args.only_frames, args.wall))
+                              args.seed, args.label_map[0].name, args.elastix, args.only_frames, args.wall,
+                              args.margin_mm))
     for i in range(args.first, args.first + args.cycles):
         rng = np.random.default_rng([args.seed, 4711, i])
         path, labels_img = args.label_map[i % len(maps)], maps[i % len(maps)]
@@ -610,7 +614,8 @@ def main():
         print(f"{name}: motion {json.dumps({k: round(v, 3) for k, v in motion.items()})}", flush=True)
         (work / name).mkdir(exist_ok=True)
         rows.append(run_cycle(labels_img, motion, args.frames, work / name, registration, contrast, args.weights,
-                              args.seed * 1000 + i, name, args.elastix, args.only_frames, args.wall))
+                              args.seed * 1000 + i, name, args.elastix, args.only_frames, args.wall,
+                              args.margin_mm))
         rows[-1]["motion"] = motion
         write_rows(rows, args.json)   # after every cycle: a stopped family keeps the cycles it finished
     print_summaries(rows)

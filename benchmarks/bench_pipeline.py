@@ -18,6 +18,8 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+from heartmodel.qc.sources import stage_of
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -26,7 +28,7 @@ def stage_table(results: Path) -> list[tuple[str, str, int, float, float]]:
     for case_dir in sorted(p for p in results.iterdir() if (p / "benchmarks").is_dir()):
         per_rule: dict[str, list[tuple[float, float]]] = defaultdict(list)
         for tsv in sorted((case_dir / "benchmarks").glob("*.tsv")):
-            rule = tsv.stem.split("_frame")[0]
+            rule = stage_of(tsv.stem)   # (split("_frame") cut register_frames to "register")
             with tsv.open() as fh:
                 for rec in csv.DictReader(fh, delimiter="\t"):
                     rss = float(rec["max_rss"]) if rec.get("max_rss") not in (None, "", "NA", "-") else 0.0

@@ -227,6 +227,7 @@ properties:
     properties:
       source: {type: string, enum: [segmentation, image, segmentation+image]}
       method: {type: string, enum: [demons, diffeomorphic_demons, bspline, elastix, syn]}
+      threads: {type: integer, minimum: 1}
       affine: {type: boolean}
       crop_margin_mm: {type: number, minimum: 0}
       label_weights:

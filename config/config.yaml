@@ -196,6 +196,7 @@ tetmesh:
 registration:
   source: segmentation            # segmentation (cleaned label maps, as the paper) | image | segmentation+image (elastix)
   method: elastix                 # elastix (the authors' recipe) | demons (fast symmetric forces) | diffeomorphic_demons | bspline | syn
+  threads: 2                      # ITK/elastix threads of one `register_frames` job (it registers a case's frames in turn)
   affine: true                    # affine pre-alignment (mean squares) before the deformable stage
   crop_margin_mm: 15.0            # registration domain: mesh bounding box (within the heart) + this
   label_weights: {LV: 1.0, LA: 0.3, Ao: 0.3}   # weights of the per-label distance maps

@@ -42,7 +42,7 @@ SLURM_TEST_TIMEOUT_S = 40 * 60
 SNAKEMAKE_RUN_TIMEOUT_S = 30 * 60   # each Snakemake run inside the script (its --timeout)
 # Every rule that runs code, from images to solver input and QC: each must go through sbatch.
 PIPELINE_RULES = {"preprocess_frame", "network_input", "segment", "import_labels", "cleanup", "reference_frame",
-                  "surface", "trim", "remesh", "tetmesh", "export_mesh", "mesh_quality", "register_frame",
+                  "surface", "trim", "remesh", "tetmesh", "export_mesh", "mesh_quality", "register_frames",
                   "propagate_frame", "interpolate_motion", "simulation_input", "qc_overlay", "qc_model_figure",
                   "qc_tet_quality", "qc_volume_curve", "qc_metrics"}
 # Rules Snakemake runs in the main process (localrules: no script, or a few lines of Python).
@@ -267,7 +267,7 @@ def test_workflow_on_slurm_submits_every_job_and_matches_local_run(tmp_path, cap
     submissions, comparison = run["submissions"], run["comparison"]
     expected = submissions["expected_cluster_jobs"]
     assert set(expected) == PIPELINE_RULES and set(submissions["local_rules"]) <= LOCAL_RULES
-    assert expected["register_frame"] == expected["propagate_frame"] == 3  # the time series' frames
+    assert expected["register_frames"] == 1 and expected["propagate_frame"] == 3  # the time series' frames
     assert (submissions["sbatch_submissions"] == len(submissions["slurm_job_ids"])
             == sum(submissions["slurm_jobs"].values()))
     assert submissions["ok"] and not submissions["problems"]

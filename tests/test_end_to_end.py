@@ -1,6 +1,7 @@
 """The whole workflow on small phantom cases: a time series to solver input, and kill + resume."""
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -55,6 +56,12 @@ def test_time_series_to_solver_input(tmp_path):
     sim = results / "simulation"
     ref_points, tets = points_and_tets(results / "mesh-complete" / "mesh-complete.mesh.vtu")
     n_nodes = len(ref_points)
+    # one register_frames job registered every frame (ITK loaded once per case, not per frame)
+    infos = [json.loads((results / "registration" / f"frame{f:02d}.json").read_text()) for f in range(4)]
+    assert sum(bool(info.get("identity")) for info in infos) == 1
+    assert len({info["reference_frame"] for info in infos}) == 1
+    log = (tmp_path / "logs" / "beating" / "register_frames.log").read_text(encoding="utf-8")
+    assert log.count("registered frame") == 3, log[-3000:]
     for frame in range(4):
         points, frame_tets = points_and_tets(results / "motion" / f"frame{frame:02d}.vtu")
         assert np.array_equal(frame_tets, tets)

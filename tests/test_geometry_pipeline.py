@@ -196,7 +196,7 @@ def test_gmsh_mesh_does_not_depend_on_the_thread_count():
 
 
 def test_tet_mesh_keeps_the_trimmed_models_extent(built):
-    """register_frame crops its field to the trimmed model's bounding box (upstream of remesh and
+    """register_frames crops its fields to the trimmed model's bounding box (upstream of remesh and
     tetmesh, so their settings do not re-register the frames): that is the tet mesh's box too."""
     from heartmodel.motion.registration import crop_to_heart
 

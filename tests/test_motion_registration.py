@@ -1,5 +1,7 @@
 """Registration (stage 8a): direction of the transform, accuracy on a known motion, identity."""
 
+import re
+
 import numpy as np
 import pytest
 import SimpleITK as sitk
@@ -11,7 +13,7 @@ from heartmodel.motion.lvprior import LVPriorParams, apply_lv_prior
 from heartmodel.motion.model import MeshModel
 from heartmodel.motion.propagate import sample_field
 from heartmodel.motion.registration import (RegistrationParams, identity_field, jacobian_determinant,
-                                            on_reference_grid, register_frame)
+                                            on_reference_grid, register_frame, register_to_reference)
 from heartmodel.motion.syn import syn_available
 from heartmodel.motion.synthetic import SyntheticHeart, grid_points
 from imaging import rotation as rotation_about
@@ -112,8 +114,9 @@ def test_image_mode_tracks_the_contraction(heart):
         return out
 
     es = h.label_map(grid, h.es_fraction)
-    result = register_frame(image(ref), image(es), RegistrationParams(source="image", **FAST),
-                            crop_masks=[ref, es], crop_points=model.points)
+    # the workflow's entry: the scans registered, cropped round both frames' label maps
+    result = register_to_reference(ref, es, RegistrationParams(source="image", **FAST),
+                                   crop_points=model.points, scans=(image(ref), image(es)))
     disp, _ = sample_field(result.field, model.points)
     v_ref = model.volumes().sum()
     v_true = model.volumes(model.points + h.displacement(model.points, h.es_fraction)).sum()
@@ -187,6 +190,9 @@ def test_scans_with_labels_need_elastix_and_the_scans():
     labels[4, 4, 4] = lab.LV
     with pytest.raises(StageError, match="needs the frames' scans"):
         register_frame(labels, labels, RegistrationParams(source="segmentation+image"))
+    for source in ("image", "segmentation+image"):
+        with pytest.raises(StageError, match=re.escape(f"'{source}' needs the frames' scans")):
+            register_to_reference(labels, labels, RegistrationParams(source=source))
 
 
 def test_frame_on_another_grid_is_resampled(heart):

@@ -5,41 +5,40 @@
 # time, so all frames are listed.
 
 
-rule register_frame:
+rule register_frames:
+    # one job per case: elastix's ITK modules load once (~12 s), not once per frame
     input:
         reference=f"{RESULTS}/{{case}}/reference.json",
         reference_mask=f"{RESULTS}/{{case}}/model/reference_mask.nii.gz",
-        frame_mask=f"{RESULTS}/{{case}}/cleanup/frame{{frame}}.nii.gz",
+        frame_masks=lambda wc: [f"{RESULTS}/{wc.case}/cleanup/frame{f}.nii.gz" for f in case_frames(wc)],
         # the field is needed around the model only: the trimmed model has the mesh's extent and
-        # lies upstream of remesh/tetmesh, so their settings do not re-register every frame
+        # lies upstream of remesh/tetmesh, so their settings do not re-register the frames
         model=f"{RESULTS}/{{case}}/model/trimmed.vtp",
         images=lambda wc: [f"{RESULTS}/{wc.case}/images/frame{f}.nii.gz" for f in case_frames(wc)]
         if config["registration"].get("source", "segmentation") != "segmentation" else [],
     output:
-        field=f"{RESULTS}/{{case}}/registration/frame{{frame}}.nii.gz",
-        info=f"{RESULTS}/{{case}}/registration/frame{{frame}}.json",
+        # frameNN.nii.gz (displacement field) and frameNN.json (diagnostics) for every frame
+        folder=directory(f"{RESULTS}/{{case}}/registration"),
     params:
         registration=config["registration"],
         frames=case_frames,
     log:
-        case_log("register_frame{frame}"),
+        case_log("register_frames"),
     benchmark:
-        f"{RESULTS}/{{case}}/benchmarks/register_frame{{frame}}.tsv"
-    threads: 1
-    group:
-        "motion_frame"
+        f"{RESULTS}/{{case}}/benchmarks/register_frames.tsv"
+    threads: config["registration"]["threads"]
     conda:
         "../envs/heartmodel.yaml"
     resources:
         mem_mb=lambda wc, attempt: 3000 * attempt,
-        runtime=lambda wc, attempt: 15 * attempt,
+        runtime=lambda wc, attempt: (10 + len(case_frames(wc))) * attempt,
     script:
-        "../scripts/register_frame.py"
+        "../scripts/register_frames.py"
 
 
 rule propagate_frame:
     input:
-        field=rules.register_frame.output.field,
+        registration=rules.register_frames.output.folder,
         mesh=f"{RESULTS}/{{case}}/mesh-complete/mesh-complete.mesh.vtu",
         wall=f"{RESULTS}/{{case}}/mesh-complete/mesh-surfaces/wall.vtp",
         mitral=f"{RESULTS}/{{case}}/mesh-complete/mesh-surfaces/mitral.vtp",

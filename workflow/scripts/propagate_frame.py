@@ -1,5 +1,7 @@
 """Stage 8b: the reference tet mesh moved into one frame (caps planar, no collapsed tet)."""
 
+from pathlib import Path
+
 from heartmodel.atomic import write_json
 from heartmodel.imageio import read_image
 from heartmodel.motion.model import load_mesh_model, moved_grid
@@ -12,7 +14,8 @@ def main(ctx):
     inp = snakemake.input
     params = PropagationParams.from_config(snakemake.params.registration.get("propagation"))
     model = load_mesh_model(inp.mesh, {"wall": inp.wall, "mitral": inp.mitral, "aortic": inp.aortic})
-    result = propagate_mesh(model, read_image(inp.field), params, what=f"frame {ctx.frame}")
+    field = read_image(Path(inp.registration) / f"frame{ctx.frame}.nii.gz")
+    result = propagate_mesh(model, field, params, what=f"frame {ctx.frame}")
     if result.info["collapsed_tets_initial"]:
         ctx.warn(f"{result.info['collapsed_tets_initial']} tets collapsed under the registration and "
                  f"were repaired (boundary correction {result.info['boundary_correction_mm']:.3f} mm)")

@@ -70,7 +70,8 @@ class RegistrationParams:
     def from_config(cls, cfg: dict | None) -> "RegistrationParams":
         cfg = dict(cfg or {})
         known = {f.name for f in fields(cls)}
-        unknown = sorted(map(str, set(cfg) - known - {"propagation"}))
+        # `propagation` is PropagationParams'; `threads` the register_frames rule's
+        unknown = sorted(map(str, set(cfg) - known - {"propagation", "threads"}))
         if unknown:
             raise StageError(f"unknown registration config keys: {', '.join(unknown)}")
         params = cls(**{k: v for k, v in cfg.items() if k in known})
@@ -257,6 +258,22 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
     }
     info.update(field_diagnostics(displacement, fixed, moving))
     return RegistrationResult(field=sitk.Cast(displacement, sitk.sitkVectorFloat32), info=info)
+
+
+def register_to_reference(reference_labels: sitk.Image, frame_labels: sitk.Image, params: RegistrationParams,
+                          crop_points: np.ndarray | None = None,
+                          scans: tuple[sitk.Image, sitk.Image] | None = None) -> RegistrationResult:
+    """`register_frame` fed what `params.source` registers: the two frames' label maps
+    (segmentation), their scans cropped round both label maps (image), or both
+    (segmentation+image). `scans` are (reference, frame) and needed unless the source is
+    segmentation."""
+    if params.source == "segmentation":
+        scans = None
+    elif scans is None:
+        raise StageError(f"registration.source '{params.source}' needs the frames' scans")
+    if params.source == "image":
+        return register_frame(*scans, params, crop_masks=[reference_labels, frame_labels], crop_points=crop_points)
+    return register_frame(reference_labels, frame_labels, params, crop_points=crop_points, images=scans)
 
 
 def affine_stage(fixed: sitk.Image, moving: sitk.Image, params: RegistrationParams) -> sitk.Transform:

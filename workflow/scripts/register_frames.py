@@ -1,0 +1,58 @@
+"""Stage 8a: displacement fields from the reference frame to every frame of the case (identity
+for the reference), in one job: loading ITK's Python modules for elastix takes ~12 s, once per
+case rather than once per frame."""
+
+import json
+import time
+from pathlib import Path
+
+from vtk.util.numpy_support import vtk_to_numpy
+
+from heartmodel.atomic import write_json
+from heartmodel.errors import StageError
+from heartmodel.imageio import read_image, write_image
+from heartmodel.motion.registration import RegistrationParams, identity_field, register_to_reference
+from heartmodel.stage import run_stage
+from heartmodel.vtkio import read_mesh
+
+
+def main(ctx):
+    inp = snakemake.input
+    params = RegistrationParams.from_config(snakemake.params.registration)
+    frames = list(snakemake.params.frames)
+    reference = json.loads(Path(inp.reference).read_text())["frame"]
+    reference_labels = read_image(inp.reference_mask)
+    # the trimmed model's points: the bounding box of the mesh built from it (crop region)
+    model_points = vtk_to_numpy(read_mesh(inp.model).GetPoints().GetData())
+    masks = dict(zip(frames, inp.frame_masks))
+    images = dict(zip(frames, inp.images))
+    reference_scan = read_image(images[reference]) if images else None
+    folder = Path(snakemake.output.folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for frame in frames:
+        start = time.perf_counter()
+        if frame == reference:
+            field, info = identity_field(reference_labels, params.crop_margin_mm), {"identity": True}
+            ctx.logger.info("frame %s is the reference frame: identity", frame)
+        else:
+            scans = (reference_scan, read_image(images[frame])) if images else None
+            try:
+                result = register_to_reference(reference_labels, read_image(masks[frame]), params,
+                                               crop_points=model_points, scans=scans)
+            except Exception as error:  # the one-line reason names the frame
+                if not isinstance(error, StageError):
+                    ctx.logger.exception("frame %s", frame)
+                reason = error.reason if isinstance(error, StageError) else f"{type(error).__name__}: {error}"
+                raise StageError(f"frame {frame}: {reason}") from error
+            field, info = result.field, result.info
+            ctx.logger.info("registered frame %s to reference %s in %.1f s: %s", frame, reference,
+                            time.perf_counter() - start, info)
+            if info["min_jacobian"] <= 0:
+                ctx.warn(f"frame {frame}: registration field folds (min Jacobian {info['min_jacobian']:.3f}); "
+                         f"the mesh is repaired or rejected by propagation")
+        info["reference_frame"] = reference
+        write_image(field, folder / f"frame{frame}.nii.gz")
+        write_json(folder / f"frame{frame}.json", info)
+
+
+run_stage(snakemake, "register_frames", main)  # noqa: F821
