@@ -28,7 +28,7 @@ def stage_table(results: Path) -> list[tuple[str, str, int, float, float]]:
     for case_dir in sorted(p for p in results.iterdir() if (p / "benchmarks").is_dir()):
         per_rule: dict[str, list[tuple[float, float]]] = defaultdict(list)
         for tsv in sorted((case_dir / "benchmarks").glob("*.tsv")):
-            rule = stage_of(tsv.stem)   # (split("_frame") cut register_frames to "register")
+            rule = stage_of(tsv.stem)   # per-frame jobs summed per rule
             with tsv.open() as fh:
                 for rec in csv.DictReader(fh, delimiter="\t"):
                     rss = float(rec["max_rss"]) if rec.get("max_rss") not in (None, "", "NA", "-") else 0.0
