@@ -27,7 +27,7 @@ LOG_FORMAT = "%(asctime)s %(levelname)s [%(name)s] %(message)s"
 class StageContext:
     case: str
     stage: str
-    frame: str | None
+    frame: str | None               # the job's frame; a per-case stage sets the one it works on
     logger: logging.Logger
     threads: int = 1
     warnings: list[str] = field(default_factory=list)
@@ -91,7 +91,8 @@ def run_stage(smk: Any, stage: str, body: Callable[[StageContext], Any]) -> Any:
         result = body(ctx)
     except Exception as exc:  # every failure becomes one clear line + a record
         reason = exc.reason if isinstance(exc, StageError) else f"{type(exc).__name__}: {exc}"
-        message = f"case '{case}' stage '{stage}'" + (f" frame {frame}" if frame else "") + f": {reason}"
+        # ctx.frame: a per-case stage that works through its frames names the one that failed
+        message = f"case '{case}' stage '{stage}'" + (f" frame {ctx.frame}" if ctx.frame else "") + f": {reason}"
         logger.debug(traceback.format_exc())
         logger.error(message)
         if not isinstance(exc, StageError):

@@ -9,7 +9,6 @@ from pathlib import Path
 from vtk.util.numpy_support import vtk_to_numpy
 
 from heartmodel.atomic import write_json
-from heartmodel.errors import StageError
 from heartmodel.imageio import read_image, write_image
 from heartmodel.motion.registration import RegistrationParams, identity_field, register_to_reference
 from heartmodel.stage import run_stage
@@ -35,15 +34,10 @@ def main(ctx):
             field, info = identity_field(reference_labels, params.crop_margin_mm), {"identity": True}
             ctx.logger.info("frame %s is the reference frame: identity", frame)
         else:
+            ctx.frame = frame   # a failure's message names this frame
             scans = (reference_scan, read_image(images[frame])) if images else None
-            try:
-                result = register_to_reference(reference_labels, read_image(masks[frame]), params,
-                                               crop_points=model_points, scans=scans)
-            except Exception as error:  # the one-line reason names the frame
-                if not isinstance(error, StageError):
-                    ctx.logger.exception("frame %s", frame)
-                reason = error.reason if isinstance(error, StageError) else f"{type(error).__name__}: {error}"
-                raise StageError(f"frame {frame}: {reason}") from error
+            result = register_to_reference(reference_labels, read_image(masks[frame]), params,
+                                           crop_points=model_points, scans=scans)
             field, info = result.field, result.info
             ctx.logger.info("registered frame %s to reference %s in %.1f s: %s", frame, reference,
                             time.perf_counter() - start, info)
