@@ -411,6 +411,7 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
             print(f"{name}{track.tag} frame {k} (s {scale:.2f}): " + track.add(moved, truth, seconds), flush=True)
     for track in tracks:
         summary.update(track.summary())
+        summary[f"{track.prefix}within_criteria"] = within_criteria(summary, track.prefix)
     summary["segmentation_s"] = float(np.mean(segmenter.seconds)) if segmenter else float("nan")
     for s in ("LV", "LA", "Ao"):
         summary[f"dice_{s}"] = float(np.mean([d[s] for d in dice])) if dice else float("nan")
@@ -453,8 +454,12 @@ class Track:
                 f"min tet volume ratio {self.ratios[-1]:.3f}; boundary correction "
                 f"{self.corrections[-1]:.2f} mm; nodes kept inside the caps {self.kept[-1]}")
 
+    @property
+    def prefix(self) -> str:
+        return f"{self.label}_" if self.label else ""
+
     def summary(self) -> dict:
-        p = f"{self.label}_" if self.label else ""
+        p = self.prefix
         v0 = self.est[0]
         return {
             f"{p}completed": len(self.est), f"{p}min_tet_ratio": min(self.ratios, default=float("nan")),
@@ -463,9 +468,23 @@ class Track:
             f"{p}max_boundary_correction_mm": max(self.corrections, default=0.0),
             f"{p}max_abs_volume_error_pct": max(np.abs(self.volume_errors), default=float("nan")),
             f"{p}ef_pct": 100 * (1 - min(self.est) / v0), "true_ef_pct": 100 * (1 - min(self.true) / v0),
+            f"{p}ef_error_pts": 100 * (min(self.true) - min(self.est)) / v0,
             f"{p}wall_normal_error_mm": float(np.mean(self.normal_errors)) if self.normal_errors else float("nan"),
             f"{p}registration_s": float(np.mean(self.seconds)) if self.seconds else float("nan"),
             f"{p}failure": "; ".join(self.failures)}
+
+
+# the motion issue's (#14) criteria for one cycle
+MAX_VOLUME_ERROR_PCT, MAX_EF_ERROR_PTS, MAX_BOUNDARY_CORRECTION_MM = 3.0, 2.0, 0.5
+
+
+def within_criteria(row: dict, prefix: str = "") -> bool:
+    """Every frame propagated without a collapsed tet or a boundary correction above the limit,
+    every frame's volume error and the EF error within theirs."""
+    return bool(row[f"{prefix}completed"] == row["frames"] and row[f"{prefix}collapsed_before_repair"] == 0
+                and row[f"{prefix}max_boundary_correction_mm"] <= MAX_BOUNDARY_CORRECTION_MM
+                and row[f"{prefix}max_abs_volume_error_pct"] <= MAX_VOLUME_ERROR_PCT
+                and abs(row[f"{prefix}ef_error_pts"]) <= MAX_EF_ERROR_PTS)
 
 
 def volume_from_caps(model, moved: np.ndarray, truth: np.ndarray) -> dict[str, float]:
@@ -536,13 +555,13 @@ def random_cycle(rng: np.random.Generator, length_mm: float = 80.0) -> dict:
 
 SUMMARY_COLUMNS = ["cycle", "contrast", "frames", "completed", "true_lv_ef_pct", "model_volume_error_pct",
                    "min_tet_ratio", "collapsed_before_repair", "frames_kept_inside_caps", "max_boundary_correction_mm",
-                   "max_abs_volume_error_pct", "ef_pct", "true_ef_pct", "wall_normal_error_mm", "registration_s",
-                   "segmentation_s", "dice_LV", "dice_LA", "dice_Ao", "dice_LV_min", "dice_LA_min", "dice_Ao_min"]
+                   "max_abs_volume_error_pct", "ef_pct", "true_ef_pct", "ef_error_pts", "wall_normal_error_mm",
+                   "within_criteria", "registration_s", "segmentation_s", "dice_LV", "dice_LA", "dice_Ao", "dice_LV_min", "dice_LA_min", "dice_Ao_min"]
 
 
 ELASTIX_COLUMNS = ["completed", "min_tet_ratio", "collapsed_before_repair", "frames_kept_inside_caps",
-                   "max_boundary_correction_mm", "max_abs_volume_error_pct", "ef_pct", "wall_normal_error_mm",
-                   "registration_s"]
+                   "max_boundary_correction_mm", "max_abs_volume_error_pct", "ef_pct", "ef_error_pts",
+                   "wall_normal_error_mm", "within_criteria", "registration_s"]
 
 
 def print_summaries(rows: list[dict]) -> None:
@@ -555,6 +574,10 @@ def print_summaries(rows: list[dict]) -> None:
         print("| " + " | ".join(cells) + " |")
     done = sum(r["completed"] == r["frames"] for r in rows)
     print(f"{done}/{len(rows)} cycles with every frame propagated")
+    for prefix, label in (("", "this project"), ("elastix_", "elastix, the authors' recipe")):
+        if any(f"{prefix}within_criteria" in r for r in rows):   # a cycle without a model is not
+            print(f"{sum(r.get(f'{prefix}within_criteria', False) for r in rows)}/{len(rows)} cycles within "
+                  f"#14's criteria ({label})")
     for r in rows:
         for key in ("failure", "elastix_failure"):
             if r.get(key):

@@ -38,3 +38,14 @@ def test_thickening_wall_keeps_the_myocardium_and_reaches_the_ejection_fraction(
     # one keeps about what the long-axis shortening leaves (0.85 against 1 - 0.1)
     assert ratios["thinning"] < 0.6
     assert 0.8 < ratios["thickening"] <= 1.0 - shortening
+
+
+def test_a_cycle_is_within_the_motion_criteria_only_when_every_one_holds():
+    row = {"frames": 8, "completed": 8, "collapsed_before_repair": 0, "max_boundary_correction_mm": 0.0,
+           "max_abs_volume_error_pct": 2.9, "ef_error_pts": -1.9}
+    assert bench.within_criteria(row)
+    for key, value in (("completed", 7), ("collapsed_before_repair", 1), ("max_boundary_correction_mm", 0.6),
+                       ("max_abs_volume_error_pct", 3.1), ("ef_error_pts", 2.1), ("ef_error_pts", -2.1)):
+        assert not bench.within_criteria({**row, key: value}), key
+    elastix = {f"elastix_{k}": v for k, v in row.items() if k != "frames"}
+    assert bench.within_criteria({"frames": 8, **elastix}, "elastix_")
