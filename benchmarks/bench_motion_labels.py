@@ -405,7 +405,8 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
                 seconds = time.perf_counter() - t
                 moved = propagate_mesh(model, field, PropagationParams(), what=f"frame {k}")
             except Exception as exc:  # a fold the repair refuses (or a frame without a model): go on
-                track.failures.append(f"frame {k}: {exc}")
+                named = str(exc).startswith(f"frame {k}:")    # propagate_mesh names the frame itself
+                track.failures.append(str(exc) if named else f"frame {k}: {exc}")
                 print(f"{name}{track.tag} frame {k} (s {scale:.2f}): NOT PROPAGATED: {exc}", flush=True)
                 continue
             print(f"{name}{track.tag} frame {k} (s {scale:.2f}): " + track.add(moved, truth, seconds), flush=True)

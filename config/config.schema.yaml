@@ -291,6 +291,7 @@ properties:
           boundary_relax: {type: boolean}
           max_boundary_correction_mm: {type: number, minimum: 0}
           cap_blend_rings: {type: integer, minimum: 0}
+          cap_blend_max_rings: {type: integer, minimum: 0}
         additionalProperties: false
     additionalProperties: false
   interpolation:

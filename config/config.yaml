@@ -238,6 +238,7 @@ registration:
     boundary_relax: true          # repair, last resort: smooth boundary displacement too
     max_boundary_correction_mm: 0.5   # ... moving no boundary node more than this
     cap_blend_rings: 3            # cap planarisation fades out over this many node rings (0: cap nodes only)
+    cap_blend_max_rings: 24       # ... twice as many while tets at a rim collapse, up to this
 interpolation:
   n_times: 201                    # motion states per cycle incl. t=0 and t=T (paper: 2000)
   method: cubic                   # cubic (periodic spline) | linear

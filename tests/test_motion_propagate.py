@@ -152,6 +152,37 @@ def test_a_bend_of_the_cap_alone_is_undone_at_the_cap(case):
     assert planarity["mitral"] < 1e-9
 
 
+def test_planarisation_fades_over_more_rings_while_a_rim_collapses(case, monkeypatch):
+    """Seed 34 c04 of bench_motion_labels (CT, LV EF 64 %): the field kept every tet >= 0.28 of its
+    volume, the cap faded over 3 rings crushed 10 mitral-rim tets (-0.08) and keeping the wall
+    inside did not help (-0.22); over 6 rings every tet kept >= 0.11. The ladder: twice the rings
+    while tets collapse, the first without a collapse, never beyond cap_blend_max_rings."""
+    import heartmodel.motion.propagate as propagate
+    _, model, _, _ = case
+    inverted = model.points.copy()
+    tet = model.tets[0]
+    inverted[tet[0]] = 2 * inverted[tet[1:]].mean(axis=0) - inverted[tet[0]]   # through its opposite face
+    assert (model.volumes(inverted) < 0).any()
+    tried = []
+
+    def planarise(model_, points, rings):
+        tried.append(rings)
+        return (inverted if rings < 6 else points), {}
+
+    monkeypatch.setattr(propagate, "planarise_caps", planarise)
+    monkeypatch.setattr(propagate, "keep_inside_caps", lambda model_, planar, rings: (planar, 0))
+    points, kept, rings = propagate.planarise_without_collapse(model, model.points, PropagationParams())
+    assert tried == [3, 6] and rings == 6 and kept == 0 and np.array_equal(points, model.points)
+    tried.clear()
+    points, _, rings = propagate.planarise_without_collapse(
+        model, model.points, PropagationParams(cap_blend_max_rings=5))
+    assert tried == [3] and rings == 3 and np.array_equal(points, inverted)   # no wider fade allowed
+    tried.clear()
+    points, _, rings = propagate.planarise_without_collapse(
+        model, model.points, PropagationParams(cap_blend_rings=0))
+    assert tried == [0] and rings == 0 and np.array_equal(points, inverted)   # 0: the cap nodes only
+
+
 def test_folding_boundary_fails_clearly(case):
     _, model, grid, _ = case
     rng = np.random.default_rng(0)

@@ -22,6 +22,9 @@ def main(ctx):
     if result.info["nodes_kept_inside_caps"]:
         ctx.warn(f"planarising the caps turned tets at a rim inside out; {result.info['nodes_kept_inside_caps']} "
                  "wall nodes near the caps were pushed back inside the cap planes")
+    if result.info["cap_blend_rings_used"] > params.cap_blend_rings:
+        ctx.warn(f"planarising the caps over {params.cap_blend_rings} node rings collapsed tets at a rim; "
+                 f"the correction was faded over {result.info['cap_blend_rings_used']} rings")
     ctx.logger.info("frame %s: %s", ctx.frame, result.info)
     write_mesh(moved_grid(model, result.points), snakemake.output.mesh)
     write_json(snakemake.output.info, result.info)

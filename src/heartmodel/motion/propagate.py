@@ -3,12 +3,12 @@
 Every node moves by the field (trilinear sampling in physical space); the nodes of each cap
 are then projected onto the cap's least-squares plane, so the openings stay planar, with the
 correction faded out over a few node rings around the caps where that keeps the rim tets
-larger. A tet
-that would collapse (volume below `min_volume_ratio` of its reference volume, inverted
-included) is repaired by Laplacian relaxation of the displacement of the interior nodes
-around it (boundary fixed: the boundary motion is what the solver will impose); only if that
-fails, the displacement of nearby boundary nodes is smoothed too, within a limit. A frame that
-still has a collapsed tet fails with a StageError: an inverted mesh is never written.
+larger (over more rings where the rim would collapse). A tet that would collapse (volume
+below `min_volume_ratio` of its reference volume, inverted included) is repaired by Laplacian
+relaxation of the displacement of the interior nodes around it (boundary fixed: the boundary
+motion is what the solver will impose); only if that fails, the displacement of nearby
+boundary nodes is smoothed too, within a limit. A frame that still has a collapsed tet fails
+with a StageError: an inverted mesh is never written.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ class PropagationParams:
     boundary_relax: bool = True             # last resort: smooth boundary displacement too
     max_boundary_correction_mm: float = 0.5  # ... but never move a boundary node more than this
     cap_blend_rings: int = 3                # cap planarisation fades out over this many node rings
+    cap_blend_max_rings: int = 24           # ... twice as many while tets collapse, up to this
 
     @classmethod
     def from_config(cls, cfg: dict | None) -> "PropagationParams":
@@ -161,6 +162,29 @@ def keep_inside_caps(model: MeshModel, planar: np.ndarray, rings: int, keep: flo
     return points, int(moved.sum())
 
 
+def planarise_without_collapse(model: MeshModel, points: np.ndarray,
+                               params: PropagationParams) -> tuple[np.ndarray, int, int]:
+    """`planarise_caps` over `cap_blend_rings`, then, while tets collapse, the nodes near the caps
+    kept inside them (`keep_inside_caps`) and the correction faded over twice as many rings, up to
+    `cap_blend_max_rings`: the first without a collapsed tet, else the one with the largest
+    smallest tet (the repair has its try). Returns the points, how many nodes were kept inside
+    and the rings the correction was faded over."""
+    best, best_ratio, kept_inside, used = None, -np.inf, 0, params.cap_blend_rings
+    rings = params.cap_blend_rings
+    while True:
+        planar, _ = planarise_caps(model, points, rings)
+        candidates = [(planar, 0)]
+        if rings > 0 and _min_ratio(model, planar) < params.min_volume_ratio:
+            candidates.append(keep_inside_caps(model, planar, rings))
+        for candidate, n_moved in candidates:
+            ratio = _min_ratio(model, candidate)
+            if ratio > best_ratio:
+                best, best_ratio, kept_inside, used = candidate, ratio, n_moved, rings
+        if best_ratio >= params.min_volume_ratio or rings <= 0 or 2 * rings > params.cap_blend_max_rings:
+            return best, kept_inside, used
+        rings *= 2
+
+
 def _min_ratio(model: MeshModel, points: np.ndarray) -> float:
     return float((model.volumes(points) / model.volumes()).min())
 
@@ -178,12 +202,7 @@ def propagate_mesh(model: MeshModel, field: sitk.Image, params: PropagationParam
     if outside:
         raise StageError(f"{what}: {outside} mesh nodes lie outside the registration field; "
                          f"increase registration.crop_margin_mm")
-    planar, _ = planarise_caps(model, model.points + disp, params.cap_blend_rings)
-    kept_inside = 0
-    if len(collapsed_tets(model, planar, params.min_volume_ratio)) and params.cap_blend_rings > 0:
-        inside, n_moved = keep_inside_caps(model, planar, params.cap_blend_rings)
-        if _min_ratio(model, inside) > _min_ratio(model, planar):    # else the repair has its try
-            planar, kept_inside = inside, n_moved
+    planar, kept_inside, rings = planarise_without_collapse(model, model.points + disp, params)
     try:
         points, info = repair(model, planar, params, what)
     except StageError as error:
@@ -191,7 +210,7 @@ def propagate_mesh(model: MeshModel, field: sitk.Image, params: PropagationParam
         raise StageError(f"{error}; {where}") from None
     _, planarity = project_caps(model, points)
     info.update({"max_displacement_mm": float(np.linalg.norm(points - model.points, axis=1).max()),
-                 "nodes_kept_inside_caps": kept_inside,
+                 "nodes_kept_inside_caps": kept_inside, "cap_blend_rings_used": rings,
                  "cap_planarity_mm": planarity})
     return PropagationResult(points=points, info=info)
 
