@@ -557,7 +557,8 @@ def random_cycle(rng: np.random.Generator, length_mm: float = 80.0) -> dict:
 SUMMARY_COLUMNS = ["cycle", "contrast", "frames", "completed", "true_lv_ef_pct", "model_volume_error_pct",
                    "min_tet_ratio", "collapsed_before_repair", "frames_kept_inside_caps", "max_boundary_correction_mm",
                    "max_abs_volume_error_pct", "ef_pct", "true_ef_pct", "ef_error_pts", "wall_normal_error_mm",
-                   "within_criteria", "registration_s", "segmentation_s", "dice_LV", "dice_LA", "dice_Ao", "dice_LV_min", "dice_LA_min", "dice_Ao_min"]
+                   "within_criteria", "registration_s", "segmentation_s", "dice_LV", "dice_LA", "dice_Ao",
+                   "dice_LV_min", "dice_LA_min", "dice_Ao_min"]
 
 
 ELASTIX_COLUMNS = ["completed", "min_tet_ratio", "collapsed_before_repair", "frames_kept_inside_caps",

@@ -181,6 +181,9 @@ def test_planarisation_fades_over_more_rings_while_a_rim_collapses(case, monkeyp
     points, _, rings = propagate.planarise_without_collapse(
         model, model.points, PropagationParams(cap_blend_rings=0))
     assert tried == [0] and rings == 0 and np.array_equal(points, inverted)   # 0: the cap nodes only
+    tried.clear()
+    points, _, rings = propagate.planarise_without_collapse(model, inverted, PropagationParams())
+    assert tried == [3] and rings == 3      # the field itself folds: no wider fade, the repair's turn
 
 
 def test_folding_boundary_fails_clearly(case):

@@ -165,12 +165,13 @@ def keep_inside_caps(model: MeshModel, planar: np.ndarray, rings: int, keep: flo
 def planarise_without_collapse(model: MeshModel, points: np.ndarray,
                                params: PropagationParams) -> tuple[np.ndarray, int, int]:
     """`planarise_caps` over `cap_blend_rings`, then, while tets collapse, the nodes near the caps
-    kept inside them (`keep_inside_caps`) and the correction faded over twice as many rings, up to
-    `cap_blend_max_rings`: the first without a collapsed tet, else the one with the largest
-    smallest tet (the repair has its try). Returns the points, how many nodes were kept inside
-    and the rings the correction was faded over."""
+    kept inside them (`keep_inside_caps`) and, where the field alone (`points`) collapses none,
+    the correction faded over twice as many rings, up to `cap_blend_max_rings`: the first without
+    a collapsed tet, else the one with the largest smallest tet (the repair has its try).
+    Returns the points, how many nodes were kept inside and the rings the correction was faded over."""
     best, best_ratio, kept_inside, used = None, -np.inf, 0, params.cap_blend_rings
     rings = params.cap_blend_rings
+    widen = _min_ratio(model, points) >= params.min_volume_ratio   # else the field folds: the repair's
     while True:
         planar, _ = planarise_caps(model, points, rings)
         candidates = [(planar, 0)]
@@ -180,7 +181,8 @@ def planarise_without_collapse(model: MeshModel, points: np.ndarray,
             ratio = _min_ratio(model, candidate)
             if ratio > best_ratio:
                 best, best_ratio, kept_inside, used = candidate, ratio, n_moved, rings
-        if best_ratio >= params.min_volume_ratio or rings <= 0 or 2 * rings > params.cap_blend_max_rings:
+        if best_ratio >= params.min_volume_ratio or not widen or rings <= 0 \
+                or 2 * rings > params.cap_blend_max_rings:
             return best, kept_inside, used
         rings *= 2
 
