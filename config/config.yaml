@@ -141,7 +141,7 @@ cleanup:
   heart:                          # a plausible LV first, else the frame fails with "no heart found: <what is wrong>"
     min_lv_ml: 10.0               # LV blood pool (its largest component) at least this volume (mL) ...
     max_lv_ml: 500.0              # ... and at most this
-    min_lv_diameter_mm: 15.0      # the widest ball inside the LV blood pool (no sheet or thread)
+    min_lv_diameter_mm: 10.0      # the widest ball inside the LV blood pool (no sheet or thread)
     max_lv_elongation: 5.0        # longest / shortest principal axis of the LV blood pool (no tube)
     min_myocardium_cover: 0.3     # fraction of the LV surface bordering LV myocardium (when any is labelled)
     max_vessel_distance_mm: 30.0  # the LA or the Ao lies within this of the LV

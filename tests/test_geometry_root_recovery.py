@@ -197,9 +197,9 @@ def test_a_tube_is_no_ventricle():
         check_heart(arr, np.asarray(labels.GetSpacing())[::-1])
 
 
-def test_an_end_systolic_ventricle_is_a_heart():
-    """A narrow cavity inside a thick wall (end systole, EF about 0.65) is longer than 4 times its
-    width and still a heart."""
+def _end_systolic(keep_radial: float):
+    """The oblique synthetic map with the LV cavity beyond `keep_radial` x its widest radius
+    turned myocardium (the wall thickens inwards); and its end-diastolic LV volume (mL)."""
     labels, _ = synthetic_label_map(**GRIDS["oblique"])
     arr = sitk.GetArrayFromImage(labels)
     lv = np.argwhere(arr == LV)
@@ -207,10 +207,26 @@ def test_an_end_systolic_ventricle_is_a_heart():
     centred = pts - pts.mean(axis=0)
     axis = np.linalg.eigh(np.cov(centred.T))[1][:, -1]
     radial = np.linalg.norm(centred - np.outer(centred @ axis, axis), axis=1)
-    arr[tuple(lv[radial > 0.45 * radial.max()].T)] = LV_MYO      # the wall thickens inwards
-    end_diastole_ml = len(lv) * np.prod(labels.GetSpacing()) / 1000.0
-    m = check_heart(arr, np.asarray(labels.GetSpacing())[::-1])
+    arr[tuple(lv[radial > keep_radial * radial.max()].T)] = LV_MYO
+    return arr, np.asarray(labels.GetSpacing())[::-1], len(lv) * np.prod(labels.GetSpacing()) / 1000.0
+
+
+def test_an_end_systolic_ventricle_is_a_heart():
+    """A narrow cavity inside a thick wall (end systole, EF about 0.65) is longer than 4 times its
+    width and still a heart."""
+    arr, sampling, end_diastole_ml = _end_systolic(0.45)
+    m = check_heart(arr, sampling)
     assert m["lv_elongation"] > 4.0 and m["lv_ml"] < 0.4 * end_diastole_ml
+
+
+def test_a_narrow_end_systolic_cavity_is_no_sheet():
+    """A cavity 14.5 mm wide is a ventricle at end systole (a true end-systolic map of the motion
+    benchmark was 14.4 mm wide and refused by the former 15 mm limit); the myocardium called LV
+    (8.8 mm, above) is not. The synthetic cavity is a longer cylinder than a real one: its
+    elongation is not what is tested here."""
+    arr, sampling, _ = _end_systolic(0.3)
+    m = check_heart(arr, sampling, HeartCheckParams(max_lv_elongation=np.inf))
+    assert HeartCheckParams().min_lv_diameter_mm < m["lv_diameter_mm"] < 15.0
 
 
 def test_heart_check_measures_and_config():

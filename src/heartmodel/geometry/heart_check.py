@@ -33,7 +33,7 @@ _MAX_PCA_POINTS = 200_000  # principal axes from a regular subsample of at most 
 class HeartCheckParams:
     min_lv_ml: float = 10.0              # smallest plausible LV blood pool (mL)
     max_lv_ml: float = 500.0             # largest plausible LV blood pool (mL)
-    min_lv_diameter_mm: float = 15.0     # the widest ball inside the LV blood pool is at least this wide
+    min_lv_diameter_mm: float = 10.0     # the widest ball inside the LV blood pool is at least this wide
     max_lv_elongation: float = 5.0       # longest / shortest principal axis of the LV blood pool
     min_myocardium_cover: float = 0.3    # fraction of the LV surface bordering myocardium (when labelled)
     max_vessel_distance_mm: float = 30.0  # the LA or the Ao lies within this of the LV blood pool
