@@ -29,12 +29,12 @@ def main(ctx):
     folder = Path(snakemake.output.folder)
     folder.mkdir(parents=True, exist_ok=True)
     for frame in frames:
+        ctx.frame = frame   # a failure's message names this frame (the reference's too)
         start = time.perf_counter()
         if frame == reference:
             field, info = identity_field(reference_labels, params.crop_margin_mm), {"identity": True}
             ctx.logger.info("frame %s is the reference frame: identity", frame)
         else:
-            ctx.frame = frame   # a failure's message names this frame
             scans = (reference_scan, read_image(images[frame])) if images else None
             result = register_to_reference(reference_labels, read_image(masks[frame]), params,
                                            crop_points=model_points, scans=scans)
