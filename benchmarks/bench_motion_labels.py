@@ -56,7 +56,8 @@ from heartmodel.geometry.pipeline import build_model  # noqa: E402
 from heartmodel.imageio import index_points  # noqa: E402
 from heartmodel.motion.model import load_mesh_complete  # noqa: E402
 from heartmodel.motion.propagate import PropagationParams, project_caps, propagate_mesh  # noqa: E402
-from heartmodel.motion.registration import RegistrationParams, register_frame, register_to_reference  # noqa: E402
+from heartmodel.motion.registration import (RegistrationParams, register_frame, register_to_reference,  # noqa: E402
+                                            warm_start_order)
 from heartmodel.segmentation.labelmap_import import read_mmwhs  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -382,7 +383,13 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
           flush=True)
     tracks = [Track("", model)] + ([Track("elastix", model)] if elastix else [])
     summary["completed"] = 1
-    for k, scale in enumerate(cycle_scales(frames)[1:], start=1):
+    scales = cycle_scales(frames)
+    # as register_frames: a warm start registers each frame after its neighbour nearer frame 0
+    order = warm_start_order(list(range(frames)), 0)[1:] if params.elastix_warm_start else \
+        [(k, None) for k in range(1, frames)]
+    transforms = {}
+    for k, neighbour in order:
+        scale = scales[k]
         if only_frames and k not in only_frames:
             continue
         truth, _ = project_caps(model, motion.forward(model.points, scale))
@@ -400,8 +407,9 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
                 if track.label == "elastix":    # the authors' recipe (heartmodel.motion.elastix), on the labels
                     field = register_frame(reference, frame, ELASTIX, crop_points=model.points).field
                 else:
-                    field = register_to_reference(reference, frame, params, crop_points=model.points,
-                                                  scans=scans).field
+                    result = register_to_reference(reference, frame, params, crop_points=model.points,
+                                                   scans=scans, initial=transforms.get(neighbour))
+                    field, transforms[k] = result.field, result.transform
                 seconds = time.perf_counter() - t
                 moved = propagate_mesh(model, field, PropagationParams(), what=f"frame {k}")
             except Exception as exc:  # a fold the repair refuses (or a frame without a model): go on

@@ -262,6 +262,7 @@ properties:
       elastix_grid_factor: {type: number, exclusiveMinimum: 0}
       elastix_prealign_resolutions: {type: integer, minimum: 0}
       elastix_prealign_coarsening: {type: integer, minimum: 1}
+      elastix_warm_start: {type: boolean}
       image_weight: {type: number, minimum: 0, maximum: 1}
       syn_metric: {type: string, enum: [meansquares, cc]}
       syn_iterations:

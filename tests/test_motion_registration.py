@@ -13,7 +13,8 @@ from heartmodel.motion.lvprior import LVPriorParams, apply_lv_prior
 from heartmodel.motion.model import MeshModel
 from heartmodel.motion.propagate import sample_field
 from heartmodel.motion.registration import (RegistrationParams, identity_field, jacobian_determinant,
-                                            on_reference_grid, register_frame, register_to_reference)
+                                            on_reference_grid, register_frame, register_to_reference,
+                                            warm_start_order)
 from heartmodel.motion.syn import syn_available
 from heartmodel.motion.synthetic import SyntheticHeart, grid_points
 from imaging import rotation as rotation_about
@@ -321,3 +322,58 @@ def test_lv_prior_keeps_the_wall_normal_motion_and_takes_the_lv_motion_inside():
     np.testing.assert_allclose(out[deep], u_lv[deep], atol=0.1)
     far = r > radius + 16
     np.testing.assert_allclose(out[far], u[far], atol=0.05)
+
+
+@pytest.mark.parametrize("n, reference", [(8, 0), (8, 3), (7, 5), (3, 0), (2, 1), (1, 0)])
+def test_warm_start_order_reaches_every_frame_through_a_nearer_neighbour(n, reference):
+    frames = [f"{k:02d}" for k in range(n)]
+    order = warm_start_order(frames, frames[reference])
+    assert sorted(f for f, _ in order) == frames and order[0] == (frames[reference], None)
+
+    def from_reference(f):
+        d = (frames.index(f) - reference) % n
+        return min(d, n - d)
+
+    done = set()
+    for frame, neighbour in order[1:]:
+        assert neighbour in done or neighbour == frames[reference]   # registered before it
+        assert from_reference(neighbour) == from_reference(frame) - 1
+        assert min((frames.index(frame) - frames.index(neighbour)) % n, (frames.index(neighbour) - frames.index(frame)) % n) == 1
+        done.add(frame)
+
+
+def test_elastix_warm_start_keeps_the_neighbours_transform_in_its_field(heart):
+    """The warm start's B-spline refines the neighbour's transform: a shift it was handed is in the
+    field even with too few iterations to find it alone."""
+    h, grid, ref, model = heart
+    direction = np.asarray(grid.GetDirection()).reshape(3, 3)
+    shift = direction @ (np.asarray(grid.GetSpacing()) * np.array([3, -2, 2]))
+    moved = sitk.Resample(ref, ref, sitk.TranslationTransform(3, (-shift).tolist()), sitk.sitkNearestNeighbor, 0)
+    first = register_frame(ref, moved, RegistrationParams(method="elastix", elastix_iterations=32))
+    assert first.transform is not None and not first.info["warm_start"]
+    warm = register_frame(ref, moved, RegistrationParams(method="elastix", elastix_iterations=1,
+                                                         elastix_warm_start=True), initial=first.transform)
+    assert warm.info["warm_start"]
+    disp, outside = sample_field(warm.field, model.points)
+    assert outside == 0
+    np.testing.assert_allclose(np.median(disp, axis=0), shift, atol=0.4)
+
+
+def test_elastix_warm_start_reaches_end_systole_through_mid_systole(heart):
+    h, grid, ref, model = heart
+    params = RegistrationParams(method="elastix", elastix_iterations=128, elastix_warm_start=True)
+    mid = register_frame(ref, h.label_map(grid, 0.5 * h.es_fraction), params, crop_points=model.points)
+    es = register_frame(ref, h.label_map(grid, h.es_fraction), params, crop_points=model.points,
+                        initial=mid.transform)
+    disp, _ = sample_field(es.field, model.points)
+    moved = model.points + disp
+    truth = model.points + h.displacement(model.points, h.es_fraction)
+    v_est, v_true = model.volumes(moved).sum(), model.volumes(truth).sum()
+    assert abs(v_est - v_true) / v_true < 0.03
+    assert (model.volumes(moved) > 0).all() and es.info["min_jacobian"] > 0
+    assert np.linalg.norm(moved - truth, axis=1).mean() < 2.0
+
+
+def test_warm_start_needs_elastix():
+    with pytest.raises(StageError, match="elastix_warm_start needs method 'elastix'"):
+        RegistrationParams.from_config({"method": "demons", "elastix_warm_start": True})

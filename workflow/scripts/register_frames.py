@@ -10,7 +10,7 @@ from vtk.util.numpy_support import vtk_to_numpy
 
 from heartmodel.atomic import write_json
 from heartmodel.imageio import read_image, write_image
-from heartmodel.motion.registration import RegistrationParams, identity_field, register_to_reference
+from heartmodel.motion.registration import RegistrationParams, identity_field, register_to_reference, warm_start_order
 from heartmodel.stage import run_stage
 from heartmodel.vtkio import read_mesh
 
@@ -28,7 +28,10 @@ def main(ctx):
     reference_scan = read_image(images[reference]) if images else None
     folder = Path(snakemake.output.folder)
     folder.mkdir(parents=True, exist_ok=True)
-    for frame in frames:
+    # a warm start needs each frame's neighbour nearer the reference registered first
+    order = warm_start_order(frames, reference) if params.elastix_warm_start else [(f, None) for f in frames]
+    transforms = {}
+    for frame, neighbour in order:
         ctx.frame = frame   # a failure's message names this frame (the reference's too)
         start = time.perf_counter()
         if frame == reference:
@@ -37,8 +40,11 @@ def main(ctx):
         else:
             scans = (reference_scan, read_image(images[frame])) if images else None
             result = register_to_reference(reference_labels, read_image(masks[frame]), params,
-                                           crop_points=model_points, scans=scans)
+                                           crop_points=model_points, scans=scans, initial=transforms.get(neighbour))
             field, info = result.field, result.info
+            if params.elastix_warm_start:
+                transforms[frame] = result.transform
+                info["warm_start_from"] = neighbour if neighbour in transforms else None
             ctx.logger.info("registered frame %s to reference %s in %.1f s: %s", frame, reference,
                             time.perf_counter() - start, info)
             if info["min_jacobian"] <= 0:

@@ -36,12 +36,13 @@ def elastix_available() -> bool:
         return False
 
 
-def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, final_grid_voxels: int = 18,
+def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, final_grid_voxels: int = 18,
                          iterations: int = 256, grid_factor: float = 0.8, seed: int = 1,
                          images: tuple[sitk.Image, sitk.Image] | None = None,
                          image_weight: float = 0.5, prealign_resolutions: int = 4,
-                         prealign_coarsening: int = 1) -> sitk.Image:
-    """Displacement (VectorFloat64, mm) on `fixed`'s grid sending fixed points into `moving`.
+                         prealign_coarsening: int = 1, initial=None):
+    """(displacement, transform): the displacement (VectorFloat64, mm) on `fixed`'s grid sending
+    fixed points into `moving`, and elastix's transform parameter object (the whole chain).
 
     `fixed` and `moving` share a grid (the cropped reference); label maps get the authors'
     intensities, images are used as they are. `images` (fixed, moving; on the same grid), with
@@ -51,6 +52,8 @@ def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     stages (4, elastix's default, is the recipe; 0 leaves both out, the B-spline alone).
     `prealign_coarsening` > 1: those two stages see the maps on a grid this many times coarser,
     in a first elastix run whose transform starts the B-spline's (1, the recipe: one run, one grid).
+    `initial`: a transform this function returned for another frame against the same fixed map
+    (a warm start): the B-spline alone refines it, no translation or affine stage.
     """
     if not elastix_available():
         raise StageError("registration.method 'elastix' needs itk-elastix (pip install itk-elastix)")
@@ -73,7 +76,9 @@ def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
                 final_grid_voxels=final_grid_voxels, seed=seed, image_weight=image_weight)
     prealign = ("translation", "affine") if prealign_resolutions > 0 else ()
     try:
-        if prealign and int(prealign_coarsening) > 1:
+        if initial is not None:
+            transform = _run(channels, _parameter_maps(("bspline",), **maps), initial)   # keeps the chain
+        elif prealign and int(prealign_coarsening) > 1:
             initial = _run(channels_on(spacing * int(prealign_coarsening)), _parameter_maps(prealign, **maps))
             transform = _run(channels, _parameter_maps(("bspline",), **maps), initial)   # keeps the chain
         else:
@@ -94,8 +99,9 @@ def elastix_displacement(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     displacement = sitk.GetImageFromArray(values, isVector=True)
     displacement.CopyInformation(coarse)
     # beyond the coarse grid's outer voxel centres the nearest values are kept
-    return sitk.Resample(displacement, fixed, sitk.Transform(), sitk.sitkLinear, 0.0, sitk.sitkVectorFloat64,
-                         useNearestNeighborExtrapolator=True)
+    displacement = sitk.Resample(displacement, fixed, sitk.Transform(), sitk.sitkLinear, 0.0, sitk.sitkVectorFloat64,
+                                 useNearestNeighborExtrapolator=True)
+    return displacement, transform
 
 
 def _to_itk(image: sitk.Image):

@@ -23,7 +23,7 @@ import SimpleITK as sitk
 
 from ..errors import StageError
 from ..imageio import same_grid
-from .elastix import elastix_available, elastix_displacement
+from .elastix import elastix_available, elastix_registration
 from .features import FeatureParams, image_feature, label_feature
 from .lvprior import LVPriorParams, apply_lv_prior
 from .syn import METRICS as SYN_METRICS
@@ -57,6 +57,7 @@ class RegistrationParams:
     elastix_grid_factor: float = 0.8    # ... its grid spacing = this x the finest spacing of the frame
     elastix_prealign_resolutions: int = 4   # ... pyramid levels of its translation and affine stages (0: none)
     elastix_prealign_coarsening: int = 2    # ... those stages on a grid this many times coarser (1: the recipe)
+    elastix_warm_start: bool = False    # ... each frame starts from the transform of its neighbour nearer the reference
     image_weight: float = 0.5           # source segmentation+image: weight of the scans' metric (labels: 1 - it)
     syn_metric: str = "meansquares"     # method syn (antspyx): meansquares | cc
     syn_iterations: list = field(default_factory=lambda: [100, 70, 20])   # ... per shrink factor
@@ -90,6 +91,8 @@ class RegistrationParams:
         if int(self.elastix_prealign_coarsening) < 1:
             raise StageError("registration.elastix_prealign_coarsening must be >= 1 (1: the B-spline's grid), "
                              f"not {self.elastix_prealign_coarsening}")
+        if self.elastix_warm_start and self.method != "elastix":
+            raise StageError(f"registration.elastix_warm_start needs method 'elastix', not '{self.method}'")
         if not 0.0 <= float(self.image_weight) <= 1.0:
             raise StageError(f"registration.image_weight must lie in [0, 1], not {self.image_weight}")
         if self.method not in METHODS:
@@ -127,6 +130,7 @@ class RegistrationParams:
 class RegistrationResult:
     field: sitk.Image                   # VectorFloat32 displacement (mm) on the cropped reference grid
     info: dict
+    transform: object = None            # method elastix: its transform parameter object (a warm start's `initial`)
 
 
 # --- geometry helpers ----------------------------------------------------------------------
@@ -193,7 +197,7 @@ def identity_field(reference_labels: sitk.Image, margin_mm: float) -> sitk.Image
 def register_frame(reference: sitk.Image, frame: sitk.Image, params: RegistrationParams,
                    crop_masks: list[sitk.Image] | None = None,
                    crop_points: np.ndarray | None = None,
-                   images: tuple[sitk.Image, sitk.Image] | None = None) -> RegistrationResult:
+                   images: tuple[sitk.Image, sitk.Image] | None = None, initial=None) -> RegistrationResult:
     """Displacement field from the reference frame to `frame`.
 
     Segmentation mode: `reference` and `frame` are label maps (they also define the crop).
@@ -201,7 +205,8 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
     Segmentation+image mode: label maps, and `images` the two frames' scans (any grid).
     `crop_points` (the mesh nodes, or the points of the trimmed model it is built from: the same
     bounding box) narrow the crop further to their bounding box + margin: the field is only
-    needed where the mesh is.
+    needed where the mesh is. `initial` (method elastix): the `transform` of another frame's result
+    against the same reference, which this registration refines (a warm start).
     """
     start = time.perf_counter()
     is_label = params.source != "image"
@@ -226,13 +231,13 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
     use_affine = params.affine and params.method != "elastix"    # elastix has its own translation -> affine
     affine = affine_stage(fixed, moving, params) if use_affine else sitk.AffineTransform(3)
     t_affine = time.perf_counter() - start - t_features
+    transform = None
     if params.method == "elastix":
-        displacement = elastix_displacement(fixed_raw, moving_raw, is_label, params.elastix_final_grid_voxels,
-                                            params.elastix_iterations, params.elastix_grid_factor, params.seed,
-                                            images=tuple(scans) if scans else None,
-                                            image_weight=params.image_weight,
-                                            prealign_resolutions=params.elastix_prealign_resolutions,
-                                            prealign_coarsening=params.elastix_prealign_coarsening)
+        displacement, transform = elastix_registration(
+            fixed_raw, moving_raw, is_label, params.elastix_final_grid_voxels, params.elastix_iterations,
+            params.elastix_grid_factor, params.seed, images=tuple(scans) if scans else None,
+            image_weight=params.image_weight, prealign_resolutions=params.elastix_prealign_resolutions,
+            prealign_coarsening=params.elastix_prealign_coarsening, initial=initial)
     elif params.method == "bspline":
         displacement = bspline_stage(fixed, moving, affine, params)
     elif params.method == "syn":
@@ -254,26 +259,46 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
         "grid_size": list(fixed.GetSize()), "spacing_mm": list(fixed.GetSpacing()),
         "seconds": round(time.perf_counter() - start, 2),
         "seconds_features": round(t_features, 2), "seconds_affine": round(t_affine, 2),
-        "seconds_deformable": round(t_deformable, 2), "lv_prior": lv_prior,
+        "seconds_deformable": round(t_deformable, 2), "lv_prior": lv_prior, "warm_start": initial is not None,
     }
     info.update(field_diagnostics(displacement, fixed, moving))
-    return RegistrationResult(field=sitk.Cast(displacement, sitk.sitkVectorFloat32), info=info)
+    return RegistrationResult(field=sitk.Cast(displacement, sitk.sitkVectorFloat32), info=info, transform=transform)
 
 
 def register_to_reference(reference_labels: sitk.Image, frame_labels: sitk.Image, params: RegistrationParams,
                           crop_points: np.ndarray | None = None,
-                          scans: tuple[sitk.Image, sitk.Image] | None = None) -> RegistrationResult:
+                          scans: tuple[sitk.Image, sitk.Image] | None = None, initial=None) -> RegistrationResult:
     """`register_frame` fed what `params.source` registers: the two frames' label maps
     (segmentation), their scans cropped round both label maps (image), or both
     (segmentation+image). `scans` are (reference, frame) and needed unless the source is
-    segmentation."""
+    segmentation. `initial`: a warm start (`register_frame`)."""
     if params.source == "segmentation":
         scans = None
     elif scans is None:
         raise StageError(f"registration.source '{params.source}' needs the frames' scans")
     if params.source == "image":
-        return register_frame(*scans, params, crop_masks=[reference_labels, frame_labels], crop_points=crop_points)
-    return register_frame(reference_labels, frame_labels, params, crop_points=crop_points, images=scans)
+        return register_frame(*scans, params, crop_masks=[reference_labels, frame_labels], crop_points=crop_points,
+                              initial=initial)
+    return register_frame(reference_labels, frame_labels, params, crop_points=crop_points, images=scans,
+                          initial=initial)
+
+
+def warm_start_order(frames: list, reference) -> list[tuple]:
+    """(frame, neighbour) in the order a warm-started registration needs them: the frames of the
+    cycle reached from the reference one step at a time, forwards over the first half of the
+    cycle and backwards (through the last frame) over the rest, so that end systole is reached
+    through its neighbours rather than in one jump. The reference's neighbour is None; every
+    other frame's comes before it."""
+    n, r = len(frames), frames.index(reference)
+    steps = sorted(range(n), key=lambda d: min(d, n - d))    # 0, 1, n-1, 2, n-2, ...
+    order = []
+    for d in steps:
+        if d == 0:
+            order.append((frames[r], None))
+        else:
+            towards = -1 if d <= n // 2 else 1          # first half forwards, the rest backwards
+            order.append((frames[(r + d) % n], frames[(r + d + towards) % n]))
+    return order
 
 
 def affine_stage(fixed: sitk.Image, moving: sitk.Image, params: RegistrationParams) -> sitk.Transform:
