@@ -171,18 +171,21 @@ def planarise_without_collapse(model: MeshModel, points: np.ndarray,
     Returns the points, how many nodes were kept inside and the rings the correction was faded over."""
     best, best_ratio, kept_inside, used = None, -np.inf, 0, params.cap_blend_rings
     rings = params.cap_blend_rings
-    widen = _min_ratio(model, points) >= params.min_volume_ratio   # else the field folds: the repair's
+    widen = None    # does the field alone keep every tet? asked only once a rim collapses
     while True:
         planar, _ = planarise_caps(model, points, rings)
-        candidates = [(planar, 0)]
-        if rings > 0 and _min_ratio(model, planar) < params.min_volume_ratio:
-            candidates.append(keep_inside_caps(model, planar, rings))
-        for candidate, n_moved in candidates:
-            ratio = _min_ratio(model, candidate)
+        candidates = [(planar, 0, _min_ratio(model, planar))]
+        if rings > 0 and candidates[0][2] < params.min_volume_ratio:
+            inside, n_moved = keep_inside_caps(model, planar, rings)
+            candidates.append((inside, n_moved, _min_ratio(model, inside)))
+        for candidate, n_moved, ratio in candidates:
             if ratio > best_ratio:
                 best, best_ratio, kept_inside, used = candidate, ratio, n_moved, rings
-        if best_ratio >= params.min_volume_ratio or not widen or rings <= 0 \
-                or 2 * rings > params.cap_blend_max_rings:
+        if best_ratio >= params.min_volume_ratio or rings <= 0 or 2 * rings > params.cap_blend_max_rings:
+            return best, kept_inside, used
+        if widen is None:
+            widen = _min_ratio(model, points) >= params.min_volume_ratio   # else the field folds: the repair's
+        if not widen:
             return best, kept_inside, used
         rings *= 2
 
