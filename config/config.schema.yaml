@@ -85,6 +85,13 @@ properties:
       roi_locate_size: {type: integer, minimum: 0}
       roi_margin_mm: {type: number, minimum: 0}
       roi_min_voxel_mm: {type: number, minimum: 0}
+      class_prior:
+        type: object
+        propertyNames: {enum: [CT, MR]}
+        additionalProperties:
+          type: object
+          propertyNames: {enum: [LV_myocardium, LA, LV, RA, RV, Ao, PA]}
+          additionalProperties: {type: number, exclusiveMinimum: 0}
       component_filter:
         type: object
         propertyNames: {enum: [LV_myocardium, LA, LV, RA, RV, Ao, PA]}

@@ -87,6 +87,10 @@ def main(argv=None) -> int:
                         help="with --label-maps: field of view beyond the heart, LO,HI mm (default: the renderer's)")
     parser.add_argument("--include", default="*", help="with --label-maps: file-name glob")
     parser.add_argument("--variants", type=int, default=0, help="with --label-maps: deformed anatomies per map")
+    parser.add_argument("--class-prior", default="config",
+                        help="segmentation.class_prior: 'config' (config/config.yaml's), 'none', or a JSON file")
+    parser.add_argument("--dump", help="folder: each scan's probabilities and truth on the networks' cube "
+                                       "(scripts/calibrate_class_prior.py)")
     args = parser.parse_args(argv)
 
     import torch
@@ -94,7 +98,9 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     sitk.ProcessObject.SetGlobalDefaultNumberOfThreads(args.threads)
     models = load_models(args.weights)
-    infer = InferParams(input_size=args.input_size, roi_locate_size=args.roi_locate_size)
+    infer = InferParams(input_size=args.input_size, roi_locate_size=args.roi_locate_size,
+                        class_prior=read_class_prior(args.class_prior))
+    print(f"class prior: {infer.class_prior or 'none'}", file=sys.stderr, flush=True)
     percentiles = tuple(float(v) for v in args.mr_percentiles.split(",")) if args.mr_percentiles else None
     preprocess = PreprocessParams(**({"mr_percentiles": percentiles} if percentiles else {}),
                                   mr_percentiles_over=args.mr_percentiles_over)
@@ -115,8 +121,9 @@ def main(argv=None) -> int:
                       else PhantomParams(n_frames=args.frames, contrast=contrast))
             case = generate_phantom(params, seed=seed)
             for k, (image, truth) in enumerate(zip(case.images, case.labels)):
+                dump = Path(args.dump) / f"phantom_{contrast}_s{seed}_f{k}.npz" if args.dump else None
                 row = {"contrast": contrast, "seed": seed, "frame": k,
-                       **segment_and_score(image, truth, contrast, models, infer, preprocess)}
+                       **segment_and_score(image, truth, contrast, models, infer, preprocess, dump)}
                 rows.append(row)
                 print(f"{contrast} seed {seed} frame {k}: " + " ".join(f"{s} {row[s]:.3f}" for s in STRUCTURES)
                       + f"  ({row['seconds']:.1f} s)", file=sys.stderr, flush=True)
@@ -128,16 +135,41 @@ def main(argv=None) -> int:
     return 1 if failed else 0
 
 
+def read_class_prior(source: str) -> dict:
+    if source == "none":
+        return {}
+    if source == "config":
+        import yaml
+        config = yaml.safe_load((ROOT / "config" / "config.yaml").read_text(encoding="utf-8"))
+        return config["segmentation"].get("class_prior") or {}
+    return json.loads(Path(source).read_text(encoding="utf-8"))
+
+
 def segment_and_score(image: sitk.Image, truth: sitk.Image, contrast: str, models,
-                      infer: InferParams = InferParams(), preprocess: PreprocessParams = PreprocessParams()) -> dict:
+                      infer: InferParams = InferParams(), preprocess: PreprocessParams = PreprocessParams(),
+                      dump: Path | None = None) -> dict:
     t0 = time.perf_counter()
     frame = sitk.Cast(image, sitk.sitkFloat32)
+    kept = {} if dump else None
     pred = segment_frame(network_input(frame, contrast, preprocess), frame, models, infer,
-                         heart_cube_normaliser(frame, contrast, preprocess))
+                         heart_cube_normaliser(frame, contrast, preprocess), keep=kept, modality=contrast)
+    if dump:
+        dump_probabilities(dump, kept, truth, contrast)
     p, t = sitk.GetArrayViewFromImage(pred), sitk.GetArrayViewFromImage(truth)
     return {"seconds": time.perf_counter() - t0, **{s: dice(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES},
             **{f"{s}_volume_ratio": volume_ratio(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES},
             **{f"{s}_boundary_offset_mm": mean_offset(pred, truth, L.MMWHS_LABELS[s]) for s in OFFSET_STRUCTURES}}
+
+
+def dump_probabilities(path: Path, kept: dict, truth: sitk.Image, contrast: str) -> None:
+    """The networks' probabilities (float16) and the true classes on the cube they lie on."""
+    on_cube = sitk.Resample(truth, kept["grid"], sitk.Transform(), sitk.sitkNearestNeighbor, 0)
+    lookup = np.zeros(int(max(L.CLASS_TO_LABEL)) + 1, np.uint8)
+    lookup[np.asarray(L.CLASS_TO_LABEL)] = np.arange(len(L.CLASS_TO_LABEL))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, probabilities=kept["probabilities"].numpy().astype(np.float16),
+             truth=lookup[sitk.GetArrayViewFromImage(on_cube)], contrast=contrast,
+             spacing=kept["grid"].GetSpacing()[0])
 
 
 def mean_offset(pred: sitk.Image, truth: sitk.Image, value: int) -> float:
@@ -169,8 +201,10 @@ def label_map_rows(args, models, seeds: list[int], infer: InferParams, preproces
                 for contrast in args.contrasts.split(","):
                     render = LabelRenderParams(contrast=contrast, **margin)
                     image, truth = render_label_map(shape, rng, render)
+                    dump = (Path(args.dump) / f"{path.name.split('.')[0]}_{contrast}_s{seed}_v{variant}.npz"
+                            if args.dump else None)
                     row = {"map": path.name, "contrast": contrast, "seed": seed, "variant": variant,
-                           **segment_and_score(image, truth, contrast, models, infer, preprocess)}
+                           **segment_and_score(image, truth, contrast, models, infer, preprocess, dump)}
                     rows.append(row)
                     print(f"{path.name} {contrast} seed {seed} variant {variant}: "
                           + " ".join(f"{s} {row[s]:.3f}" for s in STRUCTURES) + f"  ({row['seconds']:.1f} s)",

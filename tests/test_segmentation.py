@@ -417,3 +417,39 @@ def test_an_input_size_the_unet_cannot_halve_is_a_clear_error():
         segment_frame(network, network, models, InferParams(input_size=16, roi_locate_size=10))
     with pytest.raises(StageError, match="input_size 18 is not a multiple of 4"):
         segment_frame(network, network, models, InferParams(input_size=18))
+
+
+class HesitantOracle(IntensityOracle):
+    """IntensityOracle, but where the truth is LV the myocardium's logit is a little higher."""
+
+    def forward(self, x):
+        logits = super().forward(x)
+        lv = logits[:, L.CLASS_TO_LABEL.index(L.LV)] > 0
+        logits[:, L.CLASS_TO_LABEL.index(L.LV_MYO)][lv] = 20.0 + 0.2     # softmax ratio e^0.2 = 1.22
+        return logits
+
+
+def test_the_class_prior_of_the_scans_modality_tips_a_hesitant_argmax():
+    truth, frame, network = _toy_heart_scan(widen=1)
+    models = [ViewModel(v, HesitantOracle(), 64) for v in VIEWS]
+    params = InferParams(input_size=0, roi_locate_size=0, component_filter={},
+                         class_prior={"CT": {"LV": 1.5}, "MR": {"LA": 2.0}})
+    t = sitk.GetArrayViewFromImage(truth) == L.LV
+
+    def lv_dice(modality):
+        a = sitk.GetArrayFromImage(segment_frame(network, frame, models, params, modality=modality)) == L.LV
+        return 2 * (a & t).sum() / (a.sum() + t.sum())
+
+    assert lv_dice("CT") > 0.9          # x 1.5 beats the myocardium's 1.22
+    assert lv_dice("MR") < 0.05         # another modality's prior: the myocardium keeps the LV
+    assert lv_dice(None) < 0.05
+
+
+@pytest.mark.parametrize("prior, message", [({"CT": {"LVV": 1.2}}, "unknown structure 'LVV'"),
+                                            ({"CT": {"LV": 0.0}}, "must be > 0")])
+def test_a_bad_class_prior_is_a_clear_error(prior, message):
+    from heartmodel.errors import StageError
+    from heartmodel.segmentation.infer import class_weights
+    with pytest.raises(StageError, match=message):
+        class_weights(InferParams(class_prior=prior), "CT")
+    assert class_weights(InferParams(class_prior=prior), "MR") is None

@@ -54,12 +54,31 @@ class InferParams:
     roi_locate_size: int = 96
     roi_margin_mm: float = 20.0
     roi_min_voxel_mm: float = 1.2       # ... and no smaller than input_size x this (trained on 0.9-2.0 mm)
+    # modality -> {structure: weight}: the networks' probabilities of a structure x this before the
+    # argmax (calibrated per modality, scripts/calibrate_class_prior.py; others 1; {} none)
+    class_prior: dict = field(default_factory=dict)
 
     @classmethod
     def from_config(cls, section: dict) -> "InferParams":
         known = {k: (tuple(v) if isinstance(v, list) else v) for k, v in section.items()
                  if k in cls.__dataclass_fields__}
         return cls(**known)
+
+
+def class_weights(params: InferParams, modality: str | None) -> torch.Tensor | None:
+    """`params.class_prior`'s weights for `modality` as one per class, or None (no prior for it)."""
+    prior = params.class_prior.get(modality) if modality else None
+    if not prior:
+        return None
+    weights = torch.ones(L.N_CLASSES)
+    for name, weight in prior.items():
+        if name not in L.MMWHS_LABELS:
+            raise StageError(f"segmentation.class_prior.{modality}: unknown structure '{name}' "
+                             f"(one of {', '.join(L.MMWHS_LABELS)})")
+        if not float(weight) > 0:
+            raise StageError(f"segmentation.class_prior.{modality}.{name} must be > 0, not {weight}")
+        weights[L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[name])] = float(weight)
+    return weights
 
 
 @dataclass
@@ -254,9 +273,30 @@ def _rotation_deg(direction) -> float:
 
 def segment_network_volume(network: sitk.Image, models: list[ViewModel], params: InferParams,
                            frame: sitk.Image | None = None,
-                           renormalise: Callable[[sitk.Image], sitk.Image] | None = None) -> sitk.Image:
+                           renormalise: Callable[[sitk.Image], sitk.Image] | None = None,
+                           keep: dict | None = None, modality: str | None = None) -> sitk.Image:
     """MM-WHS labels (UInt16) on a fine grid over the network cube (or the heart's cube within
-    it, `roi_locate_size`), in patient (LPS) axes.
+    it, `roi_locate_size`), in patient (LPS) axes (`network_probabilities`). `keep`: given, the
+    probabilities and the cube they lie on are put in it ("probabilities", "grid")."""
+    probs, winner, grid, fine_spacing = network_probabilities(network, models, params, frame, renormalise, modality)
+    if keep is not None:
+        keep.update(probabilities=probs, grid=grid)
+    input_size = grid.GetSize()[0]
+    # labels at (at least) the network volume's resolution
+    fine_size = max(input_size, int(round(grid.GetSpacing()[0] * input_size / fine_spacing)))
+    classes = _argmax_upsampled(probs, fine_size, winner).numpy()
+    labels = sitk.GetImageFromArray(np.asarray(L.CLASS_TO_LABEL, np.uint16)[classes])
+    labels.CopyInformation(_cube_geometry(grid, fine_size))
+    return labels
+
+
+def network_probabilities(network: sitk.Image, models: list[ViewModel], params: InferParams,
+                          frame: sitk.Image | None = None,
+                          renormalise: Callable[[sitk.Image], sitk.Image] | None = None,
+                          modality: str | None = None):
+    """(probabilities, their filtered argmax, the cube they lie on, the network volume's spacing):
+    the networks' mean softmax (C, z, y, x) over the network cube (or the heart's cube within it,
+    `roi_locate_size`), in patient (LPS) axes, and the component filter's winners (numpy).
 
     `frame` (its grid only): slices of the cube wholly beyond the scan are not segmented.
     `renormalise` (the heart's cube -> a network volume like `network`): the second pass sees the
@@ -277,6 +317,7 @@ def segment_network_volume(network: sitk.Image, models: list[ViewModel], params:
         if value % divisor:
             raise StageError(f"segmentation.{key} {value} is not a multiple of {divisor}, "
                              "which the networks' down-sampling levels need")
+    weights = class_weights(params, modality)
     oblique = _rotation_deg(oriented.GetDirection())
     resliced = oblique > params.reslice_above_deg
     if resliced:
@@ -284,7 +325,7 @@ def segment_network_volume(network: sitk.Image, models: list[ViewModel], params:
     whole = _cube_geometry(oriented, input_size, np.eye(3) if resliced else None)
     if params.roi_locate_size > 0:
         located = _cube_geometry(whole, params.roi_locate_size)
-        _, winner = _segment_cube(oriented, located, models, params, frame, sample=resliced)
+        _, winner = _segment_cube(oriented, located, models, params, frame, sample=resliced, weights=weights)
         grid = _heart_cube(located, winner, params.roi_margin_mm, input_size, params.roi_min_voxel_mm)
         if grid is None:
             log.info("the %d³ first pass found no heart: the whole cube is segmented", params.roi_locate_size)
@@ -302,20 +343,17 @@ def segment_network_volume(network: sitk.Image, models: list[ViewModel], params:
                 log.info("the scan is normalised by its intensities inside that cube for the second pass")
     else:
         grid = whole
-    probs, winner = _segment_cube(oriented, grid, models, params, frame, sample=resliced or grid is not whole)
-    # labels at (at least) the network volume's resolution
-    fine_size = max(input_size, int(round(grid.GetSpacing()[0] * input_size / oriented.GetSpacing()[0])))
-    classes = _argmax_upsampled(probs, fine_size, winner).numpy()
-    labels = sitk.GetImageFromArray(np.asarray(L.CLASS_TO_LABEL, np.uint16)[classes])
-    labels.CopyInformation(_cube_geometry(grid, fine_size))
-    return labels
+    probs, winner = _segment_cube(oriented, grid, models, params, frame, sample=resliced or grid is not whole,
+                                  weights=weights)
+    return probs, winner, grid, oriented.GetSpacing()[0]
 
 
 def _segment_cube(oriented: sitk.Image, grid: sitk.Image, models: list[ViewModel], params: InferParams,
-                  frame: sitk.Image | None, sample: bool) -> tuple[torch.Tensor, np.ndarray]:
-    """Filtered mean softmax of the networks on `grid`, a cube in the oriented volume, and its
-    argmax. `sample`: the volume is sampled (linear) on it; else `grid` is the oriented volume's
-    own cube and it is area-averaged."""
+                  frame: sitk.Image | None, sample: bool,
+                  weights: torch.Tensor | None = None) -> tuple[torch.Tensor, np.ndarray]:
+    """Filtered mean softmax of the networks on `grid`, a cube in the oriented volume (x `weights`
+    per class, `class_weights`), and its argmax. `sample`: the volume is sampled (linear) on it;
+    else `grid` is the oriented volume's own cube and it is area-averaged."""
     n = oriented.GetSize()[0]
     if not sample:
         volume = torch.from_numpy(sitk.GetArrayFromImage(oriented).astype(np.float32, copy=False))
@@ -330,6 +368,8 @@ def _segment_cube(oriented: sitk.Image, grid: sitk.Image, models: list[ViewModel
             oriented, grid, sitk.Transform(), sitk.sitkLinear, -1.0, sitk.sitkFloat32)))
     scanned = None if frame is None else torch.from_numpy(_scanned_voxels(frame, grid))
     probs = predict_probabilities(volume, models, params, scanned)
+    if weights is not None:
+        probs = probs * weights[:, None, None, None]
     return probs, filter_components(probs, params.component_filter or {})
 
 
@@ -371,11 +411,12 @@ def _scanned_voxels(frame: sitk.Image, grid: sitk.Image) -> np.ndarray:
 
 def segment_frame(network: sitk.Image, frame: sitk.Image, models: list[ViewModel],
                   params: InferParams = InferParams(),
-                  renormalise: Callable[[sitk.Image], sitk.Image] | None = None) -> sitk.Image:
+                  renormalise: Callable[[sitk.Image], sitk.Image] | None = None,
+                  keep: dict | None = None, modality: str | None = None) -> sitk.Image:
     """MM-WHS labels (UInt16) with exactly the frame's size, spacing, origin and direction
-    (`renormalise`: see `segment_network_volume`)."""
+    (`renormalise`, `keep`: see `segment_network_volume`; `modality`: `params.class_prior`'s)."""
     t0 = time.perf_counter()
-    labels = segment_network_volume(network, models, params, frame, renormalise)
+    labels = segment_network_volume(network, models, params, frame, renormalise, keep, modality)
     t1 = time.perf_counter()
     out = sitk.Resample(labels, frame, sitk.Transform(), sitk.sitkNearestNeighbor, 0, LABEL_PIXEL_TYPE)
     log.info("networks %.1f s, resampling onto the frame grid %.1f s", t1 - t0, time.perf_counter() - t1)
@@ -384,7 +425,8 @@ def segment_frame(network: sitk.Image, frame: sitk.Image, models: list[ViewModel
 
 def segment_files(network_path: str | os.PathLike, frame_path: str | os.PathLike, output_path: str | os.PathLike,
                   params: InferParams = InferParams(), threads: int = 1,
-                  renormalise: Callable[[sitk.Image], sitk.Image] | None = None) -> sitk.Image:
+                  renormalise: Callable[[sitk.Image], sitk.Image] | None = None,
+                  modality: str | None = None) -> sitk.Image:
     """The `segment` rule's work: read the network input and the frame, segment, write atomically."""
     from ..imageio import write_image
 
@@ -398,6 +440,6 @@ def segment_files(network_path: str | os.PathLike, frame_path: str | os.PathLike
     frame.SetSpacing(reader.GetSpacing())
     frame.SetOrigin(reader.GetOrigin())
     frame.SetDirection(reader.GetDirection())
-    labels = segment_frame(network, frame, models, params, renormalise)
+    labels = segment_frame(network, frame, models, params, renormalise, modality=modality)
     write_image(labels, output_path)
     return labels
