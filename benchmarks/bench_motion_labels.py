@@ -387,7 +387,7 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     # as register_frames: a warm start registers each frame after its neighbour nearer frame 0
     order = warm_start_order(list(range(frames)), 0)[1:] if params.elastix_warm_start else \
         [(k, None) for k in range(1, frames)]
-    transforms = {}
+    fields = {}
     for k, neighbour in order:
         scale = scales[k]
         if only_frames and k not in only_frames:
@@ -408,8 +408,8 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
                     field = register_frame(reference, frame, ELASTIX, crop_points=model.points).field
                 else:
                     result = register_to_reference(reference, frame, params, crop_points=model.points,
-                                                   scans=scans, initial=transforms.get(neighbour))
-                    field, transforms[k] = result.field, result.transform
+                                                   scans=scans, initial=fields.get(neighbour))
+                    field = fields[k] = result.field
                 seconds = time.perf_counter() - t
                 moved = propagate_mesh(model, field, PropagationParams(), what=f"frame {k}")
             except Exception as exc:  # a fold the repair refuses (or a frame without a model): go on

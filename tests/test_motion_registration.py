@@ -342,20 +342,22 @@ def test_warm_start_order_reaches_every_frame_through_a_nearer_neighbour(n, refe
         done.add(frame)
 
 
-def test_elastix_warm_start_keeps_the_neighbours_transform_in_its_field(heart):
-    """The warm start's B-spline refines the neighbour's transform: a shift it was handed is in the
-    field even with too few iterations to find it alone."""
+def test_elastix_warm_start_composes_the_neighbours_field_with_its_own(heart):
+    """Elastix applies the handed field first: with no B-spline iterations the field returned is
+    the one handed over (a shift found by another registration), not the identity."""
     h, grid, ref, model = heart
     direction = np.asarray(grid.GetDirection()).reshape(3, 3)
     shift = direction @ (np.asarray(grid.GetSpacing()) * np.array([3, -2, 2]))
     moved = sitk.Resample(ref, ref, sitk.TranslationTransform(3, (-shift).tolist()), sitk.sitkNearestNeighbor, 0)
     first = register_frame(ref, moved, RegistrationParams(method="elastix", elastix_iterations=32))
-    assert first.transform is not None and not first.info["warm_start"]
-    warm = register_frame(ref, moved, RegistrationParams(method="elastix", elastix_iterations=1,
-                                                         elastix_warm_start=True), initial=first.transform)
+    assert not first.info["warm_start"]
+    warm = register_frame(ref, moved, RegistrationParams(method="elastix", elastix_iterations=0,
+                                                         elastix_warm_start=True), initial=first.field)
     assert warm.info["warm_start"]
+    handed, _ = sample_field(first.field, model.points)
     disp, outside = sample_field(warm.field, model.points)
     assert outside == 0
+    assert np.abs(disp - handed).max() < 0.05
     np.testing.assert_allclose(np.median(disp, axis=0), shift, atol=0.4)
 
 
@@ -364,7 +366,7 @@ def test_elastix_warm_start_reaches_end_systole_through_mid_systole(heart):
     params = RegistrationParams(method="elastix", elastix_iterations=128, elastix_warm_start=True)
     mid = register_frame(ref, h.label_map(grid, 0.5 * h.es_fraction), params, crop_points=model.points)
     es = register_frame(ref, h.label_map(grid, h.es_fraction), params, crop_points=model.points,
-                        initial=mid.transform)
+                        initial=mid.field)
     disp, _ = sample_field(es.field, model.points)
     moved = model.points + disp
     truth = model.points + h.displacement(model.points, h.es_fraction)

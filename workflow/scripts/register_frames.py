@@ -30,7 +30,7 @@ def main(ctx):
     folder.mkdir(parents=True, exist_ok=True)
     # a warm start needs each frame's neighbour nearer the reference registered first
     order = warm_start_order(frames, reference) if params.elastix_warm_start else [(f, None) for f in frames]
-    transforms = {}
+    fields = {}   # the warm start's: each frame's field starts its farther neighbour's
     for frame, neighbour in order:
         ctx.frame = frame   # a failure's message names this frame (the reference's too)
         start = time.perf_counter()
@@ -40,11 +40,11 @@ def main(ctx):
         else:
             scans = (reference_scan, read_image(images[frame])) if images else None
             result = register_to_reference(reference_labels, read_image(masks[frame]), params,
-                                           crop_points=model_points, scans=scans, initial=transforms.get(neighbour))
+                                           crop_points=model_points, scans=scans, initial=fields.get(neighbour))
             field, info = result.field, result.info
             if params.elastix_warm_start:
-                transforms[frame] = result.transform
-                info["warm_start_from"] = neighbour if neighbour in transforms else None
+                fields[frame] = result.field
+                info["warm_start_from"] = neighbour if neighbour in fields else None
             ctx.logger.info("registered frame %s to reference %s in %.1f s: %s", frame, reference,
                             time.perf_counter() - start, info)
             if info["min_jacobian"] <= 0:

@@ -40,9 +40,8 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
                          iterations: int = 256, grid_factor: float = 0.8, seed: int = 1,
                          images: tuple[sitk.Image, sitk.Image] | None = None,
                          image_weight: float = 0.5, prealign_resolutions: int = 4,
-                         prealign_coarsening: int = 1, initial=None):
-    """(displacement, transform): the displacement (VectorFloat64, mm) on `fixed`'s grid sending
-    fixed points into `moving`, and elastix's transform parameter object (the whole chain).
+                         prealign_coarsening: int = 1, initial: sitk.Image | None = None) -> sitk.Image:
+    """The displacement (VectorFloat64, mm) on `fixed`'s grid sending fixed points into `moving`.
 
     `fixed` and `moving` share a grid (the cropped reference); label maps get the authors'
     intensities, images are used as they are. `images` (fixed, moving; on the same grid), with
@@ -52,8 +51,11 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     stages (4, elastix's default, is the recipe; 0 leaves both out, the B-spline alone).
     `prealign_coarsening` > 1: those two stages see the maps on a grid this many times coarser,
     in a first elastix run whose transform starts the B-spline's (1, the recipe: one run, one grid).
-    `initial`: a transform this function returned for another frame against the same fixed map
-    (a warm start): the B-spline alone refines it, no translation or affine stage.
+    `initial`: a displacement (any grid over the same space) this function returned for another
+    frame against the same fixed map (a warm start): elastix applies it first (an external ITK
+    transform) and the B-spline alone, no translation or affine stage, finds what is left; the
+    field returned is the two composed. One interpolation of `initial` per sample, where a chain
+    of elastix transforms would evaluate every B-spline of the chain (1.4 x slower, measured).
     """
     if not elastix_available():
         raise StageError("registration.method 'elastix' needs itk-elastix (pip install itk-elastix)")
@@ -66,6 +68,8 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     if images is not None:
         sources.append(intensity_pair(*images))
 
+    start = _on_fixed_grid(initial, fixed) if initial is not None else None
+
     def channels_on(step: float) -> list[tuple]:
         # every channel on a `step` mm grid: the first (labels) as they are interpolated, scans linearly
         return [tuple(_on_grid(im, fixed, step, interpolator if k == 0 else sitk.sitkLinear) for im in pair)
@@ -76,11 +80,12 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
                 final_grid_voxels=final_grid_voxels, seed=seed, image_weight=image_weight)
     prealign = ("translation", "affine") if prealign_resolutions > 0 else ()
     try:
-        if initial is not None:
-            transform = _run(channels, _parameter_maps(("bspline",), **maps), initial)   # keeps the chain
+        if start is not None:   # the B-spline alone, applied after the warm start's field
+            transform = _run(channels, _parameter_maps(("bspline",), **maps), external=_itk_field_transform(start))
+            transform = _last_map_alone(transform)
         elif prealign and int(prealign_coarsening) > 1:
-            initial = _run(channels_on(spacing * int(prealign_coarsening)), _parameter_maps(prealign, **maps))
-            transform = _run(channels, _parameter_maps(("bspline",), **maps), initial)   # keeps the chain
+            prealigned = _run(channels_on(spacing * int(prealign_coarsening)), _parameter_maps(prealign, **maps))
+            transform = _run(channels, _parameter_maps(("bspline",), **maps), prealigned)   # keeps the chain
         else:
             transform = _run(channels, _parameter_maps(prealign + ("bspline",), **maps))
         # transformix evaluates the whole chain on the reference grid at half its resolution
@@ -98,10 +103,17 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
         raise StageError(f"transformix returned a field of shape {values.shape[:3]}, not the grid asked for")
     displacement = sitk.GetImageFromArray(values, isVector=True)
     displacement.CopyInformation(coarse)
-    # beyond the coarse grid's outer voxel centres the nearest values are kept
-    displacement = sitk.Resample(displacement, fixed, sitk.Transform(), sitk.sitkLinear, 0.0, sitk.sitkVectorFloat64,
-                                 useNearestNeighborExtrapolator=True)
-    return displacement, transform
+    if start is not None:   # x -> x + u0(x) -> that + b(that): elastix applies its initial transform first
+        start_coarse = _on_fixed_grid(start, coarse)
+        displacement = start_coarse + sitk.Resample(displacement, coarse, sitk.DisplacementFieldTransform(
+            sitk.Image(start_coarse)), sitk.sitkLinear, 0.0, sitk.sitkVectorFloat64, useNearestNeighborExtrapolator=True)
+    return _on_fixed_grid(displacement, fixed)
+
+
+def _on_fixed_grid(displacement: sitk.Image, fixed: sitk.Image) -> sitk.Image:
+    # beyond the field's outer voxel centres the nearest values are kept
+    return sitk.Resample(sitk.Cast(displacement, sitk.sitkVectorFloat64), fixed, sitk.Transform(), sitk.sitkLinear,
+                         0.0, sitk.sitkVectorFloat64, useNearestNeighborExtrapolator=True)
 
 
 def _to_itk(image: sitk.Image):
@@ -112,10 +124,13 @@ def _to_itk(image: sitk.Image):
     return out
 
 
-def _on_grid(image: sitk.Image, reference: sitk.Image, step: float, interpolator: int):
-    """`image` on an isotropic grid of `step` mm over the reference's extent, as an ITK image."""
+def _on_grid(image: sitk.Image, reference: sitk.Image, step: float, interpolator: int,
+             transform: sitk.Transform | None = None):
+    """`image` on an isotropic grid of `step` mm over the reference's extent (sampled through
+    `transform` when given), as an ITK image."""
     size = [int(np.ceil(n * s / step)) for n, s in zip(reference.GetSize(), reference.GetSpacing())]
-    return _to_itk(sitk.Resample(image, size, sitk.Transform(), interpolator, reference.GetOrigin(), [step] * 3,
+    transform = transform if transform is not None else sitk.Transform()
+    return _to_itk(sitk.Resample(image, size, transform, interpolator, reference.GetOrigin(), [step] * 3,
                                  reference.GetDirection(), 0.0, sitk.sitkFloat32))
 
 
@@ -156,7 +171,26 @@ def _parameter_maps(names: tuple[str, ...], n_channels: int, prealign_resolution
     return parameters
 
 
-def _run(channels: list[tuple], parameters, initial=None):
+def _itk_field_transform(displacement: sitk.Image):
+    itk = itk_module()
+    field = itk.image_from_array(sitk.GetArrayFromImage(displacement).astype(np.float64), is_vector=True)
+    field.SetOrigin(displacement.GetOrigin())
+    field.SetSpacing(displacement.GetSpacing())
+    field.SetDirection(itk.matrix_from_array(np.asarray(displacement.GetDirection()).reshape(3, 3)))
+    transform = itk.DisplacementFieldTransform[itk.D, 3].New()
+    transform.SetDisplacementField(field)
+    return transform
+
+
+def _last_map_alone(transform):
+    """The last parameter map of `transform`, without the initial transform it refers to."""
+    alone = itk_module().ParameterObject.New()
+    alone.AddParameterMap(transform.GetParameterMap(transform.GetNumberOfParameterMaps() - 1))
+    alone.SetParameter(0, "InitialTransformParameterFileName", "NoInitialTransform")
+    return alone
+
+
+def _run(channels: list[tuple], parameters, initial=None, external=None):
     """One elastix run over (fixed, moving) channel pairs; its transform parameter object (with
     `initial`'s maps ahead of its own when given)."""
     method = itk_module().ElastixRegistrationMethod.New(*channels[0])
@@ -166,6 +200,8 @@ def _run(channels: list[tuple], parameters, initial=None):
     method.SetParameterObject(parameters)
     if initial is not None:
         method.SetInitialTransformParameterObject(initial)
+    if external is not None:   # an ITK transform elastix applies before its own
+        method.SetExternalInitialTransform(external)
     method.SetLogToConsole(False)
     method.UpdateLargestPossibleRegion()
     return method.GetTransformParameterObject()

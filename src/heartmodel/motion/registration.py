@@ -57,7 +57,7 @@ class RegistrationParams:
     elastix_grid_factor: float = 0.8    # ... its grid spacing = this x the finest spacing of the frame
     elastix_prealign_resolutions: int = 4   # ... pyramid levels of its translation and affine stages (0: none)
     elastix_prealign_coarsening: int = 2    # ... those stages on a grid this many times coarser (1: the recipe)
-    elastix_warm_start: bool = False    # ... each frame starts from the transform of its neighbour nearer the reference
+    elastix_warm_start: bool = False    # ... each frame starts from the field of its neighbour nearer the reference
     image_weight: float = 0.5           # source segmentation+image: weight of the scans' metric (labels: 1 - it)
     syn_metric: str = "meansquares"     # method syn (antspyx): meansquares | cc
     syn_iterations: list = field(default_factory=lambda: [100, 70, 20])   # ... per shrink factor
@@ -130,7 +130,6 @@ class RegistrationParams:
 class RegistrationResult:
     field: sitk.Image                   # VectorFloat32 displacement (mm) on the cropped reference grid
     info: dict
-    transform: object = None            # method elastix: its transform parameter object (a warm start's `initial`)
 
 
 # --- geometry helpers ----------------------------------------------------------------------
@@ -205,7 +204,7 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
     Segmentation+image mode: label maps, and `images` the two frames' scans (any grid).
     `crop_points` (the mesh nodes, or the points of the trimmed model it is built from: the same
     bounding box) narrow the crop further to their bounding box + margin: the field is only
-    needed where the mesh is. `initial` (method elastix): the `transform` of another frame's result
+    needed where the mesh is. `initial` (method elastix): the `field` of another frame's result
     against the same reference, which this registration refines (a warm start).
     """
     start = time.perf_counter()
@@ -231,9 +230,8 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
     use_affine = params.affine and params.method != "elastix"    # elastix has its own translation -> affine
     affine = affine_stage(fixed, moving, params) if use_affine else sitk.AffineTransform(3)
     t_affine = time.perf_counter() - start - t_features
-    transform = None
     if params.method == "elastix":
-        displacement, transform = elastix_registration(
+        displacement = elastix_registration(
             fixed_raw, moving_raw, is_label, params.elastix_final_grid_voxels, params.elastix_iterations,
             params.elastix_grid_factor, params.seed, images=tuple(scans) if scans else None,
             image_weight=params.image_weight, prealign_resolutions=params.elastix_prealign_resolutions,
@@ -262,7 +260,7 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
         "seconds_deformable": round(t_deformable, 2), "lv_prior": lv_prior, "warm_start": initial is not None,
     }
     info.update(field_diagnostics(displacement, fixed, moving))
-    return RegistrationResult(field=sitk.Cast(displacement, sitk.sitkVectorFloat32), info=info, transform=transform)
+    return RegistrationResult(field=sitk.Cast(displacement, sitk.sitkVectorFloat32), info=info)
 
 
 def register_to_reference(reference_labels: sitk.Image, frame_labels: sitk.Image, params: RegistrationParams,
