@@ -124,13 +124,10 @@ def _to_itk(image: sitk.Image):
     return out
 
 
-def _on_grid(image: sitk.Image, reference: sitk.Image, step: float, interpolator: int,
-             transform: sitk.Transform | None = None):
-    """`image` on an isotropic grid of `step` mm over the reference's extent (sampled through
-    `transform` when given), as an ITK image."""
+def _on_grid(image: sitk.Image, reference: sitk.Image, step: float, interpolator: int):
+    """`image` on an isotropic grid of `step` mm over the reference's extent, as an ITK image."""
     size = [int(np.ceil(n * s / step)) for n, s in zip(reference.GetSize(), reference.GetSpacing())]
-    transform = transform if transform is not None else sitk.Transform()
-    return _to_itk(sitk.Resample(image, size, transform, interpolator, reference.GetOrigin(), [step] * 3,
+    return _to_itk(sitk.Resample(image, size, sitk.Transform(), interpolator, reference.GetOrigin(), [step] * 3,
                                  reference.GetDirection(), 0.0, sitk.sitkFloat32))
 
 
