@@ -163,12 +163,12 @@ def segment_and_score(image: sitk.Image, truth: sitk.Image, contrast: str, model
 
 def dump_probabilities(path: Path, kept: dict, truth: sitk.Image, contrast: str) -> None:
     """The networks' probabilities (float16) and the true classes on the cube they lie on."""
+    from heartmodel.segmentation.dataset import classes_from_mmwhs
+
     on_cube = sitk.Resample(truth, kept["grid"], sitk.Transform(), sitk.sitkNearestNeighbor, 0)
-    lookup = np.zeros(int(max(L.CLASS_TO_LABEL)) + 1, np.uint8)
-    lookup[np.asarray(L.CLASS_TO_LABEL)] = np.arange(len(L.CLASS_TO_LABEL))
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez(path, probabilities=kept["probabilities"].numpy().astype(np.float16),
-             truth=lookup[sitk.GetArrayViewFromImage(on_cube)], contrast=contrast,
+             truth=sitk.GetArrayFromImage(classes_from_mmwhs(on_cube)), contrast=contrast,
              spacing=kept["grid"].GetSpacing()[0])
 
 
