@@ -3,7 +3,7 @@
     python benchmarks/bench_motion_labels.py LABEL_MAP [--frames 6] [--shortening 0.12]
         [--contraction 0.18] [--out DIR] [--segment CT|MR [--weights DIR] [--seed N]]
         [--registration KEY=JSON ...] [--cycles N [--first K]] [--elastix] [--only-frames K ...]
-        [--wall thinning|thickening]
+        [--wall thinning|thickening] [--temporal-fusion W]
 
 The phantom's motion (benchmarks/bench_motion.py) follows the phantom's own shapes; this takes
 any MM-WHS-style label map (yours, or a manual one) as end diastole and makes a cycle from it
@@ -28,7 +28,17 @@ very same frames.
 Per frame it prints the volume error of the moved model against the truth and how much of it the
 nodes of each cap alone account for (the rest is the wall): label maps show how a wall moves
 along its normal, not how a vessel stub slides along itself, so the caps' position along the
-stubs is the least observable part of the motion. `--elastix` moves the same mesh through the
+stubs is the least observable part of the motion; the mitral cap's error is split further into its
+centroid's along the LV's long axis (its rim's beside it) and its mean radial error (> 0: the cap
+is wider than the truth). ITK's elastix module loads once per process (~12 s; `elastix_load_s`),
+before the first frame is timed, as the workflow's `register_frames` job loads it once per case.
+
+`--temporal-fusion W` (with `--segment`): every frame's probabilities are blended with its two
+neighbours' in the cycle, W each (`segmentation.infer.fuse_over_time`), before the argmax. The
+networks' probabilities of each frame are kept in `--out` (`probabilities_NN.npz`, 65 MB each;
+`--temporal-fusion 0` keeps them for the unfused arm), so arms with other W on the same `--out`
+see the same scans and probabilities and segment nothing again; each arm has its own cleaned
+labels and reference mesh. `--elastix` moves the same mesh through the
 same frames with itk-elastix and the authors' recipe (translation -> affine -> B-spline,
 AdvancedMeanSquares, 256 iterations, final grid 18 voxels, label maps on a 0.8 x min-spacing
 grid), propagated and checked the same way, side by side.
@@ -254,7 +264,8 @@ class Segmenter:
                                                 grid=self.grid, noise_rng=np.random.default_rng([self.seed, 3, frame]))
         return sitk.Cast(image, sitk.sitkFloat32), truth_on_grid
 
-    def __call__(self, truth: sitk.Image, frame: int) -> tuple[sitk.Image, sitk.Image, dict]:
+    def __call__(self, truth: sitk.Image, frame: int, keep: dict | None = None) -> tuple[sitk.Image, sitk.Image, dict]:
+        """(predicted labels, scan, Dice per structure); `keep`: see `segment_frame`."""
         from heartmodel.preprocess import PreprocessParams, heart_cube_normaliser, network_input
         from heartmodel.segmentation.infer import InferParams, segment_frame
 
@@ -262,18 +273,22 @@ class Segmenter:
         t = time.perf_counter()
         preprocess = PreprocessParams()
         predicted = segment_frame(network_input(scan, self.contrast, preprocess), scan, self.models,
-                                  InferParams(), heart_cube_normaliser(scan, self.contrast, preprocess))
+                                  InferParams(), heart_cube_normaliser(scan, self.contrast, preprocess), keep=keep)
         self.seconds.append(time.perf_counter() - t)
-        p, q = sitk.GetArrayViewFromImage(predicted), sitk.GetArrayViewFromImage(truth_on_grid)
-        dice = {}
-        for name in ("LV", "LA", "Ao"):
-            x, y = p == lab.MMWHS_LABELS[name], q == lab.MMWHS_LABELS[name]
-            dice[name] = 2.0 * (x & y).sum() / max(x.sum() + y.sum(), 1)
-        return predicted, scan, dice
+        return predicted, scan, label_dice(predicted, truth_on_grid)
+
+
+def label_dice(predicted: sitk.Image, truth: sitk.Image) -> dict:
+    p, q = sitk.GetArrayViewFromImage(predicted), sitk.GetArrayViewFromImage(truth)
+    dice = {}
+    for name in ("LV", "LA", "Ao"):
+        x, y = p == lab.MMWHS_LABELS[name], q == lab.MMWHS_LABELS[name]
+        dice[name] = 2.0 * (x & y).sum() / max(x.sum() + y.sum(), 1)
+    return dice
 
 
 MOTION_MODEL = 3   # LVMotion's version: change it when the known motion changes, so no cache outlives it
-CACHED = ("truth_*.nii.gz", "cleaned_*.nii.gz", "segmentation_*.json", "scan_*.nii.gz")
+CACHED = ("truth_*.nii.gz", "cleaned_*.nii.gz", "segmentation_*.json", "scan_*.nii.gz", "probabilities_*.npz")
 
 
 def keep_cache_only_for(work: Path, stamp: dict) -> None:
@@ -305,10 +320,13 @@ def read_map(path: Path) -> sitk.Image:
 def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path, registration: dict,
               segment: str | None = None, weights: Path | None = None, seed: int = 0, name: str = "",
               elastix: bool = False, only_frames: list[int] | None = None, wall: str = "thinning",
-              margin_mm: tuple[float, float] | None = None) -> dict:
+              margin_mm: tuple[float, float] | None = None, temporal_fusion: float | None = None) -> dict:
     """Register and propagate one known cycle; per-frame lines and a summary dict. `wall`:
     "thinning" (the wall contracts radially with the cavity) or "thickening" (it keeps its area).
-    `margin_mm`: the rendered scans' field of view beyond the heart (default: the renderer's)."""
+    `margin_mm`: the rendered scans' field of view beyond the heart (default: the renderer's).
+    `temporal_fusion` (with `segment`): each frame's probabilities are kept in `work`, and with a
+    weight > 0 blended with its two neighbours' in the cycle by it each (`infer.fuse_over_time`)
+    before the argmax; that arm's labels and reference mesh are kept apart from the unfused ones."""
     segmenter = Segmenter(segment, weights, seed, labels_img, margin_mm) if segment else None
     true_reference = cleanup_label_map(labels_img)
     apex, base = lv_axis(true_reference)
@@ -348,6 +366,38 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
                             str(cached), True)
         return sitk.ReadImage(str(cached))
 
+    scales = cycle_scales(frames)
+
+    def segmented(k: int) -> tuple[sitk.Image, sitk.Image, dict]:
+        """The networks' labels of frame k's scan (their probabilities kept in `work` for fusion)."""
+        from heartmodel.segmentation.infer import save_probabilities
+
+        kept = {} if temporal_fusion is not None else None
+        out = segmenter(warp_labels(labels_img, motion, scales[k]) if k else labels_img, k, keep=kept)
+        if kept is not None:
+            save_probabilities(work / f"probabilities_{k:02d}.npz", kept["probabilities"], kept["grid"],
+                               kept["fine_spacing"])
+        return out
+
+    def fused(k: int) -> tuple[sitk.Image, sitk.Image, dict]:
+        """Frame k's labels from its probabilities blended with its neighbours' in the cycle."""
+        from heartmodel.segmentation.infer import fused_labels, load_probabilities
+
+        loaded, n_timed = [], len(segmenter.seconds)
+        for j in (k, (k - 1) % frames, (k + 1) % frames):
+            path = work / f"probabilities_{j:02d}.npz"
+            if not path.exists():
+                segmented(j)
+            loaded.append(load_probabilities(path))
+        del segmenter.seconds[n_timed:]   # the fused arm's figure is the fusion's own time
+        scan, truth_on_grid = segmenter.render(warp_labels(labels_img, motion, scales[k]) if k else labels_img, k)
+        t = time.perf_counter()
+        predicted = fused_labels(loaded, scan, temporal_fusion)
+        segmenter.seconds.append(time.perf_counter() - t)
+        return predicted, scan, label_dice(predicted, truth_on_grid)
+
+    arm = f"_fused{temporal_fusion:g}" if temporal_fusion else ""
+
     def frame_labels(k: int, scale: float) -> sitk.Image:
         """The cleaned label map registration sees: truth, or the networks' on the rendered scan
         (kept in `work`, so that another registration setting reuses the same segmentations)."""
@@ -356,12 +406,12 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
             if not cached.exists():
                 sitk.WriteImage(cleanup_label_map(warp_labels(true_reference, motion, scale)), str(cached), True)
             return sitk.ReadImage(str(cached))
-        cached, record = work / f"cleaned_{k:02d}.nii.gz", work / f"segmentation_{k:02d}.json"
+        cached, record = work / f"cleaned{arm}_{k:02d}.nii.gz", work / f"segmentation{arm}_{k:02d}.json"
         if cached.exists() and record.exists():
             dice.append(json.loads(record.read_text()))
             segmenter.seconds.append(dice[-1].pop("seconds"))
             return sitk.ReadImage(str(cached))
-        predicted, scan, d = segmenter(warp_labels(labels_img, motion, scale) if k else labels_img, k)
+        predicted, scan, d = fused(k) if arm else segmented(k)
         dice.append(d)
         cleaned = cleanup_label_map(predicted, image=scan)  # may fail: nothing is cached then
         sitk.WriteImage(cleaned, str(cached), True)
@@ -371,8 +421,8 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     try:
         reference = frame_labels(0, 0.0)
         t = time.perf_counter()
-        write_mesh_complete(build_model(reference).tets, work / "mesh-complete")
-        model = load_mesh_complete(work / "mesh-complete")
+        write_mesh_complete(build_model(reference).tets, work / f"mesh-complete{arm}")
+        model = load_mesh_complete(work / f"mesh-complete{arm}")
     except Exception as exc:  # no model at all: the cycle fails at its reference frame
         summary["failure"] = f"reference model: {exc}"
         print(f"{name}: NO MODEL: {exc}", flush=True)
@@ -381,9 +431,14 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     print(f"{name}: reference model {model.n_points} nodes in {time.perf_counter() - t:.1f} s; LV long axis "
           f"{length:.1f} mm; volume {summary['model_volume_error_pct']:+.1f} % from the truth behind its caps",
           flush=True)
-    tracks = [Track("", model)] + ([Track("elastix", model)] if elastix else [])
+    tracks = [Track("", model, base - apex)] + ([Track("elastix", model, base - apex)] if elastix else [])
     summary["completed"] = 1
-    scales = cycle_scales(frames)
+    if elastix or params.method == "elastix":
+        # ITK's elastix module loads once per process (register_frames: once per case), not per frame
+        from heartmodel.motion.elastix import itk_module
+        t = time.perf_counter()
+        itk_module().ElastixRegistrationMethod
+        summary["elastix_load_s"] = time.perf_counter() - t
     # as register_frames: a warm start registers each frame after its neighbour nearer frame 0
     order = warm_start_order(list(range(frames)), 0)[1:] if params.elastix_warm_start else \
         [(k, None) for k in range(1, frames)]
@@ -435,8 +490,8 @@ ELASTIX = RegistrationParams(method="elastix", elastix_prealign_resolutions=4,  
 class Track:
     """One registration method's figures over a cycle, frame by frame."""
 
-    def __init__(self, label: str, model):
-        self.label, self.model = label, model
+    def __init__(self, label: str, model, axis: np.ndarray):
+        self.label, self.model, self.axis = label, model, axis / np.linalg.norm(axis)
         self.tag = f" [{label}]" if label else ""
         v0 = model.volumes(model.points).sum()
         self.est, self.true = [v0], [v0]
@@ -448,6 +503,10 @@ class Track:
         v_true, v_est = model.volumes(truth).sum(), model.volumes(moved.points).sum()
         normal, _ = wall_error_split(model, moved.points - truth)
         from_caps = volume_from_caps(model, moved.points, truth)
+        mitral = model.faces["mitral"]
+        rim = np.intersect1d(mitral, model.faces["wall"])
+        along, size = cap_errors(mitral, moved.points, truth, self.axis)
+        rim_along = float((moved.points[rim] - truth[rim]).mean(0) @ self.axis)
         self.est.append(v_est)
         self.true.append(v_true)
         self.seconds.append(seconds)
@@ -459,7 +518,9 @@ class Track:
         self.normal_errors.append(normal.mean())
         return (f"registration {seconds:4.1f} s; volume {self.volume_errors[-1]:+5.2f} % (mitral cap's nodes "
                 f"{from_caps['mitral']:+5.2f}, aortic {from_caps['aortic']:+5.2f}); wall normal error mean "
-                f"{normal.mean():.2f} max {normal.max():.2f} mm; tets collapsed before repair {self.collapsed[-1]}; "
+                f"{normal.mean():.2f} max {normal.max():.2f} mm; mitral cap {along:+.2f} mm along the long axis "
+                f"(centroid; its rim {rim_along:+.2f}), {size:+.2f} mm wider (mean radial); "
+                f"tets collapsed before repair {self.collapsed[-1]}; "
                 f"min tet volume ratio {self.ratios[-1]:.3f}; boundary correction "
                 f"{self.corrections[-1]:.2f} mm; nodes kept inside the caps {self.kept[-1]}")
 
@@ -494,6 +555,17 @@ def within_criteria(row: dict, prefix: str = "") -> bool:
                 and row[f"{prefix}max_boundary_correction_mm"] <= MAX_BOUNDARY_CORRECTION_MM
                 and row[f"{prefix}max_abs_volume_error_pct"] <= MAX_VOLUME_ERROR_PCT
                 and abs(row[f"{prefix}ef_error_pts"]) <= MAX_EF_ERROR_PTS)
+
+
+def cap_errors(nodes: np.ndarray, moved: np.ndarray, truth: np.ndarray, axis: np.ndarray) -> tuple[float, float]:
+    """A cap's estimated position against the truth: its centroid's error along the LV's long axis
+    (apex -> base, mm) and its mean radial error from the centroid within the cap (mm, > 0: wider)."""
+    est, true = moved[nodes], truth[nodes]
+    c_est, c_true = est.mean(0), true.mean(0)
+    r_est, r_true = est - c_est, true - c_true
+    r_true_in_plane = r_true - np.outer(r_true @ axis, axis)
+    unit = r_true_in_plane / np.maximum(np.linalg.norm(r_true_in_plane, axis=1, keepdims=True), 1e-9)
+    return float((c_est - c_true) @ axis), float(np.mean(np.einsum("ij,ij->i", r_est - r_true, unit)))
 
 
 def volume_from_caps(model, moved: np.ndarray, truth: np.ndarray) -> dict[str, float]:
@@ -623,7 +695,13 @@ def main():
     ap.add_argument("--elastix", action="store_true",
                     help="also move the mesh with itk-elastix and the authors' recipe, side by side "
                          "(pip install itk-elastix)")
+    ap.add_argument("--temporal-fusion", type=float, default=None, metavar="W",
+                    help="with --segment: keep each frame's probabilities in --out and, W > 0, blend them with its "
+                         "two neighbours' in the cycle, W each, before the argmax (segmentation.temporal_fusion); "
+                         "own labels and reference mesh, same scans and probabilities as W 0 in the same --out")
     args = ap.parse_args()
+    if args.temporal_fusion is not None and not args.segment:
+        raise SystemExit("--temporal-fusion needs --segment (the networks' probabilities)")
     work = args.out or Path(tempfile.mkdtemp(prefix="bench_motion_labels_"))
     work.mkdir(parents=True, exist_ok=True)
     registration = {k: json.loads(v) for k, _, v in (item.partition("=") for item in args.registration)}
@@ -634,7 +712,7 @@ def main():
         motion = {"shortening": args.shortening, "contraction": args.contraction, "twist_deg": args.twist}
         rows.append(run_cycle(labels_img, motion, args.frames, work, registration, args.segment, args.weights,
                               args.seed, args.label_map[0].name, args.elastix, args.only_frames, args.wall,
-                              args.margin_mm))
+                              args.margin_mm, args.temporal_fusion))
     for i in range(args.first, args.first + args.cycles):
         rng = np.random.default_rng([args.seed, 4711, i])
         path, labels_img = args.label_map[i % len(maps)], maps[i % len(maps)]
@@ -648,7 +726,7 @@ def main():
         (work / name).mkdir(exist_ok=True)
         rows.append(run_cycle(labels_img, motion, args.frames, work / name, registration, contrast, args.weights,
                               args.seed * 1000 + i, name, args.elastix, args.only_frames, args.wall,
-                              args.margin_mm))
+                              args.margin_mm, args.temporal_fusion))
         rows[-1]["motion"] = motion
         write_rows(rows, args.json)   # after every cycle: a stopped family keeps the cycles it finished
     print_summaries(rows)

@@ -49,3 +49,24 @@ def test_a_cycle_is_within_the_motion_criteria_only_when_every_one_holds():
         assert not bench.within_criteria({**row, key: value}), key
     elastix = {f"elastix_{k}": v for k, v in row.items() if k != "frames"}
     assert bench.within_criteria({"frames": 8, **elastix}, "elastix_")
+
+
+def test_cap_errors_split_a_shifted_and_widened_cap():
+    rng = np.random.default_rng(0)
+    axis = np.array([0.0, 0.6, 0.8])
+    u = np.cross(axis, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    angle = rng.uniform(0, 2 * np.pi, 200)
+    radius = rng.uniform(2.0, 12.0, 200)
+    truth = np.zeros((201, 3))
+    truth[:200] = (radius * np.cos(angle))[:, None] * u + (radius * np.sin(angle))[:, None] * v + [5.0, -3.0, 40.0]
+    nodes = np.arange(200)
+    centre = truth[:200].mean(0)
+    moved = truth.copy()
+    moved[:200] = centre + 1.1 * (truth[:200] - centre) - 2.0 * axis     # 10 % wider, 2 mm towards the apex
+    along, wider = bench.cap_errors(nodes, moved, truth, axis)
+    assert abs(along + 2.0) < 1e-9
+    assert abs(wider - 0.1 * np.linalg.norm(truth[:200] - centre, axis=1).mean()) < 1e-9
+    along, wider = bench.cap_errors(nodes, truth, truth, axis)
+    assert along == 0.0 and wider == 0.0

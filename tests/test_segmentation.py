@@ -453,3 +453,87 @@ def test_a_bad_class_prior_is_a_clear_error(prior, message):
     with pytest.raises(StageError, match=message):
         class_weights(InferParams(class_prior=prior), "CT")
     assert class_weights(InferParams(class_prior=prior), "MR") is None
+
+
+def _cube_grid(origin, spacing=1.5, size=12, direction=OBLIQUE):
+    grid = sitk.Image([size] * 3, sitk.sitkUInt8)
+    grid.SetOrigin(origin)
+    grid.SetSpacing([spacing] * 3)
+    grid.SetDirection(direction.flatten().tolist())
+    return grid
+
+
+def _two_class_probs(p_first: np.ndarray) -> torch.Tensor:
+    """(N_CLASSES, z, y, x): class 1 with p_first, class 2 the rest, others 0."""
+    probs = torch.zeros((L.N_CLASSES, *p_first.shape))
+    probs[1], probs[2] = torch.from_numpy(p_first), torch.from_numpy(1.0 - p_first)
+    return probs
+
+
+def test_temporal_fusion_flips_hesitant_voxels_only_and_keeps_the_sum():
+    from heartmodel.segmentation.infer import fuse_over_time
+    grid = _cube_grid((3.0, -2.0, 5.0))
+    p = np.full((12, 12, 12), 0.8, np.float32)      # confident class 1 ...
+    p[:, :, :6] = 0.55                               # ... and hesitant class 1 on one half
+    probs = _two_class_probs(p)
+    neighbour = _two_class_probs(np.zeros_like(p))   # both neighbours: class 2 everywhere
+    fused = fuse_over_time(probs.clone(), grid, [(neighbour, grid), (neighbour, grid)], 0.15)
+    winner = fused.argmax(0).numpy()
+    assert (winner[:, :, 6:] == 1).all() and (winner[:, :, :6] == 2).all()
+    assert torch.allclose(fused.sum(0), torch.ones(12, 12, 12), atol=1e-5)
+    assert fuse_over_time(probs, grid, [(neighbour, grid)] * 2, 0.0) is probs
+
+
+def test_temporal_fusion_reads_a_neighbour_on_its_own_cube_in_physical_space():
+    from heartmodel.segmentation.infer import fuse_over_time
+    grid = _cube_grid((3.0, -2.0, 5.0))
+    shift = 3   # the neighbour's cube starts 3 voxels further along the grid's first axis
+    origin = grid.TransformIndexToPhysicalPoint((shift, 0, 0))
+    other_grid = _cube_grid(origin)
+    x = np.arange(12, dtype=np.float32)
+    ramp = np.broadcast_to(x / 20.0, (12, 12, 12)).copy()      # varies along the first (x) axis
+    probs = _two_class_probs(np.full((12, 12, 12), 0.5, np.float32))
+    fused = fuse_over_time(probs.clone(), grid, [(_two_class_probs(ramp), other_grid)], 0.25)
+    # where the neighbour's cube reaches (x >= 3): its value at the same point, i.e. its index x - 3
+    expected = 0.75 * 0.5 + 0.25 * (x[shift:] - shift) / 20.0
+    assert np.allclose(fused[1, 6, 6, shift:].numpy(), expected, atol=1e-5)
+    assert np.allclose(fused[1, 6, 6, :shift].numpy(), 0.5, atol=1e-6)   # beyond it: the frame's own
+
+
+def test_temporal_fusion_weight_that_outweighs_the_frame_is_a_clear_error():
+    from heartmodel.errors import StageError
+    from heartmodel.segmentation.infer import fuse_over_time
+    grid = _cube_grid((0.0, 0.0, 0.0))
+    probs = _two_class_probs(np.full((12, 12, 12), 0.5, np.float32))
+    with pytest.raises(StageError, match="must be < 1"):
+        fuse_over_time(probs, grid, [(probs, grid)] * 2, 0.5)
+
+
+def test_fused_files_give_a_hesitant_frame_its_neighbours_lv_on_the_frame_grid(tmp_path):
+    from heartmodel.segmentation.infer import fuse_files, save_probabilities
+    truth, frame, network = _toy_heart_scan(widen=1)     # oblique, anisotropic frame
+    params = InferParams(input_size=0, roi_locate_size=0, temporal_fusion=0.15)
+    t = sitk.GetArrayViewFromImage(truth) == L.LV
+    paths, direct = [], []
+    for name, oracle in (("hesitant", HesitantOracle()), ("sure", IntensityOracle())):
+        kept = {}
+        direct.append(segment_frame(network, frame, [ViewModel(v, oracle, 64) for v in VIEWS], params, keep=kept))
+        paths.append(tmp_path / f"{name}.npz")
+        save_probabilities(paths[-1], kept["probabilities"], kept["grid"], kept["fine_spacing"])
+    frame_path = tmp_path / "frame.nii.gz"
+    sitk.WriteImage(frame, str(frame_path))
+
+    def lv_dice(image):
+        a = sitk.GetArrayViewFromImage(image) == L.LV
+        return 2 * (a & t).sum() / (a.sum() + t.sum())
+
+    alone = fuse_files([paths[0]], frame_path, tmp_path / "alone.nii.gz", params)
+    fused = fuse_files([paths[0], paths[1], paths[1]], frame_path, tmp_path / "fused.nii.gz", params)
+    written = sitk.ReadImage(str(tmp_path / "fused.nii.gz"))
+    assert written.GetSize() == frame.GetSize() and np.allclose(written.GetDirection(), frame.GetDirection())
+    assert np.array_equal(sitk.GetArrayViewFromImage(written), sitk.GetArrayViewFromImage(fused))
+    # no neighbour: the frame's own labels, as segment_frame gave them
+    same = sitk.GetArrayViewFromImage(alone) == sitk.GetArrayViewFromImage(direct[0])
+    assert same.mean() > 0.999
+    assert lv_dice(direct[0]) < 0.05 and lv_dice(direct[1]) > 0.9
+    assert lv_dice(fused) > 0.9           # 0.7 x 0.45 + 0.3 x 1 beats the myocardium's 0.7 x 0.55

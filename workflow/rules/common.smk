@@ -74,3 +74,19 @@ def label_source(wildcards):
 def case_log(name):
     """Log path for a per-case rule; per-frame rules pass a name ending in `_frame{frame}`."""
     return f"{LOGS}/{{case}}/{name}.log"
+
+
+def fusion_inputs(wildcards, pattern):
+    """`pattern` (a frame's probabilities) for the frame, then its neighbours in the cycle (the last
+    frame's next is the first), for `fuse_segmentation`."""
+    frames = CASES[wildcards.case].frames
+    i = frames.index(wildcards.frame)
+    order = [frames[i]] + [f for f in dict.fromkeys((frames[i - 1], frames[(i + 1) % len(frames)])) if f != frames[i]]
+    return [pattern.format(case=wildcards.case, frame=f) for f in order]
+
+
+def segmentation_source(case, fusion):
+    """imported (label maps given), fused (a time series with temporal fusion) or predicted."""
+    if has_label_maps(case):
+        return "imported"
+    return "fused" if fusion and is_time_series(case) else "predicted"

@@ -3,9 +3,14 @@
 # Both paths write their own file; `select_segmentation` copies the one that applies to the
 # case (label maps given -> imported, else predicted) to segmentation/frame{frame}.nii.gz, the
 # path the later stages read. Training (`train_segmentation`) is not part of the default target.
+# With `segmentation.temporal_fusion` > 0, `segment` also keeps the networks' probabilities and,
+# for a time series, `fuse_segmentation` makes each frame's labels of its own and its neighbours'
+# in the cycle (segmentation/fused/), which `select_segmentation` then takes.
 
 SEG = config["segmentation"]
 SEG_VIEWS = SEG["views"]
+FUSION = float(SEG["temporal_fusion"])
+PROBABILITIES = f"{RESULTS}/{{case}}/segmentation/probabilities/frame{{frame}}.npz"
 
 
 rule segment:
@@ -15,6 +20,7 @@ rule segment:
         weights=expand(f"{SEG['weights_dir']}/unet_{{view}}.pt", view=SEG_VIEWS),
     output:
         labels=f"{RESULTS}/{{case}}/segmentation/predicted/frame{{frame}}.nii.gz",
+        **({"probabilities": temp(PROBABILITIES)} if FUSION else {}),
     params:
         segmentation={k: v for k, v in SEG.items() if k not in ("import", "training")},
         modality=lambda wc: CASES[wc.case].modality,
@@ -33,6 +39,30 @@ rule segment:
         runtime=lambda wc, attempt: 15 * attempt,
     script:
         "../scripts/segment.py"
+
+
+if FUSION:
+
+    rule fuse_segmentation:
+        input:
+            probabilities=lambda wc: fusion_inputs(wc, PROBABILITIES),
+            image=f"{RESULTS}/{{case}}/images/frame{{frame}}.nii.gz",
+        output:
+            labels=f"{RESULTS}/{{case}}/segmentation/fused/frame{{frame}}.nii.gz",
+        params:
+            segmentation={k: v for k, v in SEG.items() if k not in ("import", "training")},
+        log:
+            case_log("fuse_segmentation_frame{frame}"),
+        benchmark:
+            f"{RESULTS}/{{case}}/benchmarks/fuse_segmentation_frame{{frame}}.tsv"
+        threads: 1
+        conda:
+            "../envs/heartmodel.yaml"
+        resources:
+            mem_mb=lambda wc, attempt: 3000 * attempt,
+            runtime=lambda wc, attempt: 10 * attempt,
+        script:
+            "../scripts/fuse_segmentation.py"
 
 
 rule import_labels:
@@ -60,8 +90,7 @@ rule import_labels:
 
 rule select_segmentation:
     input:
-        lambda wc: f"{RESULTS}/{wc.case}/segmentation/"
-        f"{'imported' if has_label_maps(wc.case) else 'predicted'}/frame{wc.frame}.nii.gz",
+        lambda wc: f"{RESULTS}/{wc.case}/segmentation/{segmentation_source(wc.case, FUSION)}/frame{wc.frame}.nii.gz",
     output:
         f"{RESULTS}/{{case}}/segmentation/frame{{frame}}.nii.gz",
     log:

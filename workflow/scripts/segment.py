@@ -11,7 +11,8 @@ def main(ctx):
     renormalise = heart_cube_normaliser(snakemake.input.image, snakemake.params.modality,
                                         PreprocessParams.from_config(snakemake.params.preprocess))
     labels = segment_files(snakemake.input.network, snakemake.input.image, snakemake.output.labels,
-                           params, threads=ctx.threads, renormalise=renormalise, modality=snakemake.params.modality)
+                           params, threads=ctx.threads, renormalise=renormalise, modality=snakemake.params.modality,
+                           probabilities_path=snakemake.output.get("probabilities"))
     ctx.logger.info("labels on the frame grid %s (weights: %s, views: %s)", labels.GetSize(),
                     params.weights_dir, ", ".join(params.views))
 

@@ -57,6 +57,9 @@ class InferParams:
     # modality -> {structure: weight}: the networks' probabilities of a structure x this before the
     # argmax (calibrated per modality, scripts/calibrate_class_prior.py; others 1; {} none)
     class_prior: dict = field(default_factory=dict)
+    # time series: each frame's probabilities + this x each neighbour's in the cycle (`fuse_over_time`,
+    # the `fuse_segmentation` rule); 0: off
+    temporal_fusion: float = 0.0
 
     @classmethod
     def from_config(cls, section: dict) -> "InferParams":
@@ -277,17 +280,47 @@ def segment_network_volume(network: sitk.Image, models: list[ViewModel], params:
                            keep: dict | None = None, modality: str | None = None) -> sitk.Image:
     """MM-WHS labels (UInt16) on a fine grid over the network cube (or the heart's cube within
     it, `roi_locate_size`), in patient (LPS) axes (`network_probabilities`). `keep`: given, the
-    probabilities and the cube they lie on are put in it ("probabilities", "grid")."""
+    probabilities, the cube they lie on and the network volume's spacing are put in it
+    ("probabilities", "grid", "fine_spacing"; `labels_on_cube` makes these labels of them)."""
     probs, winner, grid, fine_spacing = network_probabilities(network, models, params, frame, renormalise, modality)
     if keep is not None:
-        keep.update(probabilities=probs, grid=grid)
+        keep.update(probabilities=probs, grid=grid, fine_spacing=fine_spacing)
+    return labels_on_cube(probs, grid, fine_spacing, winner)
+
+
+def labels_on_cube(probs: torch.Tensor, grid: sitk.Image, fine_spacing: float,
+                   winner: np.ndarray | None = None) -> sitk.Image:
+    """MM-WHS labels (UInt16) of the probabilities (C, z, y, x) on `grid`, upsampled to (at least)
+    the network volume's resolution `fine_spacing` (`winner`: their filtered argmax, if known)."""
     input_size = grid.GetSize()[0]
-    # labels at (at least) the network volume's resolution
     fine_size = max(input_size, int(round(grid.GetSpacing()[0] * input_size / fine_spacing)))
     classes = _argmax_upsampled(probs, fine_size, winner).numpy()
     labels = sitk.GetImageFromArray(np.asarray(L.CLASS_TO_LABEL, np.uint16)[classes])
     labels.CopyInformation(_cube_geometry(grid, fine_size))
     return labels
+
+
+def fuse_over_time(probs: torch.Tensor, grid: sitk.Image, neighbours: list[tuple[torch.Tensor, sitk.Image]],
+                   weight: float) -> torch.Tensor:
+    """A frame's probabilities (C, z, y, x on `grid`) blended with its neighbours' in time:
+    (1 - n w) P + w sum_j P_j, each P_j resampled (linear) from its own cube onto `grid`; where a
+    neighbour's cube does not reach, the frame's own P stands in for it. Against neighbours that
+    all call a voxel otherwise, the frame's class p holds iff p > 1/2 + n w / (2 (1 - n w)) (0.71 at
+    n = 2, w = 0.15): confident voxels keep their class, hesitant ones (label flicker) follow the
+    neighbours'."""
+    if not neighbours or weight <= 0:
+        return probs
+    if not weight * len(neighbours) < 1:
+        raise StageError(f"temporal fusion weight {weight} x {len(neighbours)} neighbours must be < 1")
+    total = probs * (1.0 - weight * len(neighbours))
+    for other, other_grid in neighbours:
+        for c in range(probs.shape[0]):
+            image = sitk.GetImageFromArray(other[c].numpy())
+            image.CopyInformation(other_grid)
+            moved = torch.from_numpy(sitk.GetArrayFromImage(
+                sitk.Resample(image, grid, sitk.Transform(), sitk.sitkLinear, -1.0, sitk.sitkFloat32)))
+            total[c] += weight * torch.where(moved < 0, probs[c], moved)
+    return total
 
 
 def network_probabilities(network: sitk.Image, models: list[ViewModel], params: InferParams,
@@ -423,23 +456,80 @@ def segment_frame(network: sitk.Image, frame: sitk.Image, models: list[ViewModel
     return out
 
 
-def segment_files(network_path: str | os.PathLike, frame_path: str | os.PathLike, output_path: str | os.PathLike,
-                  params: InferParams = InferParams(), threads: int = 1,
-                  renormalise: Callable[[sitk.Image], sitk.Image] | None = None,
-                  modality: str | None = None) -> sitk.Image:
-    """The `segment` rule's work: read the network input and the frame, segment, write atomically."""
-    from ..imageio import write_image
-
-    torch.set_num_threads(max(1, int(threads)))
-    models = load_models(params.weights_dir, params.views)
-    network = sitk.ReadImage(str(network_path), sitk.sitkFloat32)
-    reader = sitk.ImageFileReader()  # only the frame's geometry is needed
+def _frame_grid(frame_path: str | os.PathLike) -> sitk.Image:
+    """An empty image with the frame's size, spacing, origin and direction (its voxels unread)."""
+    reader = sitk.ImageFileReader()
     reader.SetFileName(str(frame_path))
     reader.ReadImageInformation()
     frame = sitk.Image(list(reader.GetSize()), sitk.sitkUInt8)
     frame.SetSpacing(reader.GetSpacing())
     frame.SetOrigin(reader.GetOrigin())
     frame.SetDirection(reader.GetDirection())
-    labels = segment_frame(network, frame, models, params, renormalise, modality=modality)
+    return frame
+
+
+def segment_files(network_path: str | os.PathLike, frame_path: str | os.PathLike, output_path: str | os.PathLike,
+                  params: InferParams = InferParams(), threads: int = 1,
+                  renormalise: Callable[[sitk.Image], sitk.Image] | None = None,
+                  modality: str | None = None,
+                  probabilities_path: str | os.PathLike | None = None) -> sitk.Image:
+    """The `segment` rule's work: read the network input and the frame, segment, write atomically
+    (and the networks' probabilities to `probabilities_path`, for `fuse_files`)."""
+    from ..imageio import write_image
+
+    torch.set_num_threads(max(1, int(threads)))
+    models = load_models(params.weights_dir, params.views)
+    network = sitk.ReadImage(str(network_path), sitk.sitkFloat32)
+    kept = {} if probabilities_path else None
+    labels = segment_frame(network, _frame_grid(frame_path), models, params, renormalise, keep=kept,
+                           modality=modality)
+    if probabilities_path:
+        save_probabilities(probabilities_path, kept["probabilities"], kept["grid"], kept["fine_spacing"])
     write_image(labels, output_path)
     return labels
+
+
+def save_probabilities(path: str | os.PathLike, probs: torch.Tensor, grid: sitk.Image, fine_spacing: float) -> None:
+    """The networks' probabilities of one frame (float16, C x z x y x) and the cube they lie on, atomically."""
+    from ..atomic import atomic_path
+
+    with atomic_path(path, suffix=".npz") as tmp:
+        np.savez(tmp, probabilities=probs.numpy().astype(np.float16), origin=grid.GetOrigin(),
+                 spacing=grid.GetSpacing(), direction=grid.GetDirection(), fine_spacing=fine_spacing)
+
+
+def load_probabilities(path: str | os.PathLike) -> tuple[torch.Tensor, sitk.Image, float]:
+    """(probabilities (C, z, y, x) float32, the cube they lie on, the network volume's spacing)."""
+    with np.load(path) as f:
+        probs = torch.from_numpy(f["probabilities"].astype(np.float32))
+        if probs.ndim != 4 or probs.shape[0] != L.N_CLASSES:
+            raise StageError(f"{path}: probabilities of shape {tuple(probs.shape)}, not ({L.N_CLASSES}, z, y, x)")
+        grid = sitk.Image(list(probs.shape[1:][::-1]), sitk.sitkUInt8)
+        grid.SetOrigin(f["origin"].tolist())
+        grid.SetSpacing(f["spacing"].tolist())
+        grid.SetDirection(f["direction"].tolist())
+        return probs, grid, float(f["fine_spacing"])
+
+
+def fuse_files(probability_paths: list, frame_path: str | os.PathLike, output_path: str | os.PathLike,
+               params: InferParams = InferParams()) -> sitk.Image:
+    """The `fuse_segmentation` rule's work: a frame's probabilities (the first path) blended with
+    its neighbours' in time (the others; `fuse_over_time`, `params.temporal_fusion` each), the
+    component filter and argmax as in `segment_frame`, labels on the frame's grid, written atomically."""
+    from ..imageio import write_image
+
+    labels = fused_labels([load_probabilities(path) for path in probability_paths], _frame_grid(frame_path),
+                          params.temporal_fusion, params)
+    write_image(labels, output_path)
+    return labels
+
+
+def fused_labels(loaded: list[tuple[torch.Tensor, sitk.Image, float]], frame: sitk.Image, weight: float,
+                 params: InferParams = InferParams()) -> sitk.Image:
+    """MM-WHS labels on the frame's grid of a frame's probabilities (`loaded[0]`: probabilities,
+    cube, network spacing, as `load_probabilities` gives) blended with its neighbours' (the rest)."""
+    (probs, grid, fine_spacing), *others = loaded
+    fused = fuse_over_time(probs, grid, [(p, g) for p, g, _ in others], weight)
+    winner = filter_components(fused, params.component_filter or {})
+    return sitk.Resample(labels_on_cube(fused, grid, fine_spacing, winner), frame, sitk.Transform(),
+                         sitk.sitkNearestNeighbor, 0, LABEL_PIXEL_TYPE)
