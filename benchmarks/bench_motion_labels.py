@@ -273,7 +273,8 @@ class Segmenter:
         t = time.perf_counter()
         preprocess = PreprocessParams()
         predicted = segment_frame(network_input(scan, self.contrast, preprocess), scan, self.models,
-                                  InferParams(), heart_cube_normaliser(scan, self.contrast, preprocess), keep=keep)
+                                  InferParams(), heart_cube_normaliser(scan, self.contrast, preprocess), keep=keep,
+                                  modality=self.contrast)
         self.seconds.append(time.perf_counter() - t)
         return predicted, scan, label_dice(predicted, truth_on_grid)
 

@@ -55,8 +55,9 @@ class InferParams:
     roi_margin_mm: float = 20.0
     roi_min_voxel_mm: float = 1.2       # ... and no smaller than input_size x this (trained on 0.9-2.0 mm)
     # modality -> {structure: weight}: the networks' probabilities of a structure x this before the
-    # argmax (calibrated per modality, scripts/calibrate_class_prior.py; others 1; {} none)
-    class_prior: dict = field(default_factory=dict)
+    # argmax (calibrated per modality, scripts/calibrate_class_prior.py; others 1; {} none). CT's LA
+    # weight: the networks under-call the LA on CT (model card)
+    class_prior: dict = field(default_factory=lambda: {"CT": {"LA": 1.492}})
     # time series: each frame's probabilities + this x each neighbour's in the cycle (`fuse_over_time`,
     # the `fuse_segmentation` rule); 0: off
     temporal_fusion: float = 0.0
