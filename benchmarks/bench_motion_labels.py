@@ -246,11 +246,12 @@ class Segmenter:
     """Scan rendering (fixed grid and intensities per cycle) + the networks, as the workflow runs them."""
 
     def __init__(self, contrast: str, weights: Path, seed: int, ed_labels: sitk.Image,
-                 margin_mm: tuple[float, float] | None = None):
+                 margin_mm: tuple[float, float] | None = None, class_prior: dict | None = None):
         from heartmodel.phantom.from_labels import LabelRenderParams, random_grid
-        from heartmodel.segmentation.infer import load_models
+        from heartmodel.segmentation.infer import InferParams, load_models
 
         self.contrast, self.seed = contrast, seed
+        self.infer = InferParams() if class_prior is None else InferParams(class_prior=class_prior)
         self.params = LabelRenderParams(contrast=contrast, **({"margin_mm": tuple(margin_mm)} if margin_mm else {}))
         self.grid = random_grid(ed_labels, np.random.default_rng([seed, 1]), self.params)
         self.models = load_models(weights)
@@ -267,13 +268,13 @@ class Segmenter:
     def __call__(self, truth: sitk.Image, frame: int, keep: dict | None = None) -> tuple[sitk.Image, sitk.Image, dict]:
         """(predicted labels, scan, Dice per structure); `keep`: see `segment_frame`."""
         from heartmodel.preprocess import PreprocessParams, heart_cube_normaliser, network_input
-        from heartmodel.segmentation.infer import InferParams, segment_frame
+        from heartmodel.segmentation.infer import segment_frame
 
         scan, truth_on_grid = self.render(truth, frame)
         t = time.perf_counter()
         preprocess = PreprocessParams()
         predicted = segment_frame(network_input(scan, self.contrast, preprocess), scan, self.models,
-                                  InferParams(), heart_cube_normaliser(scan, self.contrast, preprocess), keep=keep,
+                                  self.infer, heart_cube_normaliser(scan, self.contrast, preprocess), keep=keep,
                                   modality=self.contrast)
         self.seconds.append(time.perf_counter() - t)
         return predicted, scan, label_dice(predicted, truth_on_grid)
@@ -321,14 +322,16 @@ def read_map(path: Path) -> sitk.Image:
 def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path, registration: dict,
               segment: str | None = None, weights: Path | None = None, seed: int = 0, name: str = "",
               elastix: bool = False, only_frames: list[int] | None = None, wall: str = "thinning",
-              margin_mm: tuple[float, float] | None = None, temporal_fusion: float | None = None) -> dict:
+              margin_mm: tuple[float, float] | None = None, temporal_fusion: float | None = None,
+              class_prior: dict | None = None) -> dict:
     """Register and propagate one known cycle; per-frame lines and a summary dict. `wall`:
     "thinning" (the wall contracts radially with the cavity) or "thickening" (it keeps its area).
     `margin_mm`: the rendered scans' field of view beyond the heart (default: the renderer's).
     `temporal_fusion` (with `segment`): each frame's probabilities are kept in `work`, and with a
     weight > 0 blended with its two neighbours' in the cycle by it each (`infer.fuse_over_time`)
-    before the argmax; that arm's labels and reference mesh are kept apart from the unfused ones."""
-    segmenter = Segmenter(segment, weights, seed, labels_img, margin_mm) if segment else None
+    before the argmax; that arm's labels and reference mesh are kept apart from the unfused ones.
+    `class_prior` (with `segment`): `segmentation.class_prior` instead of the default's."""
+    segmenter = Segmenter(segment, weights, seed, labels_img, margin_mm, class_prior) if segment else None
     true_reference = cleanup_label_map(labels_img)
     apex, base = lv_axis(true_reference)
     length = float(np.linalg.norm(base - apex))
@@ -354,7 +357,8 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     keep_cache_only_for(work, {"motion": motion_args, "frames": frames, "segment": segment, "seed": seed,
                                "weights": str(weights) if segment else None, "motion_model": MOTION_MODEL,
                                **({"wall": wall} if wall != "thinning" else {}),   # earlier caches stay valid
-                               **({"margin_mm": list(margin_mm)} if margin_mm else {})})
+                               **({"margin_mm": list(margin_mm)} if margin_mm else {}),
+                               **({"class_prior": class_prior} if class_prior is not None else {})})
     params = RegistrationParams.from_config(registration)
     if params.source != "segmentation" and segmenter is None:
         raise SystemExit(f"registration source '{params.source}' needs --segment (the rendered scans)")
@@ -700,7 +704,10 @@ def main():
                     help="with --segment: keep each frame's probabilities in --out and, W > 0, blend them with its "
                          "two neighbours' in the cycle, W each, before the argmax (segmentation.temporal_fusion); "
                          "own labels and reference mesh, same scans and probabilities as W 0 in the same --out")
+    ap.add_argument("--class-prior", choices=["config", "none"], default="config",
+                    help="with --segment: the default segmentation.class_prior, or none (every class's weight 1)")
     args = ap.parse_args()
+    class_prior = {} if args.class_prior == "none" else None
     if args.temporal_fusion is not None and not args.segment:
         raise SystemExit("--temporal-fusion needs --segment (the networks' probabilities)")
     work = args.out or Path(tempfile.mkdtemp(prefix="bench_motion_labels_"))
@@ -713,7 +720,7 @@ def main():
         motion = {"shortening": args.shortening, "contraction": args.contraction, "twist_deg": args.twist}
         rows.append(run_cycle(labels_img, motion, args.frames, work, registration, args.segment, args.weights,
                               args.seed, args.label_map[0].name, args.elastix, args.only_frames, args.wall,
-                              args.margin_mm, args.temporal_fusion))
+                              args.margin_mm, args.temporal_fusion, class_prior))
     for i in range(args.first, args.first + args.cycles):
         rng = np.random.default_rng([args.seed, 4711, i])
         path, labels_img = args.label_map[i % len(maps)], maps[i % len(maps)]
@@ -727,7 +734,7 @@ def main():
         (work / name).mkdir(exist_ok=True)
         rows.append(run_cycle(labels_img, motion, args.frames, work / name, registration, contrast, args.weights,
                               args.seed * 1000 + i, name, args.elastix, args.only_frames, args.wall,
-                              args.margin_mm, args.temporal_fusion))
+                              args.margin_mm, args.temporal_fusion, class_prior))
         rows[-1]["motion"] = motion
         write_rows(rows, args.json)   # after every cycle: a stopped family keeps the cycles it finished
     print_summaries(rows)
