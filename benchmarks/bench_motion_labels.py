@@ -358,7 +358,7 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
                                "weights": str(weights) if segment else None, "motion_model": MOTION_MODEL,
                                **({"wall": wall} if wall != "thinning" else {}),   # earlier caches stay valid
                                **({"margin_mm": list(margin_mm)} if margin_mm else {}),
-                               **({"class_prior": class_prior} if class_prior is not None else {})})
+                               **({"class_prior": segmenter.infer.class_prior} if segmenter else {})})
     params = RegistrationParams.from_config(registration)
     if params.source != "segmentation" and segmenter is None:
         raise SystemExit(f"registration source '{params.source}' needs --segment (the rendered scans)")
