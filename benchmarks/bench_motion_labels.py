@@ -3,7 +3,7 @@
     python benchmarks/bench_motion_labels.py LABEL_MAP [--frames 6] [--shortening 0.12]
         [--contraction 0.18] [--out DIR] [--segment CT|MR [--weights DIR] [--seed N]]
         [--registration KEY=JSON ...] [--cycles N [--first K]] [--elastix] [--only-frames K ...]
-        [--wall thinning|thickening] [--temporal-fusion W]
+        [--wall thinning|thickening] [--temporal-fusion W] [--ef-range LO HI] [--fade-length F]
 
 The phantom's motion (benchmarks/bench_motion.py) follows the phantom's own shapes; this takes
 any MM-WHS-style label map (yours, or a manual one) as end diastole and makes a cycle from it
@@ -335,13 +335,14 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     true_reference = cleanup_label_map(labels_img)
     apex, base = lv_axis(true_reference)
     length = float(np.linalg.norm(base - apex))
-    known = {k: v for k, v in motion_args.items() if k != "lv_ef"}
+    known = {k: v for k, v in motion_args.items() if k not in ("lv_ef", "fade_length")}
+    fade_mm = motion_args.get("fade_length", 0.4) * length
     lv = index_points(true_reference, np.argwhere(sitk.GetArrayViewFromImage(true_reference) == lab.LV)[::7])
 
     cavity = cavity_profile(true_reference, LVMotion(apex, base, 0.0, 0.0, 1.0, 1.0)) if wall == "thickening" else None
 
     def lv_motion(**change) -> LVMotion:
-        return LVMotion(apex, base, radius_mm=0.6 * length, fade_mm=0.4 * length, cavity=cavity,
+        return LVMotion(apex, base, radius_mm=0.6 * length, fade_mm=fade_mm, cavity=cavity,
                         **{**known, **change})
 
     summary = {"cycle": name, "contrast": segment or "truth", "frames": frames, "completed": 0,
@@ -626,14 +627,14 @@ def model_volume_error(model, truth: sitk.Image) -> float:
     return 100.0 * (model.volumes(model.points).sum() / 1000.0 - true_ml) / true_ml
 
 
-def random_cycle(rng: np.random.Generator, length_mm: float = 80.0) -> dict:
-    """Motion of one randomised cycle: the LV blood pool's EF drawn in 0.2-0.7 (`lv_ef`: run_cycle
+def random_cycle(rng: np.random.Generator, length_mm: float = 80.0, ef_range: tuple = (0.2, 0.7)) -> dict:
+    """Motion of one randomised cycle: the LV blood pool's EF drawn in `ef_range` (`lv_ef`: run_cycle
     solves for the radial contraction), base descent <= 15 mm, twist <= 15 deg, asymmetric and
     (half of the cycles) regionally hypokinetic contraction. The model's EF (`true_ef_pct`) is
     lower: its LA and aortic stubs contract less, and stretch as the base descends."""
     hypo = rng.random() < 0.5
     shortening = float(min(rng.uniform(0.04, 0.2), 15.0 / length_mm))
-    return {"shortening": shortening, "lv_ef": float(rng.uniform(0.2, 0.7)),
+    return {"shortening": shortening, "lv_ef": float(rng.uniform(*ef_range)),
             "twist_deg": float(rng.uniform(-15, 15)), "asymmetry": float(rng.uniform(-0.5, 0.5)),
             "hypokinesis": float(rng.uniform(0.4, 0.9) if hypo else 0.0),
             "sector_deg": float(rng.uniform(0, 360)), "sector_width_deg": float(rng.uniform(50, 120))}
@@ -697,6 +698,13 @@ def main():
     ap.add_argument("--margin-mm", type=float, nargs=2, metavar=("LO", "HI"),
                     help="with --segment: the rendered scans reach this far beyond the heart (mm, drawn per "
                          "axis; default: the renderer's 20-45), e.g. 80 120 for a wide MR field")
+    ap.add_argument("--ef-range", type=float, nargs=2, default=(0.2, 0.7), metavar=("LO", "HI"),
+                    help="with --cycles: the LV blood pool's EF drawn in this range (the same draws otherwise, "
+                         "so a seed gives the same anatomies, grids and other motion)")
+    ap.add_argument("--fade-length", type=float, default=None, metavar="F",
+                    help="the known motion fades (Gaussian s.d.) over F x the LV's length beyond 0.6 of it from "
+                         "the LV's centre (default 0.4): smaller, the LA and aortic stubs stretch more as the "
+                         "base descends; larger, they move more with it")
     ap.add_argument("--elastix", action="store_true",
                     help="also move the mesh with itk-elastix and the authors' recipe, side by side "
                          "(pip install itk-elastix)")
@@ -718,6 +726,8 @@ def main():
     if not args.cycles:
         labels_img = maps[0]
         motion = {"shortening": args.shortening, "contraction": args.contraction, "twist_deg": args.twist}
+        if args.fade_length is not None:
+            motion["fade_length"] = args.fade_length
         rows.append(run_cycle(labels_img, motion, args.frames, work, registration, args.segment, args.weights,
                               args.seed, args.label_map[0].name, args.elastix, args.only_frames, args.wall,
                               args.margin_mm, args.temporal_fusion, class_prior))
@@ -729,7 +739,9 @@ def main():
             labels_img = deformed_map(labels_img, rng)
             name += "_deformed"
         contrast = (("CT", "MR")[i % 2]) if args.segment else None
-        motion = random_cycle(rng)
+        motion = random_cycle(rng, ef_range=tuple(args.ef_range))
+        if args.fade_length is not None:
+            motion["fade_length"] = args.fade_length
         print(f"{name}: motion {json.dumps({k: round(v, 3) for k, v in motion.items()})}", flush=True)
         (work / name).mkdir(exist_ok=True)
         rows.append(run_cycle(labels_img, motion, args.frames, work / name, registration, contrast, args.weights,

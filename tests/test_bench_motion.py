@@ -70,3 +70,11 @@ def test_cap_errors_split_a_shifted_and_widened_cap():
     assert abs(wider - 0.1 * np.linalg.norm(truth[:200] - centre, axis=1).mean()) < 1e-9
     along, wider = bench.cap_errors(nodes, truth, truth, axis)
     assert along == 0.0 and wider == 0.0
+
+
+def test_a_family_drawn_in_another_ejection_fraction_range_keeps_its_other_draws():
+    for seed in range(20):
+        default = bench.random_cycle(np.random.default_rng([seed, 4711]))
+        high = bench.random_cycle(np.random.default_rng([seed, 4711]), ef_range=(0.55, 0.7))
+        assert 0.2 <= default["lv_ef"] <= 0.7 and 0.55 <= high["lv_ef"] <= 0.7
+        assert {k: v for k, v in high.items() if k != "lv_ef"} == {k: v for k, v in default.items() if k != "lv_ef"}
