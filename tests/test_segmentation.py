@@ -537,3 +537,32 @@ def test_fused_files_give_a_hesitant_frame_its_neighbours_lv_on_the_frame_grid(t
     assert same.mean() > 0.999
     assert lv_dice(direct[0]) < 0.05 and lv_dice(direct[1]) > 0.9
     assert lv_dice(fused) > 0.9           # 0.7 x 0.45 + 0.3 x 1 beats the myocardium's 0.7 x 0.55
+
+
+def test_no_first_pass_when_the_whole_cube_is_already_as_fine_as_a_heart_cube_may_be(monkeypatch, caplog):
+    import logging
+
+    from heartmodel.segmentation import infer
+
+    truth, frame, network = _toy_heart_scan(widen=1)
+    models = [ViewModel(v, IntensityOracle(), 48) for v in VIEWS]
+    passes = []
+    segment_cube = infer._segment_cube
+
+    def counted(oriented, grid, *args, **kwargs):
+        passes.append(grid.GetSize()[0])
+        return segment_cube(oriented, grid, *args, **kwargs)
+
+    monkeypatch.setattr(infer, "_segment_cube", counted)
+    voxel = network.GetSpacing()[0] * network.GetSize()[0] / 48      # the whole cube's at 48³
+    labels = {}
+    for name, locate, min_voxel in (("none", 0, 0.0), ("floored", 32, voxel * 1.01), ("run", 32, voxel * 0.99)):
+        passes.clear()
+        with caplog.at_level(logging.INFO, logger="heartmodel.segmentation.infer"):
+            out = segment_frame(network, frame, models, InferParams(input_size=0, roi_locate_size=locate,
+                                                                    roi_margin_mm=10.0, roi_min_voxel_mm=min_voxel))
+        labels[name] = (sitk.GetArrayFromImage(out), list(passes))
+    assert labels["none"][1] == [48] and labels["floored"][1] == [48] and labels["run"][1] == [32, 48]
+    assert "no 32³ first pass" in caplog.text and "fills the cube" in caplog.text
+    for name in ("floored", "run"):    # the same labels: a first pass here can only choose the whole cube
+        np.testing.assert_array_equal(labels[name][0], labels["none"][0])

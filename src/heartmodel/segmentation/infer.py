@@ -357,7 +357,12 @@ def network_probabilities(network: sitk.Image, models: list[ViewModel], params: 
     if resliced:
         log.info("oblique scan (%.0f deg from the patient axes): resliced to axial/coronal/sagittal", oblique)
     whole = _cube_geometry(oriented, input_size, np.eye(3) if resliced else None)
-    if params.roi_locate_size > 0:
+    if params.roi_locate_size > 0 and whole.GetSpacing()[0] <= params.roi_min_voxel_mm:
+        # the heart's cube keeps voxels of at least roi_min_voxel_mm: it could only be the whole cube
+        log.info("the whole cube's %.2f mm voxels are no larger than segmentation.roi_min_voxel_mm (%.2f): "
+                 "no %d³ first pass", whole.GetSpacing()[0], params.roi_min_voxel_mm, params.roi_locate_size)
+        grid = whole
+    elif params.roi_locate_size > 0:
         located = _cube_geometry(whole, params.roi_locate_size)
         _, winner = _segment_cube(oriented, located, models, params, frame, sample=resliced, weights=weights)
         grid = _heart_cube(located, winner, params.roi_margin_mm, input_size, params.roi_min_voxel_mm)
