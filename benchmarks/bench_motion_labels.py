@@ -490,7 +490,7 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
 
 
 ELASTIX = RegistrationParams(method="elastix", elastix_prealign_resolutions=4,   # the recipe, whatever the defaults
-                             elastix_prealign_coarsening=1)
+                             elastix_prealign_coarsening=1, elastix_prealign_stages=["translation", "affine"])
 
 
 class Track:

@@ -270,6 +270,10 @@ properties:
       elastix_grid_factor: {type: number, exclusiveMinimum: 0}
       elastix_prealign_resolutions: {type: integer, minimum: 0}
       elastix_prealign_coarsening: {type: integer, minimum: 1}
+      elastix_prealign_stages:
+        type: array
+        minItems: 1
+        items: {type: string, enum: [translation, rigid, affine]}
       elastix_warm_start: {type: boolean}
       image_weight: {type: number, minimum: 0, maximum: 1}
       syn_metric: {type: string, enum: [meansquares, cc]}

@@ -60,6 +60,8 @@ METHODS = {
     "elastix": dict(method="elastix", elastix_iterations=128),
     "elastix_bspline_only": dict(method="elastix", elastix_iterations=128, elastix_prealign_resolutions=0),
     "elastix_recipe_one_grid": dict(method="elastix", elastix_iterations=128, elastix_prealign_coarsening=1),
+    "elastix_rigid_prealign": dict(method="elastix", elastix_iterations=128,
+                                   elastix_prealign_stages=["translation", "rigid"]),
     "syn": dict(method="syn"),
 }
 
@@ -167,6 +169,9 @@ def test_a_negative_number_of_elastix_prealign_levels_is_a_config_error():
         RegistrationParams.from_config({"elastix_prealign_resolutions": -1})
     with pytest.raises(StageError, match="elastix_prealign_coarsening must be >= 1"):
         RegistrationParams.from_config({"elastix_prealign_coarsening": 0})
+    for stages in ([], ["translation", "similarity"]):
+        with pytest.raises(StageError, match="elastix_prealign_stages must be a non-empty list of translation, rigid"):
+            RegistrationParams.from_config({"elastix_prealign_stages": stages})
 
 
 def test_elastix_keeps_a_coarse_prealignment_in_its_field(heart):

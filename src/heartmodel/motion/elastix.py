@@ -40,7 +40,8 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
                          iterations: int = 256, grid_factor: float = 0.8, seed: int = 1,
                          images: tuple[sitk.Image, sitk.Image] | None = None,
                          image_weight: float = 0.5, prealign_resolutions: int = 4,
-                         prealign_coarsening: int = 1, initial: sitk.Image | None = None) -> sitk.Image:
+                         prealign_coarsening: int = 1, initial: sitk.Image | None = None,
+                         prealign_stages: tuple[str, ...] = ("translation", "affine")) -> sitk.Image:
     """The displacement (VectorFloat64, mm) on `fixed`'s grid sending fixed points into `moving`.
 
     `fixed` and `moving` share a grid (the cropped reference); label maps get the authors'
@@ -51,6 +52,8 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     stages (4, elastix's default, is the recipe; 0 leaves both out, the B-spline alone).
     `prealign_coarsening` > 1: those two stages see the maps on a grid this many times coarser,
     in a first elastix run whose transform starts the B-spline's (1, the recipe: one run, one grid).
+    `prealign_stages`: elastix's default maps run in turn before the B-spline (the recipe: translation,
+    affine; `rigid` is elastix's Euler transform, no scaling or shear).
     `initial`: a displacement (any grid over the same space) this function returned for another
     frame against the same fixed map (a warm start): elastix applies it first (an external ITK
     transform) and the B-spline alone, no translation or affine stage, finds what is left; the
@@ -78,7 +81,7 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     channels = channels_on(spacing)
     maps = dict(n_channels=len(channels), prealign_resolutions=prealign_resolutions, iterations=iterations,
                 final_grid_voxels=final_grid_voxels, seed=seed, image_weight=image_weight)
-    prealign = ("translation", "affine") if prealign_resolutions > 0 else ()
+    prealign = tuple(prealign_stages) if prealign_resolutions > 0 else ()
     try:
         if start is not None:   # the B-spline alone, applied after the warm start's field
             transform = _run(channels, _parameter_maps(("bspline",), **maps), external=_itk_field_transform(start))

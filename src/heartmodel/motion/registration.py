@@ -31,6 +31,7 @@ from .syn import syn_available, syn_displacement
 
 METHODS = ("demons", "diffeomorphic_demons", "bspline", "elastix", "syn")
 SOURCES = ("segmentation", "image", "segmentation+image")
+PREALIGN_STAGES = ("translation", "rigid", "affine")   # elastix default parameter maps before the B-spline
 
 
 @dataclass
@@ -55,8 +56,9 @@ class RegistrationParams:
     elastix_final_grid_voxels: int = 18  # method elastix: final B-spline grid spacing (voxels of its grid)
     elastix_iterations: int = 256       # ... iterations per resolution
     elastix_grid_factor: float = 0.8    # ... its grid spacing = this x the finest spacing of the frame
-    elastix_prealign_resolutions: int = 4   # ... pyramid levels of its translation and affine stages (0: none)
+    elastix_prealign_resolutions: int = 4   # ... pyramid levels of its pre-alignment stages (0: none)
     elastix_prealign_coarsening: int = 2    # ... those stages on a grid this many times coarser (1: the recipe)
+    elastix_prealign_stages: list = field(default_factory=lambda: ["translation", "affine"])   # ... which, in turn
     elastix_warm_start: bool = False    # ... each frame starts from the field of its neighbour nearer the reference
     image_weight: float = 0.5           # source segmentation+image: weight of the scans' metric (labels: 1 - it)
     syn_metric: str = "meansquares"     # method syn (antspyx): meansquares | cc
@@ -91,6 +93,10 @@ class RegistrationParams:
         if int(self.elastix_prealign_coarsening) < 1:
             raise StageError("registration.elastix_prealign_coarsening must be >= 1 (1: the B-spline's grid), "
                              f"not {self.elastix_prealign_coarsening}")
+        stages = list(self.elastix_prealign_stages)
+        if not stages or any(s not in PREALIGN_STAGES for s in stages):
+            raise StageError("registration.elastix_prealign_stages must be a non-empty list of "
+                             f"{', '.join(PREALIGN_STAGES)} (no stage: elastix_prealign_resolutions 0), not {stages}")
         if self.elastix_warm_start and self.method != "elastix":
             raise StageError(f"registration.elastix_warm_start needs method 'elastix', not '{self.method}'")
         if not 0.0 <= float(self.image_weight) <= 1.0:
@@ -235,7 +241,8 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
             fixed_raw, moving_raw, is_label, params.elastix_final_grid_voxels, params.elastix_iterations,
             params.elastix_grid_factor, params.seed, images=tuple(scans) if scans else None,
             image_weight=params.image_weight, prealign_resolutions=params.elastix_prealign_resolutions,
-            prealign_coarsening=params.elastix_prealign_coarsening, initial=initial)
+            prealign_coarsening=params.elastix_prealign_coarsening,
+            prealign_stages=tuple(params.elastix_prealign_stages), initial=initial)
     elif params.method == "bspline":
         displacement = bspline_stage(fixed, moving, affine, params)
     elif params.method == "syn":
