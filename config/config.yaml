@@ -217,8 +217,8 @@ registration:
   elastix_final_grid_voxels: 18   # method elastix: final B-spline grid spacing, voxels
   elastix_iterations: 256         # ... iterations per resolution
   elastix_grid_factor: 0.8        # ... label maps resampled to this x their finest spacing
-  elastix_prealign_resolutions: 4 # ... pyramid levels of its translation and affine stages (0: none)
-  elastix_prealign_coarsening: 2  # ... those two stages on a grid this many times coarser (1: the recipe's one grid)
+  elastix_prealign_resolutions: 4 # ... pyramid levels of its pre-alignment stages (0: none)
+  elastix_prealign_coarsening: 2  # ... those stages on a grid this many times coarser (1: the recipe's one grid)
   elastix_prealign_stages: [translation, affine]  # ... which stages, in turn (translation | rigid | affine)
   elastix_warm_start: false       # ... each frame's B-spline refines its neighbour's field (nearer the reference)
   image_weight: 0.5               # source segmentation+image: weight of the scans' metric (labels: 1 - it)
