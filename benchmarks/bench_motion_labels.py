@@ -64,6 +64,7 @@ from heartmodel.geometry.cleanup import cleanup_label_map  # noqa: E402
 from heartmodel.geometry.meshcomplete import write_mesh_complete  # noqa: E402
 from heartmodel.geometry.pipeline import build_model  # noqa: E402
 from heartmodel.imageio import index_points  # noqa: E402
+from heartmodel.motion.elastix import RECIPE_PREALIGN_STAGES  # noqa: E402
 from heartmodel.motion.model import load_mesh_complete  # noqa: E402
 from heartmodel.motion.propagate import PropagationParams, project_caps, propagate_mesh  # noqa: E402
 from heartmodel.motion.registration import (RegistrationParams, register_frame, register_to_reference,  # noqa: E402
@@ -289,6 +290,7 @@ def label_dice(predicted: sitk.Image, truth: sitk.Image) -> dict:
     return dice
 
 
+FADE_LENGTH = 0.4   # the known motion's default fade (Gaussian s.d.), as a fraction of the LV's length
 MOTION_MODEL = 3   # LVMotion's version: change it when the known motion changes, so no cache outlives it
 CACHED = ("truth_*.nii.gz", "cleaned_*.nii.gz", "segmentation_*.json", "scan_*.nii.gz", "probabilities_*.npz")
 
@@ -336,7 +338,7 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     apex, base = lv_axis(true_reference)
     length = float(np.linalg.norm(base - apex))
     known = {k: v for k, v in motion_args.items() if k not in ("lv_ef", "fade_length")}
-    fade_mm = motion_args.get("fade_length", 0.4) * length
+    fade_mm = motion_args.get("fade_length", FADE_LENGTH) * length
     lv = index_points(true_reference, np.argwhere(sitk.GetArrayViewFromImage(true_reference) == lab.LV)[::7])
 
     cavity = cavity_profile(true_reference, LVMotion(apex, base, 0.0, 0.0, 1.0, 1.0)) if wall == "thickening" else None
@@ -490,7 +492,7 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
 
 
 ELASTIX = RegistrationParams(method="elastix", elastix_prealign_resolutions=4,   # the recipe, whatever the defaults
-                             elastix_prealign_coarsening=1, elastix_prealign_stages=["translation", "affine"])
+                             elastix_prealign_coarsening=1, elastix_prealign_stages=list(RECIPE_PREALIGN_STAGES))
 
 
 class Track:
@@ -627,7 +629,10 @@ def model_volume_error(model, truth: sitk.Image) -> float:
     return 100.0 * (model.volumes(model.points).sum() / 1000.0 - true_ml) / true_ml
 
 
-def random_cycle(rng: np.random.Generator, length_mm: float = 80.0, ef_range: tuple = (0.2, 0.7)) -> dict:
+EF_RANGE = (0.2, 0.7)   # the randomised families' LV ejection fractions (#14)
+
+
+def random_cycle(rng: np.random.Generator, length_mm: float = 80.0, ef_range: tuple = EF_RANGE) -> dict:
     """Motion of one randomised cycle: the LV blood pool's EF drawn in `ef_range` (`lv_ef`: run_cycle
     solves for the radial contraction), base descent <= 15 mm, twist <= 15 deg, asymmetric and
     (half of the cycles) regionally hypokinetic contraction. The model's EF (`true_ef_pct`) is
@@ -698,13 +703,13 @@ def main():
     ap.add_argument("--margin-mm", type=float, nargs=2, metavar=("LO", "HI"),
                     help="with --segment: the rendered scans reach this far beyond the heart (mm, drawn per "
                          "axis; default: the renderer's 20-45), e.g. 80 120 for a wide MR field")
-    ap.add_argument("--ef-range", type=float, nargs=2, default=(0.2, 0.7), metavar=("LO", "HI"),
+    ap.add_argument("--ef-range", type=float, nargs=2, default=EF_RANGE, metavar=("LO", "HI"),
                     help="with --cycles: the LV blood pool's EF drawn in this range (the same draws otherwise, "
                          "so a seed gives the same anatomies, grids and other motion)")
     ap.add_argument("--fade-length", type=float, default=None, metavar="F",
                     help="the known motion fades (Gaussian s.d.) over F x the LV's length beyond 0.6 of it from "
-                         "the LV's centre (default 0.4): smaller, the LA and aortic stubs stretch more as the "
-                         "base descends; larger, they move more with it")
+                         f"the LV's centre (default {FADE_LENGTH}): smaller, the LA and aortic stubs stretch more "
+                         "as the base descends; larger, they move more with it")
     ap.add_argument("--elastix", action="store_true",
                     help="also move the mesh with itk-elastix and the authors' recipe, side by side "
                          "(pip install itk-elastix)")
@@ -723,11 +728,10 @@ def main():
     registration = {k: json.loads(v) for k, _, v in (item.partition("=") for item in args.registration)}
     maps = [read_map(path) for path in args.label_map]
     rows = []
+    fade = {} if args.fade_length is None else {"fade_length": args.fade_length}   # absent: old caches stay valid
     if not args.cycles:
         labels_img = maps[0]
-        motion = {"shortening": args.shortening, "contraction": args.contraction, "twist_deg": args.twist}
-        if args.fade_length is not None:
-            motion["fade_length"] = args.fade_length
+        motion = {"shortening": args.shortening, "contraction": args.contraction, "twist_deg": args.twist, **fade}
         rows.append(run_cycle(labels_img, motion, args.frames, work, registration, args.segment, args.weights,
                               args.seed, args.label_map[0].name, args.elastix, args.only_frames, args.wall,
                               args.margin_mm, args.temporal_fusion, class_prior))
@@ -739,9 +743,7 @@ def main():
             labels_img = deformed_map(labels_img, rng)
             name += "_deformed"
         contrast = (("CT", "MR")[i % 2]) if args.segment else None
-        motion = random_cycle(rng, ef_range=tuple(args.ef_range))
-        if args.fade_length is not None:
-            motion["fade_length"] = args.fade_length
+        motion = {**random_cycle(rng, ef_range=tuple(args.ef_range)), **fade}
         print(f"{name}: motion {json.dumps({k: round(v, 3) for k, v in motion.items()})}", flush=True)
         (work / name).mkdir(exist_ok=True)
         rows.append(run_cycle(labels_img, motion, args.frames, work / name, registration, contrast, args.weights,

@@ -36,12 +36,15 @@ def elastix_available() -> bool:
         return False
 
 
+RECIPE_PREALIGN_STAGES = ("translation", "affine")   # Kong & Shadden: translation -> affine -> B-spline
+
+
 def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, final_grid_voxels: int = 18,
                          iterations: int = 256, grid_factor: float = 0.8, seed: int = 1,
                          images: tuple[sitk.Image, sitk.Image] | None = None,
                          image_weight: float = 0.5, prealign_resolutions: int = 4,
                          prealign_coarsening: int = 1, initial: sitk.Image | None = None,
-                         prealign_stages: tuple[str, ...] = ("translation", "affine")) -> sitk.Image:
+                         prealign_stages: tuple[str, ...] = RECIPE_PREALIGN_STAGES) -> sitk.Image:
     """The displacement (VectorFloat64, mm) on `fixed`'s grid sending fixed points into `moving`.
 
     `fixed` and `moving` share a grid (the cropped reference); label maps get the authors'

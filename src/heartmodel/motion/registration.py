@@ -23,7 +23,7 @@ import SimpleITK as sitk
 
 from ..errors import StageError
 from ..imageio import same_grid
-from .elastix import elastix_available, elastix_registration
+from .elastix import RECIPE_PREALIGN_STAGES, elastix_available, elastix_registration
 from .features import FeatureParams, image_feature, label_feature
 from .lvprior import LVPriorParams, apply_lv_prior
 from .syn import METRICS as SYN_METRICS
@@ -58,7 +58,7 @@ class RegistrationParams:
     elastix_grid_factor: float = 0.8    # ... its grid spacing = this x the finest spacing of the frame
     elastix_prealign_resolutions: int = 4   # ... pyramid levels of its pre-alignment stages (0: none)
     elastix_prealign_coarsening: int = 2    # ... those stages on a grid this many times coarser (1: the recipe)
-    elastix_prealign_stages: list = field(default_factory=lambda: ["translation", "affine"])   # ... which, in turn
+    elastix_prealign_stages: list = field(default_factory=lambda: list(RECIPE_PREALIGN_STAGES))   # ... which, in turn
     elastix_warm_start: bool = False    # ... each frame starts from the field of its neighbour nearer the reference
     image_weight: float = 0.5           # source segmentation+image: weight of the scans' metric (labels: 1 - it)
     syn_metric: str = "meansquares"     # method syn (antspyx): meansquares | cc
