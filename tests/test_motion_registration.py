@@ -284,12 +284,14 @@ def test_bad_config_is_refused():
         RegistrationParams.from_config({"syn_metric": "mattes"})
 
 
-def test_empty_frame_is_a_stage_error(heart):
+@pytest.mark.parametrize("method", ["demons", "elastix"])
+def test_empty_frame_is_a_stage_error(heart, method):
+    """A frame without an LV is refused by name, before any registration (elastix builds no distance maps)."""
     _, _, ref, _ = heart
     empty = sitk.Image(ref.GetSize(), ref.GetPixelID())
     empty.CopyInformation(ref)
-    with pytest.raises(StageError):
-        register_frame(ref, empty, RegistrationParams(**FAST))
+    with pytest.raises(StageError, match="no LV"):
+        register_frame(ref, empty, RegistrationParams(**dict(FAST, method=method)))
 
 
 def test_lv_prior_keeps_the_wall_normal_motion_and_takes_the_lv_motion_inside():

@@ -70,7 +70,7 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     spacing = grid_factor * min(fixed.GetSpacing())
 
     interpolator = sitk.sitkNearestNeighbor if is_label else sitk.sitkLinear
-    sources = [tuple(_label_intensities(im) if is_label else im for im in (fixed, moving))]
+    sources = [tuple(label_intensities(im) if is_label else im for im in (fixed, moving))]
     if images is not None:
         sources.append(intensity_pair(*images))
 
@@ -137,7 +137,8 @@ def _on_grid(image: sitk.Image, reference: sitk.Image, step: float, interpolator
                                  reference.GetDirection(), 0.0, sitk.sitkFloat32))
 
 
-def _label_intensities(labels: sitk.Image) -> sitk.Image:
+def label_intensities(labels: sitk.Image) -> sitk.Image:
+    """The label map as the recipe registers it: each structure its own intensity (float32)."""
     a = sitk.GetArrayViewFromImage(labels)
     values = np.zeros(a.shape, np.float32)
     for label, intensity in LABEL_INTENSITIES:

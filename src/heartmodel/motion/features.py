@@ -32,8 +32,14 @@ class FeatureParams:
     outflow_band_mm: float = 0.0        # > 0: LA and Ao count only within this of the LV (0: everywhere)
 
 
+def require_lv(labels: sitk.Image) -> None:
+    if not np.any(sitk.GetArrayViewFromImage(labels) == lab.LV):
+        raise StageError(f"label map has no LV (label {lab.LV}): nothing to register")
+
+
 def label_feature(labels: sitk.Image, params: FeatureParams) -> sitk.Image:
     """Weighted sum of clamped, shifted signed distance maps (mm, 0 far outside) as float32."""
+    require_lv(labels)
     present = sitk.GetArrayViewFromImage(labels)
     feature = None
     for name, weight in params.label_weights.items():
@@ -44,8 +50,6 @@ def label_feature(labels: sitk.Image, params: FeatureParams) -> sitk.Image:
             continue
         value = LABEL_VALUES[name]
         if not np.any(present == value):
-            if name == "LV":
-                raise StageError("label map has no LV (label 500): nothing to register")
             continue  # a missing LA/Ao in one frame only weakens the feature
         mask = sitk.Equal(labels, value)
         dist = sitk.SignedMaurerDistanceMap(mask, insideIsPositive=True, squaredDistance=False,

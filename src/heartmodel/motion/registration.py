@@ -23,8 +23,8 @@ import SimpleITK as sitk
 
 from ..errors import StageError
 from ..imageio import same_grid
-from .elastix import RECIPE_PREALIGN_STAGES, elastix_available, elastix_registration
-from .features import FeatureParams, image_feature, label_feature
+from .elastix import RECIPE_PREALIGN_STAGES, elastix_available, elastix_registration, label_intensities
+from .features import FeatureParams, image_feature, label_feature, require_lv
 from .lvprior import LVPriorParams, apply_lv_prior
 from .syn import METRICS as SYN_METRICS
 from .syn import syn_available, syn_displacement
@@ -226,7 +226,12 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
         scans = [on_reference_grid(sitk.Cast(im, sitk.sitkFloat32), reference, False) for im in images]
     fixed_raw, moving_raw, *scans = crop_to_heart([reference, frame, *scans], crop_masks, params.crop_margin_mm,
                                                   crop_points)
-    if is_label:
+    if is_label and params.method == "elastix":
+        # elastix registers the label maps themselves; its inputs serve the diagnostics (no distance maps: 0.5 s)
+        for labels in (fixed_raw, moving_raw):
+            require_lv(labels)
+        fixed, moving = label_intensities(fixed_raw), label_intensities(moving_raw)
+    elif is_label:
         fixed = label_feature(fixed_raw, params.features())
         moving = label_feature(moving_raw, params.features())
     else:
@@ -388,10 +393,12 @@ def jacobian_determinant(displacement: sitk.Image) -> np.ndarray:
     u = sitk.GetArrayFromImage(displacement).astype(np.float64)      # (z, y, x, 3)
     spacing = np.asarray(displacement.GetSpacing())
     direction = np.asarray(displacement.GetDirection()).reshape(3, 3)
-    # G[..., i, k] = du_i / d(xi_k), xi_k physical distance along grid axis k (x, y, z)
-    grads = np.stack([np.stack(np.gradient(u[..., i], *spacing[::-1])[::-1], axis=-1) for i in range(3)], axis=-2)
-    jac = np.eye(3) + grads @ direction.T
-    return np.linalg.det(jac)
+    # g[i][k] = du_i / d(xi_k), xi_k physical distance along grid axis k (x, y, z)
+    g = [np.gradient(u[..., i], *spacing[::-1])[::-1] for i in range(3)]
+    # J = I + g D^T, one (z, y, x) array per entry; its determinant written out (4x faster than a batched LAPACK det)
+    j = [[float(i == c) + sum(g[i][k] * direction[c, k] for k in range(3)) for c in range(3)] for i in range(3)]
+    return (j[0][0] * (j[1][1] * j[2][2] - j[1][2] * j[2][1]) - j[0][1] * (j[1][0] * j[2][2] - j[1][2] * j[2][0])
+            + j[0][2] * (j[1][0] * j[2][1] - j[1][1] * j[2][0]))
 
 
 def field_diagnostics(displacement: sitk.Image, fixed: sitk.Image, moving: sitk.Image) -> dict:
