@@ -274,6 +274,11 @@ properties:
         type: array
         minItems: 1
         items: {type: string, enum: [translation, rigid, affine]}
+      elastix_label_intensities:
+        type: object
+        required: [LV]
+        propertyNames: {enum: [LV_myocardium, LA, LV, RA, RV, Ao, PA]}
+        additionalProperties: {type: number, exclusiveMinimum: 0}
       elastix_warm_start: {type: boolean}
       image_weight: {type: number, minimum: 0, maximum: 1}
       syn_metric: {type: string, enum: [meansquares, cc]}

@@ -220,6 +220,7 @@ registration:
   elastix_prealign_resolutions: 4 # ... pyramid levels of its pre-alignment stages (0: none)
   elastix_prealign_coarsening: 2  # ... those stages on a grid this many times coarser (1: the recipe's one grid)
   elastix_prealign_stages: [translation, affine]  # ... which stages, in turn (translation | rigid | affine)
+  elastix_label_intensities: {LV_myocardium: 100, LA: 110, LV: 120, Ao: 130}  # ... the label maps as elastix sees them (the recipe's)
   elastix_warm_start: false       # ... each frame's B-spline refines its neighbour's field (nearer the reference)
   image_weight: 0.5               # source segmentation+image: weight of the scans' metric (labels: 1 - it)
   syn_metric: meansquares         # method syn (needs antspyx): ANTs SyN on the feature images; meansquares | cc

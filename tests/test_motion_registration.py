@@ -8,6 +8,7 @@ import SimpleITK as sitk
 
 from heartmodel import labels as lab
 from heartmodel.errors import StageError
+from heartmodel.motion.elastix import label_intensities
 from heartmodel.motion.features import FeatureParams, label_feature
 from heartmodel.motion.lvprior import LVPriorParams, apply_lv_prior
 from heartmodel.motion.model import MeshModel
@@ -282,6 +283,21 @@ def test_bad_config_is_refused():
         RegistrationParams.from_config({"method": "syn", "shrink_factors": [4, 2, 1], "syn_iterations": [10]})
     with pytest.raises(StageError, match="syn_metric"):
         RegistrationParams.from_config({"syn_metric": "mattes"})
+
+
+def test_elastix_label_intensities_give_each_structure_its_value_and_are_checked(heart):
+    labels = sitk.GetArrayFromImage(heart[2])
+    labels[:2] = lab.LV_MYO                   # the synthetic heart has no myocardium label
+    ref = sitk.GetImageFromArray(labels)
+    assert all((labels == v).any() for v in (lab.LV, lab.LA, lab.AO))
+    chosen = sitk.GetArrayFromImage(label_intensities(ref, {"LV": 160.0, "LA": 40.0}))
+    assert (chosen[labels == lab.LV] == 160).all() and (chosen[labels == lab.LA] == 40).all()
+    assert (chosen[labels == lab.AO] == 0).all() and (chosen[labels == 0] == 0).all()   # not named: background
+    recipe = sitk.GetArrayFromImage(label_intensities(ref))
+    assert [recipe[labels == v][0] for v in (lab.LV_MYO, lab.LA, lab.LV, lab.AO)] == [100, 110, 120, 130]
+    for bad in ({"LA": 40}, {"LV": 0}, {"LV": 1, "RAA": 2}):
+        with pytest.raises(StageError, match="elastix_label_intensities must give the LV"):
+            RegistrationParams.from_config({"elastix_label_intensities": bad})
 
 
 @pytest.mark.parametrize("method", ["demons", "elastix"])

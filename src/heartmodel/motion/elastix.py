@@ -3,7 +3,7 @@ translation and affine stages on a 2x coarser grid, `prealign_coarsening`).
 
 Kong & Shadden registered the processed segmentations with elastix: translation -> affine ->
 B-spline, AdvancedMeanSquares, 256 iterations, final B-spline grid 18 voxels, the label maps
-(myocardium, LA, LV, Ao as 100, 110, 120, 130) resampled to 0.8 x their finest spacing. Its
+(myocardium, LA, LV, Ao as 100, 110, 120, 130: `registration.elastix_label_intensities`) resampled to 0.8 x their finest spacing. Its
 B-spline field is smooth on the scale of its grid, which carries the vessel stubs along with
 their valves where the labels show no edge. itk-elastix (with ITK's Python modules, ~1.6 GB
 installed) is in requirements.txt; without it this method is refused with a clear message.
@@ -20,7 +20,7 @@ import SimpleITK as sitk
 from .. import labels as lab
 from ..errors import StageError
 
-LABEL_INTENSITIES = ((lab.LV_MYO, 100.0), (lab.LA, 110.0), (lab.LV, 120.0), (lab.AO, 130.0))
+RECIPE_LABEL_INTENSITIES = {"LV_myocardium": 100.0, "LA": 110.0, "LV": 120.0, "Ao": 130.0}   # structure -> intensity
 
 
 def itk_module():
@@ -44,7 +44,8 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
                          images: tuple[sitk.Image, sitk.Image] | None = None,
                          image_weight: float = 0.5, prealign_resolutions: int = 4,
                          prealign_coarsening: int = 1, initial: sitk.Image | None = None,
-                         prealign_stages: tuple[str, ...] = RECIPE_PREALIGN_STAGES) -> sitk.Image:
+                         prealign_stages: tuple[str, ...] = RECIPE_PREALIGN_STAGES,
+                         intensities: dict[str, float] | None = None) -> sitk.Image:
     """The displacement (VectorFloat64, mm) on `fixed`'s grid sending fixed points into `moving`.
 
     `fixed` and `moving` share a grid (the cropped reference); label maps get the authors'
@@ -57,6 +58,7 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     in a first elastix run whose transform starts the B-spline's (1, the recipe: one run, one grid).
     `prealign_stages`: elastix's default maps run in turn before the B-spline (the recipe: translation,
     affine; `rigid` is elastix's Euler transform, no scaling or shear).
+    `intensities`: label maps' structure -> intensity (MM-WHS names; the recipe's when None).
     `initial`: a displacement (any grid over the same space) this function returned for another
     frame against the same fixed map (a warm start): elastix applies it first (an external ITK
     transform) and the B-spline alone, no translation or affine stage, finds what is left; the
@@ -70,7 +72,7 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     spacing = grid_factor * min(fixed.GetSpacing())
 
     interpolator = sitk.sitkNearestNeighbor if is_label else sitk.sitkLinear
-    sources = [tuple(label_intensities(im) if is_label else im for im in (fixed, moving))]
+    sources = [tuple(label_intensities(im, intensities) if is_label else im for im in (fixed, moving))]
     if images is not None:
         sources.append(intensity_pair(*images))
 
@@ -137,12 +139,13 @@ def _on_grid(image: sitk.Image, reference: sitk.Image, step: float, interpolator
                                  reference.GetDirection(), 0.0, sitk.sitkFloat32))
 
 
-def label_intensities(labels: sitk.Image) -> sitk.Image:
-    """The label map as the recipe registers it: each structure its own intensity (float32)."""
+def label_intensities(labels: sitk.Image, intensities: dict[str, float] | None = None) -> sitk.Image:
+    """The label map as elastix registers it: each structure its intensity (the recipe's by default;
+    others background), float32."""
     a = sitk.GetArrayViewFromImage(labels)
     values = np.zeros(a.shape, np.float32)
-    for label, intensity in LABEL_INTENSITIES:
-        values[a == label] = intensity
+    for name, intensity in (RECIPE_LABEL_INTENSITIES if intensities is None else intensities).items():
+        values[a == lab.MMWHS_LABELS[name]] = float(intensity)
     out = sitk.GetImageFromArray(values)
     out.CopyInformation(labels)
     return out

@@ -21,9 +21,11 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 import SimpleITK as sitk
 
+from .. import labels as lab
 from ..errors import StageError
 from ..imageio import same_grid
-from .elastix import RECIPE_PREALIGN_STAGES, elastix_available, elastix_registration, label_intensities
+from .elastix import (RECIPE_LABEL_INTENSITIES, RECIPE_PREALIGN_STAGES, elastix_available, elastix_registration,
+                      label_intensities)
 from .features import FeatureParams, image_feature, label_feature, require_lv
 from .lvprior import LVPriorParams, apply_lv_prior
 from .syn import METRICS as SYN_METRICS
@@ -59,6 +61,7 @@ class RegistrationParams:
     elastix_prealign_resolutions: int = 4   # ... pyramid levels of its pre-alignment stages (0: none)
     elastix_prealign_coarsening: int = 2    # ... those stages on a grid this many times coarser (1: the recipe)
     elastix_prealign_stages: list = field(default_factory=lambda: list(RECIPE_PREALIGN_STAGES))   # ... which, in turn
+    elastix_label_intensities: dict = field(default_factory=lambda: dict(RECIPE_LABEL_INTENSITIES))   # ... structure -> value
     elastix_warm_start: bool = False    # ... each frame starts from the field of its neighbour nearer the reference
     image_weight: float = 0.5           # source segmentation+image: weight of the scans' metric (labels: 1 - it)
     syn_metric: str = "meansquares"     # method syn (antspyx): meansquares | cc
@@ -97,6 +100,11 @@ class RegistrationParams:
         if not stages or any(s not in PREALIGN_STAGES for s in stages):
             raise StageError("registration.elastix_prealign_stages must be a non-empty list of "
                              f"{', '.join(PREALIGN_STAGES)} (no stage: elastix_prealign_resolutions 0), not {stages}")
+        values = dict(self.elastix_label_intensities)
+        if (not values or set(values) - set(lab.MMWHS_LABELS) or "LV" not in values
+                or any(not isinstance(v, (int, float)) or v <= 0 for v in values.values())):
+            raise StageError("registration.elastix_label_intensities must give the LV and any of "
+                             f"{', '.join(lab.MMWHS_LABELS)} each a positive intensity (background is 0), not {values}")
         if self.elastix_warm_start and self.method != "elastix":
             raise StageError(f"registration.elastix_warm_start needs method 'elastix', not '{self.method}'")
         if not 0.0 <= float(self.image_weight) <= 1.0:
@@ -230,7 +238,7 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
         # elastix registers the label maps themselves; its inputs serve the diagnostics (no distance maps: 0.5 s)
         for labels in (fixed_raw, moving_raw):
             require_lv(labels)
-        fixed, moving = label_intensities(fixed_raw), label_intensities(moving_raw)
+        fixed, moving = (label_intensities(m, params.elastix_label_intensities) for m in (fixed_raw, moving_raw))
     elif is_label:
         fixed = label_feature(fixed_raw, params.features())
         moving = label_feature(moving_raw, params.features())
@@ -247,7 +255,8 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
             params.elastix_grid_factor, params.seed, images=tuple(scans) if scans else None,
             image_weight=params.image_weight, prealign_resolutions=params.elastix_prealign_resolutions,
             prealign_coarsening=params.elastix_prealign_coarsening,
-            prealign_stages=tuple(params.elastix_prealign_stages), initial=initial)
+            prealign_stages=tuple(params.elastix_prealign_stages), intensities=params.elastix_label_intensities,
+            initial=initial)
     elif params.method == "bspline":
         displacement = bspline_stage(fixed, moving, affine, params)
     elif params.method == "syn":
