@@ -4,9 +4,10 @@ translation and affine stages on a 2x coarser grid, `prealign_coarsening`).
 Kong & Shadden registered the processed segmentations with elastix: translation -> affine ->
 B-spline, AdvancedMeanSquares, 256 iterations, final B-spline grid 18 voxels, the label maps
 (myocardium, LA, LV, Ao as 100, 110, 120, 130: `registration.elastix_label_intensities`)
-resampled to 0.8 x their finest spacing. Its B-spline field is smooth on the scale of its grid, which carries the vessel stubs along with
-their valves where the labels show no edge. itk-elastix (with ITK's Python modules, ~1.6 GB
-installed) is in requirements.txt; without it this method is refused with a clear message.
+resampled to 0.8 x their finest spacing. Its B-spline field is smooth on the scale of its grid,
+which carries the vessel stubs along with their valves where the labels show no edge. itk-elastix
+(with ITK's Python modules, ~1.6 GB installed) is in requirements.txt; without it this method is
+refused with a clear message.
 """
 
 from __future__ import annotations
