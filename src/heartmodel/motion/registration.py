@@ -101,7 +101,7 @@ class RegistrationParams:
             raise StageError("registration.elastix_prealign_stages must be a non-empty list of "
                              f"{', '.join(PREALIGN_STAGES)} (no stage: elastix_prealign_resolutions 0), not {stages}")
         values = dict(self.elastix_label_intensities)
-        if (not values or set(values) - set(lab.MMWHS_LABELS) or "LV" not in values
+        if ("LV" not in values or set(values) - set(lab.MMWHS_LABELS)
                 or any(not isinstance(v, (int, float)) or v <= 0 for v in values.values())):
             raise StageError("registration.elastix_label_intensities must give the LV and any of "
                              f"{', '.join(lab.MMWHS_LABELS)} each a positive intensity (background is 0), not {values}")
