@@ -30,7 +30,9 @@ nodes of each cap alone account for (the rest is the wall): label maps show how 
 along its normal, not how a vessel stub slides along itself, so the caps' position along the
 stubs is the least observable part of the motion; the mitral cap's error is split further into its
 centroid's along the LV's long axis (its rim's beside it) and its mean radial error (> 0: the cap
-is wider than the truth). ITK's elastix module loads once per process (~12 s; `elastix_load_s`),
+is wider than the truth). Beside them, how well the reference's labels, pulled back by the field,
+agree with the frame's (Dice per structure, `registration.warn_label_dice`; a cycle's lowest is
+`min_label_dice`). ITK's elastix module loads once per process (~12 s; `elastix_load_s`),
 before the first frame is timed, as the workflow's `register_frames` job loads it once per case.
 
 `--temporal-fusion W` (with `--segment`): every frame's probabilities are blended with its two
@@ -468,11 +470,12 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
             try:
                 t = time.perf_counter()
                 if track.label == "elastix":    # the authors' recipe (heartmodel.motion.elastix), on the labels
-                    field = register_frame(reference, frame, ELASTIX, crop_points=model.points).field
+                    result = register_frame(reference, frame, ELASTIX, crop_points=model.points)
                 else:
                     result = register_to_reference(reference, frame, params, crop_points=model.points,
                                                    scans=scans, initial=fields.get(neighbour))
-                    field = fields[k] = result.field
+                    fields[k] = result.field
+                field = result.field
                 seconds = time.perf_counter() - t
                 moved = propagate_mesh(model, field, PropagationParams(), what=f"frame {k}")
             except Exception as exc:  # a fold the repair refuses (or a frame without a model): go on
@@ -480,7 +483,8 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
                 track.failures.append(str(exc) if named else f"frame {k}: {exc}")
                 print(f"{name}{track.tag} frame {k} (s {scale:.2f}): NOT PROPAGATED: {exc}", flush=True)
                 continue
-            print(f"{name}{track.tag} frame {k} (s {scale:.2f}): " + track.add(moved, truth, seconds), flush=True)
+            print(f"{name}{track.tag} frame {k} (s {scale:.2f}): "
+                  + track.add(moved, truth, seconds, result.info.get("label_dice_after", {})), flush=True)
     for track in tracks:
         summary.update(track.summary())
         summary[f"{track.prefix}within_criteria"] = within_criteria(summary, track.prefix)
@@ -504,9 +508,9 @@ class Track:
         v0 = model.volumes(model.points).sum()
         self.est, self.true = [v0], [v0]
         self.seconds, self.ratios, self.corrections, self.collapsed, self.kept = [], [], [], [], []
-        self.volume_errors, self.normal_errors, self.failures = [], [], []
+        self.volume_errors, self.normal_errors, self.failures, self.label_dice = [], [], [], []
 
-    def add(self, moved, truth: np.ndarray, seconds: float) -> str:
+    def add(self, moved, truth: np.ndarray, seconds: float, label_dice: dict) -> str:
         model = self.model
         v_true, v_est = model.volumes(truth).sum(), model.volumes(moved.points).sum()
         normal, _ = wall_error_split(model, moved.points - truth)
@@ -524,13 +528,16 @@ class Track:
         self.kept.append(moved.info.get("nodes_kept_inside_caps", 0))
         self.volume_errors.append(100 * (v_est - v_true) / v_true)
         self.normal_errors.append(normal.mean())
+        self.label_dice.append(min(label_dice.values(), default=float("nan")))
+        agreement = ", ".join(f"{s} {d:.3f}" for s, d in label_dice.items())
         return (f"registration {seconds:4.1f} s; volume {self.volume_errors[-1]:+5.2f} % (mitral cap's nodes "
                 f"{from_caps['mitral']:+5.2f}, aortic {from_caps['aortic']:+5.2f}); wall normal error mean "
                 f"{normal.mean():.2f} max {normal.max():.2f} mm; mitral cap {along:+.2f} mm along the long axis "
                 f"(centroid; its rim {rim_along:+.2f}), {size:+.2f} mm wider (mean radial); "
                 f"tets collapsed before repair {self.collapsed[-1]}; "
                 f"min tet volume ratio {self.ratios[-1]:.3f}; boundary correction "
-                f"{self.corrections[-1]:.2f} mm; nodes kept inside the caps {self.kept[-1]}")
+                f"{self.corrections[-1]:.2f} mm; nodes kept inside the caps {self.kept[-1]}; labels agree after "
+                f"registration (Dice) {agreement}")
 
     @property
     def prefix(self) -> str:
@@ -549,6 +556,7 @@ class Track:
             f"{p}ef_error_pts": 100 * (min(self.true) - min(self.est)) / v0,
             f"{p}wall_normal_error_mm": float(np.mean(self.normal_errors)) if self.normal_errors else float("nan"),
             f"{p}registration_s": float(np.mean(self.seconds)) if self.seconds else float("nan"),
+            f"{p}min_label_dice": min(self.label_dice, default=float("nan")),
             f"{p}failure": "; ".join(self.failures)}
 
 
@@ -648,13 +656,13 @@ def random_cycle(rng: np.random.Generator, length_mm: float = 80.0, ef_range: tu
 SUMMARY_COLUMNS = ["cycle", "contrast", "frames", "completed", "true_lv_ef_pct", "model_volume_error_pct",
                    "min_tet_ratio", "collapsed_before_repair", "frames_kept_inside_caps", "max_boundary_correction_mm",
                    "max_abs_volume_error_pct", "ef_pct", "true_ef_pct", "ef_error_pts", "wall_normal_error_mm",
-                   "within_criteria", "registration_s", "segmentation_s", "dice_LV", "dice_LA", "dice_Ao",
-                   "dice_LV_min", "dice_LA_min", "dice_Ao_min"]
+                   "within_criteria", "registration_s", "min_label_dice", "segmentation_s", "dice_LV", "dice_LA",
+                   "dice_Ao", "dice_LV_min", "dice_LA_min", "dice_Ao_min"]
 
 
 ELASTIX_COLUMNS = ["completed", "min_tet_ratio", "collapsed_before_repair", "frames_kept_inside_caps",
                    "max_boundary_correction_mm", "max_abs_volume_error_pct", "ef_pct", "ef_error_pts",
-                   "wall_normal_error_mm", "within_criteria", "registration_s"]
+                   "wall_normal_error_mm", "within_criteria", "registration_s", "min_label_dice"]
 
 
 def print_summaries(rows: list[dict]) -> None:

@@ -290,6 +290,7 @@ properties:
       syn_update_sigma_voxels: {type: number, minimum: 0}
       syn_total_sigma_voxels: {type: number, minimum: 0}
       seed: {type: integer}
+      warn_label_dice: {type: number, minimum: 0, maximum: 1}
       lv_prior:
         type: object
         properties:

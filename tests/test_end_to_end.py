@@ -50,8 +50,9 @@ def points_and_tets(path):
 def test_time_series_to_solver_input(tmp_path):
     cohort, truth = tmp_path / "cohort", tmp_path / "truth"
     phantom = labelled_time_series(cohort, truth)
-    snakemake("all", *coarse_config(tmp_path, interpolation={"n_times": 41}), tmp=tmp_path,
-              config={"cohort": str(cohort)}, timeout=1500)
+    # a bar no moving frame clears: the label-agreement warning must reach the log and the report
+    snakemake("all", *coarse_config(tmp_path, interpolation={"n_times": 41}, registration={"warn_label_dice": 0.999}),
+              tmp=tmp_path, config={"cohort": str(cohort)}, timeout=1500)
     results = tmp_path / "results" / "beating"
     sim = results / "simulation"
     ref_points, tets = points_and_tets(results / "mesh-complete" / "mesh-complete.mesh.vtu")
@@ -62,6 +63,10 @@ def test_time_series_to_solver_input(tmp_path):
     assert len({info["reference_frame"] for info in infos}) == 1
     log = (tmp_path / "logs" / "beating" / "register_frames.log").read_text(encoding="utf-8")
     assert log.count("registered frame") == 3, log[-3000:]
+    moving = [info for info in infos if not info.get("identity")]
+    for info in moving:   # the field brings every structure's labels closer than they lie
+        assert all(info["label_dice_after"][s] > info["label_dice_before"][s] for s in ("LV", "LA", "Ao")), info
+    assert log.count("after registration the reference's labels agree with this frame's only to") == 3, log[-3000:]
     for frame in range(4):
         points, frame_tets = points_and_tets(results / "motion" / f"frame{frame:02d}.vtu")
         assert np.array_equal(frame_tets, tets)
@@ -79,6 +84,8 @@ def test_time_series_to_solver_input(tmp_path):
     with open(tmp_path / "results" / "cohort_summary.csv", encoding="utf-8") as fh:
         rows = {r["case"]: r for r in csv.DictReader(fh)}
     assert rows["beating"]["status"] == "ok", rows["beating"]
+    metrics = json.loads((results / "qc" / "metrics.json").read_text())
+    assert sum("labels agree with this frame's only to" in w for w in metrics["warnings"]) == 3, metrics["warnings"]
     assert (tmp_path / "results" / "report.html").stat().st_size > 10_000
     assert phantom.truth["ef"] > 0.4
 

@@ -14,8 +14,8 @@ from heartmodel.motion.lvprior import LVPriorParams, apply_lv_prior
 from heartmodel.motion.model import MeshModel
 from heartmodel.motion.propagate import sample_field
 from heartmodel.motion.registration import (RegistrationParams, identity_field, jacobian_determinant,
-                                            on_reference_grid, register_frame, register_to_reference,
-                                            warm_start_order)
+                                            label_agreement, on_reference_grid, register_frame,
+                                            register_to_reference, warm_start_order)
 from heartmodel.motion.syn import syn_available
 from heartmodel.motion.synthetic import SyntheticHeart, grid_points
 from imaging import rotation as rotation_about
@@ -52,6 +52,8 @@ def test_translation_recovered_with_the_right_sign(heart):
     assert outside == 0
     np.testing.assert_allclose(np.median(disp, axis=0), shift, atol=0.4)
     assert result.info["rms_difference_after"] < 0.3 * result.info["rms_difference_before"]
+    before, after = result.info["label_dice_before"], result.info["label_dice_after"]
+    assert set(after) == {"LV", "LA", "Ao"} and all(after[s] > max(before[s], 0.9) for s in after)
 
 
 METHODS = {
@@ -215,6 +217,36 @@ def test_frame_on_another_grid_is_resampled(heart):
     assert abs(v_est - v_true) / v_true < 0.04
 
 
+def _constant_field(grid: sitk.Image, vector: np.ndarray, where: np.ndarray | None = None) -> sitk.Image:
+    values = np.zeros(tuple(reversed(grid.GetSize())) + (3,))
+    values[where if where is not None else ...] = vector
+    field = sitk.GetImageFromArray(values, isVector=True)
+    field.CopyInformation(grid)
+    return field
+
+
+def test_label_agreement_names_the_structure_a_field_leaves_behind(heart):
+    """Moved by whole voxels, the frame's labels pulled back by the true shift agree exactly;
+    as they lie, by the overlap of a shifted structure; a field right for the LV and LA but
+    not for the Ao leaves the Ao, and only it, short of 1."""
+    _, grid, ref, _ = heart
+    direction = np.asarray(grid.GetDirection()).reshape(3, 3)
+    shift = direction @ (np.asarray(grid.GetSpacing()) * np.array([2, 0, -1]))
+    moved = sitk.Resample(ref, ref, sitk.TranslationTransform(3, (-shift).tolist()), sitk.sitkNearestNeighbor, 0)
+    assert label_agreement(ref, moved, _constant_field(ref, shift)) == {"LV": 1.0, "LA": 1.0, "Ao": 1.0}
+    before = label_agreement(ref, moved, None)
+    a = sitk.GetArrayViewFromImage(ref) == lab.LV
+    b = sitk.GetArrayViewFromImage(moved) == lab.LV
+    assert before["LV"] == pytest.approx(2 * np.count_nonzero(a & b) / (a.sum() + b.sum()), abs=1e-4)
+    assert before["LV"] < 0.95
+    # the Ao's voxels (and only they) get no displacement: they sample the frame where the Ao is not
+    # (now and then where the LV or LA is, so those stay just short of 1)
+    ao_only = sitk.GetArrayViewFromImage(ref) == lab.AO
+    partly = label_agreement(ref, moved, _constant_field(ref, shift) - _constant_field(ref, shift, ao_only))
+    assert partly["LV"] > 0.99 and partly["LA"] > 0.99 and partly["Ao"] < 0.95
+    assert "Ao" not in label_agreement(sitk.ChangeLabel(ref, {lab.AO: 0}), moved, None)
+
+
 def test_identity_field_for_the_reference(heart):
     _, _, ref, model = heart
     field = identity_field(ref, 15.0)
@@ -283,6 +315,8 @@ def test_bad_config_is_refused():
         RegistrationParams.from_config({"method": "syn", "shrink_factors": [4, 2, 1], "syn_iterations": [10]})
     with pytest.raises(StageError, match="syn_metric"):
         RegistrationParams.from_config({"syn_metric": "mattes"})
+    with pytest.raises(StageError, match=r"warn_label_dice must lie in \[0, 1\], not 94"):
+        RegistrationParams.from_config({"warn_label_dice": 94})
 
 
 def test_elastix_label_intensities_give_each_structure_its_value_and_are_checked(heart):

@@ -50,6 +50,14 @@ def main(ctx):
             if info["min_jacobian"] <= 0:
                 ctx.warn(f"frame {frame}: registration field folds (min Jacobian {info['min_jacobian']:.3f}); "
                          f"the mesh is repaired or rejected by propagation")
+            poor = {s: d for s, d in info.get("label_dice_after", {}).items() if d < params.warn_label_dice}
+            if poor:
+                ctx.warn(f"frame {frame}: after registration the reference's labels agree with this frame's only to "
+                         + ", ".join(f"Dice {d:.3f} ({s})" for s, d in poor.items())
+                         + f" (registration.warn_label_dice {params.warn_label_dice:g}): that part of the model may "
+                         "not follow this frame; check its segmentation"
+                         + (", and for a stub (LA, Ao) moved along its vessel try registration.elastix_prealign_stages "
+                            "[translation, rigid]" if params.method == "elastix" and set(poor) - {"LV"} else ""))
         info["reference_frame"] = reference
         write_image(field, folder / f"frame{frame}.nii.gz")
         write_json(folder / f"frame{frame}.json", info)

@@ -70,6 +70,7 @@ class RegistrationParams:
     syn_update_sigma_voxels: float = 3.0   # ... Gaussian sigma of each update (voxels of its level)
     syn_total_sigma_voxels: float = 0.0    # ... of the total field (0: none)
     seed: int = 1                       # random sampling seed (affine, bspline, elastix, syn)
+    warn_label_dice: float = 0.94       # label sources: warn when a structure's labels agree less after registration
     lv_prior: dict = field(default_factory=dict)   # {enabled, blend_mm, wall_band_mm, ...} (LVPriorParams)
 
     @classmethod
@@ -107,6 +108,8 @@ class RegistrationParams:
                              f"{', '.join(lab.MMWHS_LABELS)} each a positive intensity (background is 0), not {values}")
         if self.elastix_warm_start and self.method != "elastix":
             raise StageError(f"registration.elastix_warm_start needs method 'elastix', not '{self.method}'")
+        if not 0.0 <= float(self.warn_label_dice) <= 1.0:
+            raise StageError(f"registration.warn_label_dice must lie in [0, 1], not {self.warn_label_dice}")
         if not 0.0 <= float(self.image_weight) <= 1.0:
             raise StageError(f"registration.image_weight must lie in [0, 1], not {self.image_weight}")
         if self.method not in METHODS:
@@ -281,6 +284,9 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
         "seconds_deformable": round(t_deformable, 2), "lv_prior": lv_prior, "warm_start": initial is not None,
     }
     info.update(field_diagnostics(displacement, fixed, moving))
+    if is_label:
+        info["label_dice_before"] = label_agreement(fixed_raw, moving_raw, None)
+        info["label_dice_after"] = label_agreement(fixed_raw, moving_raw, displacement)
     return RegistrationResult(field=sitk.Cast(displacement, sitk.sitkVectorFloat32), info=info)
 
 
@@ -425,6 +431,23 @@ def field_diagnostics(displacement: sitk.Image, fixed: sitk.Image, moving: sitk.
     return {"min_jacobian": float(det.min()), "max_displacement_mm": float(mag.max()),
             "mean_displacement_mm": float(mag.mean()),
             "rms_difference_before": round(before, 4), "rms_difference_after": round(after, 4)}
+
+
+def label_agreement(fixed_labels: sitk.Image, moving_labels: sitk.Image, displacement: sitk.Image | None) -> dict:
+    """Dice, per structure of the fixed label map (LV, LA, Ao), between it and the moving map pulled
+    back by the displacement (None: as they lie). The labels themselves, not the features a method
+    registered: a frame whose field leaves one structure far from its labels (e.g. a stub moved
+    along the vessel, which its features cannot show) is told from the others by this."""
+    transform = sitk.Transform() if displacement is None else \
+        sitk.DisplacementFieldTransform(sitk.Cast(displacement, sitk.sitkVectorFloat64))
+    pulled = sitk.GetArrayFromImage(sitk.Resample(moving_labels, fixed_labels, transform, sitk.sitkNearestNeighbor, 0))
+    fixed = sitk.GetArrayViewFromImage(fixed_labels)
+    dice = {}
+    for name in ("LV", "LA", "Ao"):
+        a, b = fixed == lab.MMWHS_LABELS[name], pulled == lab.MMWHS_LABELS[name]
+        if a.any():
+            dice[name] = round(float(2.0 * np.count_nonzero(a & b) / (np.count_nonzero(a) + np.count_nonzero(b))), 4)
+    return dice
 
 
 def _shrink(image: sitk.Image, factor: int) -> sitk.Image:
