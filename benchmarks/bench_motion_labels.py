@@ -31,8 +31,8 @@ along its normal, not how a vessel stub slides along itself, so the caps' positi
 stubs is the least observable part of the motion; the mitral cap's error is split further into its
 centroid's along the LV's long axis (its rim's beside it) and its mean radial error (> 0: the cap
 is wider than the truth). Beside them, how well the reference's labels, pulled back by the field,
-agree with the frame's (Dice per structure, `registration.warn_label_dice`; a cycle's lowest is
-`min_label_dice`). ITK's elastix module loads once per process (~12 s; `elastix_load_s`),
+agree with the frame's (Dice per structure, `registration.min_label_dice`; a cycle's lowest is
+`lowest_label_dice`). ITK's elastix module loads once per process (~12 s; `elastix_load_s`),
 before the first frame is timed, as the workflow's `register_frames` job loads it once per case.
 
 `--temporal-fusion W` (with `--segment`): every frame's probabilities are blended with its two
@@ -496,7 +496,8 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
 
 
 ELASTIX = RegistrationParams(method="elastix", elastix_prealign_resolutions=4,   # the recipe, whatever the defaults
-                             elastix_prealign_coarsening=1, elastix_prealign_stages=list(RECIPE_PREALIGN_STAGES))
+                             elastix_prealign_coarsening=1, elastix_prealign_stages=list(RECIPE_PREALIGN_STAGES),
+                             elastix_fallback_stages=[])
 
 
 class Track:
@@ -556,7 +557,7 @@ class Track:
             f"{p}ef_error_pts": 100 * (min(self.true) - min(self.est)) / v0,
             f"{p}wall_normal_error_mm": float(np.mean(self.normal_errors)) if self.normal_errors else float("nan"),
             f"{p}registration_s": float(np.mean(self.seconds)) if self.seconds else float("nan"),
-            f"{p}min_label_dice": min(self.label_dice, default=float("nan")),
+            f"{p}lowest_label_dice": min(self.label_dice, default=float("nan")),
             f"{p}failure": "; ".join(self.failures)}
 
 
@@ -656,13 +657,13 @@ def random_cycle(rng: np.random.Generator, length_mm: float = 80.0, ef_range: tu
 SUMMARY_COLUMNS = ["cycle", "contrast", "frames", "completed", "true_lv_ef_pct", "model_volume_error_pct",
                    "min_tet_ratio", "collapsed_before_repair", "frames_kept_inside_caps", "max_boundary_correction_mm",
                    "max_abs_volume_error_pct", "ef_pct", "true_ef_pct", "ef_error_pts", "wall_normal_error_mm",
-                   "within_criteria", "registration_s", "min_label_dice", "segmentation_s", "dice_LV", "dice_LA",
+                   "within_criteria", "registration_s", "lowest_label_dice", "segmentation_s", "dice_LV", "dice_LA",
                    "dice_Ao", "dice_LV_min", "dice_LA_min", "dice_Ao_min"]
 
 
 ELASTIX_COLUMNS = ["completed", "min_tet_ratio", "collapsed_before_repair", "frames_kept_inside_caps",
                    "max_boundary_correction_mm", "max_abs_volume_error_pct", "ef_pct", "ef_error_pts",
-                   "wall_normal_error_mm", "within_criteria", "registration_s", "min_label_dice"]
+                   "wall_normal_error_mm", "within_criteria", "registration_s", "lowest_label_dice"]
 
 
 def print_summaries(rows: list[dict]) -> None:

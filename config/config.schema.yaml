@@ -290,7 +290,10 @@ properties:
       syn_update_sigma_voxels: {type: number, minimum: 0}
       syn_total_sigma_voxels: {type: number, minimum: 0}
       seed: {type: integer}
-      warn_label_dice: {type: number, minimum: 0, maximum: 1}
+      min_label_dice: {type: number, minimum: 0, maximum: 1}
+      elastix_fallback_stages:
+        type: array
+        items: {type: string, enum: [translation, rigid, affine]}
       lv_prior:
         type: object
         properties:

@@ -229,7 +229,8 @@ registration:
   syn_update_sigma_voxels: 3.0    # ... Gaussian sigma of each update
   syn_total_sigma_voxels: 0.0     # ... of the total field
   seed: 1                         # random sampling seed (affine, bspline, elastix, syn)
-  warn_label_dice: 0.94           # label sources: warn when a structure agrees less after registration (Dice)
+  min_label_dice: 0.94           # label sources: a structure agreeing less after registration (Dice) is a warning,
+  elastix_fallback_stages: [translation, rigid]   # ... and an LA or Ao below it is registered again with these ([]: never)
   lv_prior:                       # segmentation source: the LV's affine motion where labels show none
     enabled: true                 # (motion along the walls, inside the LV); normal wall motion kept
     blend_mm: 4.0                 # Gaussian sigma of the LV mask weighting it

@@ -50,8 +50,9 @@ def points_and_tets(path):
 def test_time_series_to_solver_input(tmp_path):
     cohort, truth = tmp_path / "cohort", tmp_path / "truth"
     phantom = labelled_time_series(cohort, truth)
-    # a bar no moving frame clears: the label-agreement warning must reach the log and the report
-    snakemake("all", *coarse_config(tmp_path, interpolation={"n_times": 41}, registration={"warn_label_dice": 0.999}),
+    # a bar no moving frame clears: the label-agreement warning must reach the log and the report, and the
+    # elastix fallback must run
+    snakemake("all", *coarse_config(tmp_path, interpolation={"n_times": 41}, registration={"min_label_dice": 0.999}),
               tmp=tmp_path, config={"cohort": str(cohort)}, timeout=1500)
     results = tmp_path / "results" / "beating"
     sim = results / "simulation"
@@ -67,6 +68,11 @@ def test_time_series_to_solver_input(tmp_path):
     for info in moving:   # the field brings every structure's labels closer than they lie
         assert all(info["label_dice_after"][s] > info["label_dice_before"][s] for s in ("LV", "LA", "Ao")), info
     assert log.count("after registration the reference's labels agree with this frame's only to") == 3, log[-3000:]
+    for info in moving:   # below the bar the LA and Ao were registered again, and the better field kept
+        fallback = info["prealign_fallback"]
+        better = min(fallback["label_dice_fallback"].values()) > min(fallback["label_dice_first"].values())
+        assert fallback["kept"] == better and fallback["stages"] == ["translation", "rigid"], fallback
+        assert info["label_dice_after"] == fallback["label_dice_fallback" if better else "label_dice_first"]
     for frame in range(4):
         points, frame_tets = points_and_tets(results / "motion" / f"frame{frame:02d}.vtu")
         assert np.array_equal(frame_tets, tets)

@@ -247,6 +247,45 @@ def test_label_agreement_names_the_structure_a_field_leaves_behind(heart):
     assert "Ao" not in label_agreement(sitk.ChangeLabel(ref, {lab.AO: 0}), moved, None)
 
 
+@pytest.mark.parametrize("fallback_works", [True, False])
+def test_a_stub_left_behind_is_registered_again_with_the_fallback_stages_and_the_better_kept(heart, monkeypatch,
+                                                                                              fallback_works):
+    """elastix stands in for itself here: the recipe's stages give no motion, the fallback's the true
+    shift (or again none). The fallback runs because the LA and Ao agree poorly, and its field is
+    kept only when its labels agree better; a frame that agrees well gets no second run."""
+    import heartmodel.motion.registration as registration
+
+    _, grid, ref, model = heart
+    direction = np.asarray(grid.GetDirection()).reshape(3, 3)
+    shift = direction @ (np.asarray(grid.GetSpacing()) * np.array([2, 0, -1]))
+    moved = sitk.Resample(ref, ref, sitk.TranslationTransform(3, (-shift).tolist()), sitk.sitkNearestNeighbor, 0)
+    calls = []
+
+    def stand_in(fixed, moving, is_label, *args, prealign_stages=(), **kwargs):
+        calls.append(tuple(prealign_stages))
+        right = prealign_stages == ("translation", "rigid") and fallback_works
+        return _constant_field(fixed, shift if right else np.zeros(3))
+
+    monkeypatch.setattr(registration, "elastix_registration", stand_in)
+    result = register_frame(ref, moved, RegistrationParams(method="elastix"))
+    assert calls == [("translation", "affine"), ("translation", "rigid")]
+    record = result.info["prealign_fallback"]
+    assert record["kept"] is fallback_works and record["stages"] == ["translation", "rigid"]
+    assert max(record["label_dice_first"][s] for s in ("LA", "Ao")) < RegistrationParams().min_label_dice
+    disp, outside = sample_field(result.field, model.points)
+    assert outside == 0
+    np.testing.assert_allclose(np.median(disp, axis=0), shift if fallback_works else np.zeros(3), atol=1e-4)
+    assert result.info["label_dice_after"] == (record["label_dice_fallback"] if fallback_works
+                                               else record["label_dice_first"])
+
+    calls.clear()   # a frame whose labels agree (here: the reference itself) is registered once
+    assert "prealign_fallback" not in register_frame(ref, ref, RegistrationParams(method="elastix")).info
+    assert calls == [("translation", "affine")]
+    calls.clear()   # nor with no fallback stages
+    register_frame(ref, moved, RegistrationParams(method="elastix", elastix_fallback_stages=[]))
+    assert calls == [("translation", "affine")]
+
+
 def test_identity_field_for_the_reference(heart):
     _, _, ref, model = heart
     field = identity_field(ref, 15.0)
@@ -315,8 +354,10 @@ def test_bad_config_is_refused():
         RegistrationParams.from_config({"method": "syn", "shrink_factors": [4, 2, 1], "syn_iterations": [10]})
     with pytest.raises(StageError, match="syn_metric"):
         RegistrationParams.from_config({"syn_metric": "mattes"})
-    with pytest.raises(StageError, match=r"warn_label_dice must lie in \[0, 1\], not 94"):
-        RegistrationParams.from_config({"warn_label_dice": 94})
+    with pytest.raises(StageError, match=r"min_label_dice must lie in \[0, 1\], not 94"):
+        RegistrationParams.from_config({"min_label_dice": 94})
+    with pytest.raises(StageError, match="elastix_fallback_stages must list translation, rigid, affine"):
+        RegistrationParams.from_config({"elastix_fallback_stages": ["bspline"]})
 
 
 def test_elastix_label_intensities_give_each_structure_its_value_and_are_checked(heart):

@@ -50,14 +50,19 @@ def main(ctx):
             if info["min_jacobian"] <= 0:
                 ctx.warn(f"frame {frame}: registration field folds (min Jacobian {info['min_jacobian']:.3f}); "
                          f"the mesh is repaired or rejected by propagation")
-            poor = {s: d for s, d in info.get("label_dice_after", {}).items() if d < params.warn_label_dice}
+            fallback = info.get("prealign_fallback")
+            if fallback:
+                first = ", ".join(f"{s} {d:.3f}" for s, d in fallback["label_dice_first"].items())
+                again = ", ".join(f"{s} {d:.3f}" for s, d in fallback["label_dice_fallback"].items())
+                ctx.warn(f"frame {frame}: the labels agreed only to Dice {first} after registration; registered again "
+                         f"with pre-alignment {fallback['stages']} (registration.elastix_fallback_stages): {again}, "
+                         + ("kept" if fallback["kept"] else "not better, the first field kept"))
+            poor = {s: d for s, d in info.get("label_dice_after", {}).items() if d < params.min_label_dice}
             if poor:
                 ctx.warn(f"frame {frame}: after registration the reference's labels agree with this frame's only to "
                          + ", ".join(f"Dice {d:.3f} ({s})" for s, d in poor.items())
-                         + f" (registration.warn_label_dice {params.warn_label_dice:g}): that part of the model may "
-                         "not follow this frame; check its segmentation"
-                         + (", and for a stub (LA, Ao) moved along its vessel try registration.elastix_prealign_stages "
-                            "[translation, rigid]" if params.method == "elastix" and set(poor) - {"LV"} else ""))
+                         + f" (registration.min_label_dice {params.min_label_dice:g}): that part of the model may "
+                         "not follow this frame; check its segmentation")
         info["reference_frame"] = reference
         write_image(field, folder / f"frame{frame}.nii.gz")
         write_json(folder / f"frame{frame}.json", info)

@@ -7,7 +7,10 @@ x_frame = x_ref + u(x_ref). It is stored as a displacement field u (vector image
 the reference grid, cropped to the heart, whatever method produced it.
 
 The default is the authors' elastix recipe (`elastix.py`: its own translation -> affine ->
-B-spline). The other methods are coarse to fine: an optional affine stage (mean squares)
+B-spline). Every label registration records how well the frame's labels, pulled back by the
+field, agree with the reference's (`label_agreement`); with elastix, a frame whose LA or Ao it
+leaves behind is registered again with other pre-alignment stages and the better field kept.
+The other methods are coarse to fine: an optional affine stage (mean squares)
 initialises a multi-resolution demons (fast symmetric forces, or diffeomorphic), a B-spline
 registration (LBFGSB) or ANTs SyN (`syn.py`); on label maps the LV's own affine motion then fills
 in what they cannot show (`lvprior`).
@@ -70,7 +73,9 @@ class RegistrationParams:
     syn_update_sigma_voxels: float = 3.0   # ... Gaussian sigma of each update (voxels of its level)
     syn_total_sigma_voxels: float = 0.0    # ... of the total field (0: none)
     seed: int = 1                       # random sampling seed (affine, bspline, elastix, syn)
-    warn_label_dice: float = 0.94       # label sources: warn when a structure's labels agree less after registration
+    min_label_dice: float = 0.94        # label sources: a structure agreeing less after registration is a warning ...
+    elastix_fallback_stages: list = field(default_factory=lambda: ["translation", "rigid"])   # ... and an LA or Ao
+    # below it has elastix register the frame again with these pre-alignment stages, keeping the better ([]: never)
     lv_prior: dict = field(default_factory=dict)   # {enabled, blend_mm, wall_band_mm, ...} (LVPriorParams)
 
     @classmethod
@@ -101,6 +106,10 @@ class RegistrationParams:
         if not stages or any(s not in PREALIGN_STAGES for s in stages):
             raise StageError("registration.elastix_prealign_stages must be a non-empty list of "
                              f"{', '.join(PREALIGN_STAGES)} (no stage: elastix_prealign_resolutions 0), not {stages}")
+        fallback = list(self.elastix_fallback_stages)
+        if any(s not in PREALIGN_STAGES for s in fallback):
+            raise StageError(f"registration.elastix_fallback_stages must list {', '.join(PREALIGN_STAGES)} "
+                             f"([]: no fallback), not {fallback}")
         values = dict(self.elastix_label_intensities)
         if ("LV" not in values or set(values) - set(lab.MMWHS_LABELS)
                 or any(not isinstance(v, (int, float)) or v <= 0 for v in values.values())):
@@ -108,8 +117,8 @@ class RegistrationParams:
                              f"{', '.join(lab.MMWHS_LABELS)} each a positive intensity (background is 0), not {values}")
         if self.elastix_warm_start and self.method != "elastix":
             raise StageError(f"registration.elastix_warm_start needs method 'elastix', not '{self.method}'")
-        if not 0.0 <= float(self.warn_label_dice) <= 1.0:
-            raise StageError(f"registration.warn_label_dice must lie in [0, 1], not {self.warn_label_dice}")
+        if not 0.0 <= float(self.min_label_dice) <= 1.0:
+            raise StageError(f"registration.min_label_dice must lie in [0, 1], not {self.min_label_dice}")
         if not 0.0 <= float(self.image_weight) <= 1.0:
             raise StageError(f"registration.image_weight must lie in [0, 1], not {self.image_weight}")
         if self.method not in METHODS:
@@ -252,14 +261,18 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
     use_affine = params.affine and params.method != "elastix"    # elastix has its own translation -> affine
     affine = affine_stage(fixed, moving, params) if use_affine else sitk.AffineTransform(3)
     t_affine = time.perf_counter() - start - t_features
-    if params.method == "elastix":
-        displacement = elastix_registration(
+
+    def elastix_field(prealign_stages) -> sitk.Image:
+        return elastix_registration(
             fixed_raw, moving_raw, is_label, params.elastix_final_grid_voxels, params.elastix_iterations,
             params.elastix_grid_factor, params.seed, images=tuple(scans) if scans else None,
             image_weight=params.image_weight, prealign_resolutions=params.elastix_prealign_resolutions,
             prealign_coarsening=params.elastix_prealign_coarsening,
-            prealign_stages=tuple(params.elastix_prealign_stages), intensities=params.elastix_label_intensities,
+            prealign_stages=tuple(prealign_stages), intensities=params.elastix_label_intensities,
             initial=initial)
+
+    if params.method == "elastix":
+        displacement = elastix_field(params.elastix_prealign_stages)
     elif params.method == "bspline":
         displacement = bspline_stage(fixed, moving, affine, params)
     elif params.method == "syn":
@@ -276,6 +289,18 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
         lv_only = FeatureParams(label_weights={"LV": 1.0}, clamp_mm=params.clamp_mm, smooth_mm=params.feature_smooth_mm)
         lv_affine = affine_stage(label_feature(fixed_raw, lv_only), label_feature(moving_raw, lv_only), params)
         displacement = apply_lv_prior(displacement, lv_affine, fixed_raw, params.lv_prior_params())
+    agreement = label_agreement(fixed_raw, moving_raw, displacement) if is_label else {}
+    fallback = None
+    if _fallback_needed(params, agreement, initial):
+        # a stub the pre-alignment moved along its vessel (a global stretch the B-spline cannot undo there)
+        retry = elastix_field(params.elastix_fallback_stages)
+        retry_agreement = label_agreement(fixed_raw, moving_raw, retry)
+        kept = min(retry_agreement.values()) > min(agreement.values())
+        fallback = {"stages": list(params.elastix_fallback_stages), "kept": kept,
+                    "label_dice_first": agreement, "label_dice_fallback": retry_agreement}
+        if kept:
+            displacement, agreement = retry, retry_agreement
+    t_fallback = time.perf_counter() - start - t_features - t_affine - t_deformable
     info = {
         "method": params.method, "source": params.source,
         "grid_size": list(fixed.GetSize()), "spacing_mm": list(fixed.GetSpacing()),
@@ -286,7 +311,9 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
     info.update(field_diagnostics(displacement, fixed, moving))
     if is_label:
         info["label_dice_before"] = label_agreement(fixed_raw, moving_raw, None)
-        info["label_dice_after"] = label_agreement(fixed_raw, moving_raw, displacement)
+        info["label_dice_after"] = agreement
+    if fallback is not None:
+        info["prealign_fallback"] = {**fallback, "seconds": round(t_fallback, 2)}
     return RegistrationResult(field=sitk.Cast(displacement, sitk.sitkVectorFloat32), info=info)
 
 
@@ -431,6 +458,15 @@ def field_diagnostics(displacement: sitk.Image, fixed: sitk.Image, moving: sitk.
     return {"min_jacobian": float(det.min()), "max_displacement_mm": float(mag.max()),
             "mean_displacement_mm": float(mag.mean()),
             "rms_difference_before": round(before, 4), "rms_difference_after": round(after, 4)}
+
+
+def _fallback_needed(params: RegistrationParams, agreement: dict, initial) -> bool:
+    """elastix with pre-alignment stages (not a warm start, which has none) left the LA or Ao
+    below `min_label_dice`, and other stages are given to try."""
+    stages = list(params.elastix_fallback_stages)
+    return (params.method == "elastix" and initial is None and params.elastix_prealign_resolutions > 0
+            and bool(stages) and stages != list(params.elastix_prealign_stages)
+            and any(d < params.min_label_dice for s, d in agreement.items() if s != "LV"))
 
 
 def label_agreement(fixed_labels: sitk.Image, moving_labels: sitk.Image, displacement: sitk.Image | None) -> dict:
