@@ -34,6 +34,8 @@ is wider than the truth). Beside them, how well the reference's labels, pulled b
 agree with the frame's (Dice per structure, `registration.min_label_dice`; a cycle's lowest is
 `lowest_label_dice`). ITK's elastix module loads once per process (~12 s; `elastix_load_s`),
 before the first frame is timed, as the workflow's `register_frames` job loads it once per case.
+Registration runs on one thread (#14's speed target; `--registration threads=2` for two): elastix's
+field depends on the thread count, so a figure on one is one draw of that noise.
 
 `--temporal-fusion W` (with `--segment`): every frame's probabilities are blended with its two
 neighbours' in the cycle, W each (`segmentation.infer.fuse_over_time`), before the argmax. The
@@ -497,7 +499,7 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
 
 ELASTIX = RegistrationParams(method="elastix", elastix_prealign_resolutions=4,   # the recipe, whatever the defaults
                              elastix_prealign_coarsening=1, elastix_prealign_stages=list(RECIPE_PREALIGN_STAGES),
-                             elastix_fallback_stages=[])
+                             elastix_fallback_stages=[], threads=1)
 
 
 class Track:
@@ -734,7 +736,8 @@ def main():
         raise SystemExit("--temporal-fusion needs --segment (the networks' probabilities)")
     work = args.out or Path(tempfile.mkdtemp(prefix="bench_motion_labels_"))
     work.mkdir(parents=True, exist_ok=True)
-    registration = {k: json.loads(v) for k, _, v in (item.partition("=") for item in args.registration)}
+    # one thread: #14's speed target (registration.threads fixes it, whatever the process's default)
+    registration = {"threads": 1, **{k: json.loads(v) for k, _, v in (item.partition("=") for item in args.registration)}}
     maps = [read_map(path) for path in args.label_map]
     rows = []
     fade = {} if args.fade_length is None else {"fade_length": args.fade_length}   # absent: old caches stay valid

@@ -280,6 +280,7 @@ properties:
         propertyNames: {enum: [LV_myocardium, LA, LV, RA, RV, Ao, PA]}
         additionalProperties: {type: number, exclusiveMinimum: 0}
       elastix_warm_start: {type: boolean}
+      elastix_sample_band_mm: {type: number, minimum: 0}
       image_weight: {type: number, minimum: 0, maximum: 1}
       syn_metric: {type: string, enum: [meansquares, cc]}
       syn_iterations:

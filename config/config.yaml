@@ -198,7 +198,7 @@ tetmesh:
 registration:
   source: segmentation            # segmentation (cleaned label maps, as the paper) | image | segmentation+image (elastix)
   method: elastix                 # elastix (the authors' recipe) | demons (fast symmetric forces) | diffeomorphic_demons | bspline | syn
-  threads: 2                      # ITK/elastix threads of one `register_frames` job (it registers a case's frames in turn)
+  threads: 2                      # ITK/elastix threads of one `register_frames` job and of each registration (its field depends on it)
   affine: true                    # affine pre-alignment (mean squares) before the deformable stage
   crop_margin_mm: 15.0            # registration domain: mesh bounding box (within the heart) + this
   label_weights: {LV: 1.0, LA: 0.3, Ao: 0.3}   # weights of the per-label distance maps
@@ -222,6 +222,7 @@ registration:
   elastix_prealign_stages: [translation, affine]  # ... which stages, in turn (translation | rigid | affine)
   elastix_label_intensities: {LV_myocardium: 100, LA: 110, LV: 120, Ao: 130}  # ... the label maps as elastix sees them (the recipe's)
   elastix_warm_start: false       # ... each frame's B-spline refines its neighbour's field (nearer the reference)
+  elastix_sample_band_mm: 0.0     # ... > 0: its samples only within this of a label edge (labels alone; 0: the whole crop)
   image_weight: 0.5               # source segmentation+image: weight of the scans' metric (labels: 1 - it)
   syn_metric: meansquares         # method syn (needs antspyx): ANTs SyN on the feature images; meansquares | cc
   syn_iterations: [100, 70, 20]   # ... per shrink factor

@@ -52,7 +52,6 @@ TRAINING_CLI_KEYS = ("out", "cache", "phantom_cases", "phantom_seed", "phantom_f
                      "init_weights")  # workflow/scripts/train_segmentation.py DATA_KEYS
 NOT_FIELDS = {
     ("segmentation",): {"threads"},                   # the segment rule's `threads:`
-    ("registration",): {"threads"},                   # the register_frames rule's `threads:`
     ("segmentation", "training"): set(TRAINING_CLI_KEYS),  # command-line options of segmentation.train
     ("registration", "lv_prior"): {"enabled"},        # RegistrationParams.lv_prior_enabled
 }

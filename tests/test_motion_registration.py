@@ -8,7 +8,7 @@ import SimpleITK as sitk
 
 from heartmodel import labels as lab
 from heartmodel.errors import StageError
-from heartmodel.motion.elastix import label_intensities
+from heartmodel.motion.elastix import edge_band, label_intensities
 from heartmodel.motion.features import FeatureParams, label_feature
 from heartmodel.motion.lvprior import LVPriorParams, apply_lv_prior
 from heartmodel.motion.model import MeshModel
@@ -65,6 +65,7 @@ METHODS = {
     "elastix_recipe_one_grid": dict(method="elastix", elastix_iterations=128, elastix_prealign_coarsening=1),
     "elastix_rigid_prealign": dict(method="elastix", elastix_iterations=128,
                                    elastix_prealign_stages=["translation", "rigid"]),
+    "elastix_sample_band": dict(method="elastix", elastix_iterations=128, elastix_sample_band_mm=3.0),
     "syn": dict(method="syn"),
 }
 
@@ -477,3 +478,53 @@ def test_elastix_warm_start_reaches_end_systole_through_mid_systole(heart):
 def test_warm_start_needs_elastix():
     with pytest.raises(StageError, match="elastix_warm_start needs method 'elastix'"):
         RegistrationParams.from_config({"method": "demons", "elastix_warm_start": True})
+
+
+def test_elastix_field_follows_the_configured_threads_not_the_process_default(heart):
+    """elastix sums its metric thread by thread, so its field depends on the thread count: a job
+    given one core must give the field that the config's two threads give elsewhere."""
+    from heartmodel.motion.elastix import itk_module
+    h, grid, ref, model = heart
+    es = h.label_map(grid, h.es_fraction)
+    params = RegistrationParams(method="elastix", elastix_iterations=32, threads=2)
+    threaders = (sitk.ProcessObject, itk_module().MultiThreaderBase)
+    before = [t.GetGlobalDefaultNumberOfThreads() for t in threaders]
+    fields = []
+    try:
+        for process_default in (1, 2):
+            for t in threaders:
+                t.SetGlobalDefaultNumberOfThreads(process_default)
+            fields.append(sitk.GetArrayFromImage(register_frame(ref, es, params, crop_points=model.points).field))
+            assert [t.GetGlobalDefaultNumberOfThreads() for t in threaders] == [process_default] * 2   # restored
+    finally:
+        for t, n in zip(threaders, before):
+            t.SetGlobalDefaultNumberOfThreads(n)
+    assert np.array_equal(fields[0], fields[1])
+
+
+def test_registration_threads_must_be_a_whole_number():
+    for bad in (0, 1.5, "2"):
+        with pytest.raises(StageError, match="registration.threads must be a whole number >= 1"):
+            RegistrationParams.from_config({"threads": bad})
+
+
+def test_edge_band_covers_both_maps_edges_within_its_width():
+    """Two cubes on a 1 mm grid, one map each: the band holds what lies within 2 mm of either cube's
+    faces, and neither the cubes' centres nor the far background."""
+    def cube(lo):
+        a = np.zeros((40, 40, 40), np.float32)
+        a[lo:lo + 12, lo:lo + 12, lo:lo + 12] = 120.0
+        im = sitk.GetImageFromArray(a)
+        im.SetDirection(rotation_about((0.0, 0.0, 1.0), 30.0).ravel().tolist())
+        return im
+    band = sitk.GetArrayFromImage(edge_band((cube(8), cube(18)), 2.0))
+    assert band.dtype == np.uint8 and set(np.unique(band)) == {0, 1}
+    assert band[14, 14, 14] == 0 and band[24, 24, 24] == 0        # the cubes' centres
+    assert band[8, 14, 14] == 1 and band[29, 24, 24] == 1         # on a face of each
+    assert band[5, 14, 14] == 1 and band[4, 14, 14] == 0          # 2 mm outside the first face (edge voxels at 7-8)
+    assert band[0, 0, 0] == 0 and band[39, 39, 39] == 0
+
+
+def test_a_negative_sample_band_is_a_config_error():
+    with pytest.raises(StageError, match="elastix_sample_band_mm must be >= 0"):
+        RegistrationParams.from_config({"elastix_sample_band_mm": -1.0})

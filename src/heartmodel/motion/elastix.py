@@ -46,7 +46,7 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
                          image_weight: float = 0.5, prealign_resolutions: int = 4,
                          prealign_coarsening: int = 1, initial: sitk.Image | None = None,
                          prealign_stages: tuple[str, ...] = RECIPE_PREALIGN_STAGES,
-                         intensities: dict[str, float] | None = None) -> sitk.Image:
+                         intensities: dict[str, float] | None = None, sample_band_mm: float = 0.0) -> sitk.Image:
     """The displacement (VectorFloat64, mm) on `fixed`'s grid sending fixed points into `moving`.
 
     `fixed` and `moving` share a grid (the cropped reference); label maps get the authors'
@@ -60,6 +60,9 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     `prealign_stages`: elastix's default maps run in turn before the B-spline (the recipe: translation,
     affine; `rigid` is elastix's Euler transform, no scaling or shear).
     `intensities`: label maps' structure -> intensity (MM-WHS names; the recipe's when None).
+    `sample_band_mm` > 0, label maps alone: elastix draws its samples only within this of an edge
+    of either map (a fixed-image mask), where a label map's mean squares has a gradient; 0 (the
+    recipe): anywhere in the crop, where most samples fall inside a structure and carry nothing.
     `initial`: a displacement (any grid over the same space) this function returned for another
     frame against the same fixed map (a warm start): elastix applies it first (an external ITK
     transform) and the B-spline alone, no translation or affine stage, finds what is left; the
@@ -85,18 +88,23 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
                 for k, pair in enumerate(sources)]
 
     channels = channels_on(spacing)
+    mask = None
+    if sample_band_mm > 0 and is_label and images is None:
+        mask = _to_itk(edge_band(sources[0], sample_band_mm))
     maps = dict(n_channels=len(channels), prealign_resolutions=prealign_resolutions, iterations=iterations,
-                final_grid_voxels=final_grid_voxels, seed=seed, image_weight=image_weight)
+                final_grid_voxels=final_grid_voxels, seed=seed, image_weight=image_weight, masked=mask is not None)
     prealign = tuple(prealign_stages) if prealign_resolutions > 0 else ()
     try:
         if start is not None:   # the B-spline alone, applied after the warm start's field
-            transform = _run(channels, _parameter_maps(("bspline",), **maps), external=_itk_field_transform(start))
+            transform = _run(channels, _parameter_maps(("bspline",), **maps), external=_itk_field_transform(start),
+                             mask=mask)
             transform = _last_map_alone(transform)
         elif prealign and int(prealign_coarsening) > 1:
-            prealigned = _run(channels_on(spacing * int(prealign_coarsening)), _parameter_maps(prealign, **maps))
-            transform = _run(channels, _parameter_maps(("bspline",), **maps), prealigned)   # keeps the chain
+            prealigned = _run(channels_on(spacing * int(prealign_coarsening)), _parameter_maps(prealign, **maps),
+                              mask=mask)   # the mask lies in physical space: any grid
+            transform = _run(channels, _parameter_maps(("bspline",), **maps), prealigned, mask=mask)   # keeps the chain
         else:
-            transform = _run(channels, _parameter_maps(prealign + ("bspline",), **maps))
+            transform = _run(channels, _parameter_maps(prealign + ("bspline",), **maps), mask=mask)
         # transformix evaluates the whole chain on the reference grid at half its resolution
         # (the B-spline is smooth on the scale of its ~15 mm grid); it is interpolated after
         coarse = sitk.BinShrink(fixed, [2, 2, 2])
@@ -140,6 +148,18 @@ def _on_grid(image: sitk.Image, reference: sitk.Image, step: float, interpolator
                                  reference.GetDirection(), 0.0, sitk.sitkFloat32))
 
 
+def edge_band(maps: tuple[sitk.Image, sitk.Image], band_mm: float) -> sitk.Image:
+    """1 within `band_mm` of a label edge of either map (same grid, as they lie), else 0."""
+    near = None
+    for values in maps:
+        edges = sitk.Cast(sitk.GradientMagnitude(sitk.Cast(values, sitk.sitkFloat32)) > 0, sitk.sitkUInt8)
+        distance = sitk.SignedMaurerDistanceMap(edges, insideIsPositive=False, squaredDistance=False,
+                                                useImageSpacing=True)
+        band = distance <= float(band_mm)
+        near = band if near is None else (near | band)
+    return near
+
+
 def label_intensities(labels: sitk.Image, intensities: dict[str, float] | None = None) -> sitk.Image:
     """The label map as elastix registers it: each structure its intensity (the recipe's by default;
     others background), float32."""
@@ -153,7 +173,7 @@ def label_intensities(labels: sitk.Image, intensities: dict[str, float] | None =
 
 
 def _parameter_maps(names: tuple[str, ...], n_channels: int, prealign_resolutions: int, iterations: int,
-                    final_grid_voxels: int, seed: int, image_weight: float):
+                    final_grid_voxels: int, seed: int, image_weight: float, masked: bool = False):
     parameters = itk_module().ParameterObject.New()
     for name in names:
         pm = parameters.GetDefaultParameterMap(name)
@@ -161,6 +181,9 @@ def _parameter_maps(names: tuple[str, ...], n_channels: int, prealign_resolution
             pm["NumberOfResolutions"] = [str(int(prealign_resolutions))]
         pm["RandomSeed"] = [str(int(seed))]
         pm["WriteResultImage"] = ["false"]     # the warped image is not used: ~1/3 of the time
+        if masked:   # random voxels among those of the mask (random coordinates would rarely hit a thin band)
+            pm["ImageSampler"] = ["RandomSparseMask"]
+            pm["ErodeMask"] = ["false"]        # a band of a few mm: eroded per level it would vanish
         if name == "bspline":
             pm["Registration"] = ["MultiResolutionRegistration"]
             pm["Metric"] = ["AdvancedMeanSquares"]
@@ -198,7 +221,7 @@ def _last_map_alone(transform):
     return alone
 
 
-def _run(channels: list[tuple], parameters, initial=None, external=None):
+def _run(channels: list[tuple], parameters, initial=None, external=None, mask=None):
     """One elastix run over (fixed, moving) channel pairs; its transform parameter object (with
     `initial`'s maps ahead of its own when given)."""
     method = itk_module().ElastixRegistrationMethod.New(*channels[0])
@@ -206,6 +229,8 @@ def _run(channels: list[tuple], parameters, initial=None, external=None):
         method.AddFixedImage(fixed_channel)
         method.AddMovingImage(moving_channel)
     method.SetParameterObject(parameters)
+    if mask is not None:   # samples drawn only where it is 1
+        method.SetFixedMask(mask)
     if initial is not None:
         method.SetInitialTransformParameterObject(initial)
     if external is not None:   # an ITK transform elastix applies before its own

@@ -19,6 +19,7 @@ in what they cannot show (`lvprior`).
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -28,7 +29,7 @@ from .. import labels as lab
 from ..errors import StageError
 from ..imageio import same_grid
 from .elastix import (RECIPE_LABEL_INTENSITIES, RECIPE_PREALIGN_STAGES, elastix_available, elastix_registration,
-                      label_intensities)
+                      itk_module, label_intensities)
 from .features import FeatureParams, image_feature, label_feature, require_lv
 from .lvprior import LVPriorParams, apply_lv_prior
 from .syn import METRICS as SYN_METRICS
@@ -66,6 +67,7 @@ class RegistrationParams:
     elastix_prealign_stages: list = field(default_factory=lambda: list(RECIPE_PREALIGN_STAGES))   # ... which, in turn
     elastix_label_intensities: dict = field(default_factory=lambda: dict(RECIPE_LABEL_INTENSITIES))   # ... structure -> value
     elastix_warm_start: bool = False    # ... each frame starts from the field of its neighbour nearer the reference
+    elastix_sample_band_mm: float = 0.0   # ... > 0: samples only within this of a label edge (0: the whole crop)
     image_weight: float = 0.5           # source segmentation+image: weight of the scans' metric (labels: 1 - it)
     syn_metric: str = "meansquares"     # method syn (antspyx): meansquares | cc
     syn_iterations: list = field(default_factory=lambda: [100, 70, 20])   # ... per shrink factor
@@ -73,6 +75,7 @@ class RegistrationParams:
     syn_update_sigma_voxels: float = 3.0   # ... Gaussian sigma of each update (voxels of its level)
     syn_total_sigma_voxels: float = 0.0    # ... of the total field (0: none)
     seed: int = 1                       # random sampling seed (affine, bspline, elastix, syn)
+    threads: int = 2                    # ITK threads of a registration: its field depends on this number
     min_label_dice: float = 0.94        # label sources: a structure agreeing less after registration is a warning ...
     elastix_fallback_stages: list = field(default_factory=lambda: ["translation", "rigid"])   # ... and an LA or Ao
     # below it has elastix register the frame again with these pre-alignment stages, keeping the better ([]: never)
@@ -82,8 +85,7 @@ class RegistrationParams:
     def from_config(cls, cfg: dict | None) -> "RegistrationParams":
         cfg = dict(cfg or {})
         known = {f.name for f in fields(cls)}
-        # `propagation` is PropagationParams'; `threads` the register_frames rule's
-        unknown = sorted(map(str, set(cfg) - known - {"propagation", "threads"}))
+        unknown = sorted(map(str, set(cfg) - known - {"propagation"}))   # `propagation`: PropagationParams'
         if unknown:
             raise StageError(f"unknown registration config keys: {', '.join(unknown)}")
         params = cls(**{k: v for k, v in cfg.items() if k in known})
@@ -117,6 +119,11 @@ class RegistrationParams:
                              f"{', '.join(lab.MMWHS_LABELS)} each a positive intensity (background is 0), not {values}")
         if self.elastix_warm_start and self.method != "elastix":
             raise StageError(f"registration.elastix_warm_start needs method 'elastix', not '{self.method}'")
+        if not isinstance(self.threads, int) or self.threads < 1:
+            raise StageError(f"registration.threads must be a whole number >= 1, not {self.threads}")
+        if float(self.elastix_sample_band_mm) < 0:
+            raise StageError(f"registration.elastix_sample_band_mm must be >= 0 (0: samples anywhere), "
+                             f"not {self.elastix_sample_band_mm}")
         if not 0.0 <= float(self.min_label_dice) <= 1.0:
             raise StageError(f"registration.min_label_dice must lie in [0, 1], not {self.min_label_dice}")
         if not 0.0 <= float(self.image_weight) <= 1.0:
@@ -219,6 +226,25 @@ def identity_field(reference_labels: sitk.Image, margin_mm: float) -> sitk.Image
 
 # --- registration ----------------------------------------------------------------------------
 
+@contextmanager
+def fixed_threads(threads: int, elastix: bool):
+    """ITK's threads (SimpleITK's, and elastix's when `elastix`) set to `threads` for the block.
+
+    elastix sums its metric over the samples thread by thread, and 256 iterations carry the last
+    digits' difference into the field: one against two threads moved it by 0.23 mm on average over
+    the synthetic heart (up to 1.2 mm). So the config, not the cores a job happens to get, sets it.
+    """
+    modules = [sitk.ProcessObject] + ([itk_module().MultiThreaderBase] if elastix else [])
+    before = [m.GetGlobalDefaultNumberOfThreads() for m in modules]
+    for m in modules:
+        m.SetGlobalDefaultNumberOfThreads(int(threads))
+    try:
+        yield
+    finally:
+        for m, n in zip(modules, before):
+            m.SetGlobalDefaultNumberOfThreads(n)
+
+
 def register_frame(reference: sitk.Image, frame: sitk.Image, params: RegistrationParams,
                    crop_masks: list[sitk.Image] | None = None,
                    crop_points: np.ndarray | None = None,
@@ -231,8 +257,16 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
     `crop_points` (the mesh nodes, or the points of the trimmed model it is built from: the same
     bounding box) narrow the crop further to their bounding box + margin: the field is only
     needed where the mesh is. `initial` (method elastix): the `field` of another frame's result
-    against the same reference, which this registration refines (a warm start).
+    against the same reference, which this registration refines (a warm start). It runs on
+    `params.threads` threads whatever the process's default (`fixed_threads`).
     """
+    with fixed_threads(params.threads, elastix=params.method == "elastix"):
+        return _register_frame(reference, frame, params, crop_masks, crop_points, images, initial)
+
+
+def _register_frame(reference: sitk.Image, frame: sitk.Image, params: RegistrationParams,
+                    crop_masks: list[sitk.Image] | None, crop_points: np.ndarray | None,
+                    images: tuple[sitk.Image, sitk.Image] | None, initial) -> RegistrationResult:
     start = time.perf_counter()
     is_label = params.source != "image"
     frame = on_reference_grid(frame, reference, is_label)
@@ -269,7 +303,7 @@ def register_frame(reference: sitk.Image, frame: sitk.Image, params: Registratio
             image_weight=params.image_weight, prealign_resolutions=params.elastix_prealign_resolutions,
             prealign_coarsening=params.elastix_prealign_coarsening,
             prealign_stages=tuple(prealign_stages), intensities=params.elastix_label_intensities,
-            initial=initial)
+            initial=initial, sample_band_mm=params.elastix_sample_band_mm)
 
     if params.method == "elastix":
         displacement = elastix_field(params.elastix_prealign_stages)
