@@ -525,6 +525,9 @@ def test_edge_band_covers_both_maps_edges_within_its_width():
     assert band[0, 0, 0] == 0 and band[39, 39, 39] == 0
 
 
-def test_a_negative_sample_band_is_a_config_error():
+def test_a_sample_band_that_cannot_apply_is_a_config_error():
     with pytest.raises(StageError, match="elastix_sample_band_mm must be >= 0"):
         RegistrationParams.from_config({"elastix_sample_band_mm": -1.0})
+    for other in ({"method": "demons"}, {"source": "segmentation+image"}, {"source": "image"}):
+        with pytest.raises(StageError, match="elastix_sample_band_mm needs method 'elastix' and source 'segmentation'"):
+            RegistrationParams.from_config({"elastix_sample_band_mm": 3.0, **other})

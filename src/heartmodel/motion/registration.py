@@ -124,6 +124,9 @@ class RegistrationParams:
         if float(self.elastix_sample_band_mm) < 0:
             raise StageError(f"registration.elastix_sample_band_mm must be >= 0 (0: samples anywhere), "
                              f"not {self.elastix_sample_band_mm}")
+        if float(self.elastix_sample_band_mm) > 0 and (self.method != "elastix" or self.source != "segmentation"):
+            raise StageError("registration.elastix_sample_band_mm needs method 'elastix' and source 'segmentation' "
+                             f"(label maps alone), not '{self.method}' / '{self.source}'")
         if not 0.0 <= float(self.min_label_dice) <= 1.0:
             raise StageError(f"registration.min_label_dice must lie in [0, 1], not {self.min_label_dice}")
         if not 0.0 <= float(self.image_weight) <= 1.0:
