@@ -499,7 +499,7 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
 
 ELASTIX = RegistrationParams(method="elastix", elastix_prealign_resolutions=4,   # the recipe, whatever the defaults
                              elastix_prealign_coarsening=1, elastix_prealign_stages=list(RECIPE_PREALIGN_STAGES),
-                             elastix_fallback_stages=[], threads=1)
+                             elastix_fallback_stages=[], elastix_sample_band_mm=0.0, threads=1)
 
 
 class Track:

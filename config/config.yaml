@@ -222,7 +222,7 @@ registration:
   elastix_prealign_stages: [translation, affine]  # ... which stages, in turn (translation | rigid | affine)
   elastix_label_intensities: {LV_myocardium: 100, LA: 110, LV: 120, Ao: 130}  # ... the label maps as elastix sees them (the recipe's)
   elastix_warm_start: false       # ... each frame's B-spline refines its neighbour's field (nearer the reference)
-  elastix_sample_band_mm: 0.0     # ... > 0: its samples only within this of a label edge (labels alone; 0: the whole crop)
+  elastix_sample_band_mm: 3.0     # ... source segmentation: its samples only within this of a label edge (0: anywhere, the recipe)
   image_weight: 0.5               # source segmentation+image: weight of the scans' metric (labels: 1 - it)
   syn_metric: meansquares         # method syn (needs antspyx): ANTs SyN on the feature images; meansquares | cc
   syn_iterations: [100, 70, 20]   # ... per shrink factor

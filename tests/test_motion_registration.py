@@ -65,7 +65,7 @@ METHODS = {
     "elastix_recipe_one_grid": dict(method="elastix", elastix_iterations=128, elastix_prealign_coarsening=1),
     "elastix_rigid_prealign": dict(method="elastix", elastix_iterations=128,
                                    elastix_prealign_stages=["translation", "rigid"]),
-    "elastix_sample_band": dict(method="elastix", elastix_iterations=128, elastix_sample_band_mm=3.0),
+    "elastix_samples_anywhere": dict(method="elastix", elastix_iterations=128, elastix_sample_band_mm=0.0),
     "syn": dict(method="syn"),
 }
 
@@ -482,11 +482,12 @@ def test_warm_start_needs_elastix():
 
 def test_elastix_field_follows_the_configured_threads_not_the_process_default(heart):
     """elastix sums its metric thread by thread, so its field depends on the thread count: a job
-    given one core must give the field that the config's two threads give elsewhere."""
+    given one core must give the field that the config's two threads give elsewhere. Samples
+    anywhere in the crop: there the thread count moves the field most (with the band far less)."""
     from heartmodel.motion.elastix import itk_module
     h, grid, ref, model = heart
     es = h.label_map(grid, h.es_fraction)
-    params = RegistrationParams(method="elastix", elastix_iterations=32, threads=2)
+    params = RegistrationParams(method="elastix", elastix_iterations=32, threads=2, elastix_sample_band_mm=0.0)
     threaders = (sitk.ProcessObject, itk_module().MultiThreaderBase)
     before = [t.GetGlobalDefaultNumberOfThreads() for t in threaders]
     fields = []
@@ -525,9 +526,6 @@ def test_edge_band_covers_both_maps_edges_within_its_width():
     assert band[0, 0, 0] == 0 and band[39, 39, 39] == 0
 
 
-def test_a_sample_band_that_cannot_apply_is_a_config_error():
+def test_a_negative_sample_band_is_a_config_error():
     with pytest.raises(StageError, match="elastix_sample_band_mm must be >= 0"):
         RegistrationParams.from_config({"elastix_sample_band_mm": -1.0})
-    for other in ({"method": "demons"}, {"source": "segmentation+image"}, {"source": "image"}):
-        with pytest.raises(StageError, match="elastix_sample_band_mm needs method 'elastix' and source 'segmentation'"):
-            RegistrationParams.from_config({"elastix_sample_band_mm": 3.0, **other})

@@ -1,5 +1,6 @@
 """Registration with elastix (itk-elastix), the authors' recipe: the default method (by default its
-translation and affine stages on a 2x coarser grid, `prealign_coarsening`).
+translation and affine stages on a 2x coarser grid, `prealign_coarsening`, and its samples drawn
+only near the label maps' edges, `sample_band_mm`).
 
 Kong & Shadden registered the processed segmentations with elastix: translation -> affine ->
 B-spline, AdvancedMeanSquares, 256 iterations, final B-spline grid 18 voxels, the label maps
@@ -60,9 +61,10 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     `prealign_stages`: elastix's default maps run in turn before the B-spline (the recipe: translation,
     affine; `rigid` is elastix's Euler transform, no scaling or shear).
     `intensities`: label maps' structure -> intensity (MM-WHS names; the recipe's when None).
-    `sample_band_mm` > 0, label maps alone: elastix draws its samples only within this of an edge
-    of either map (a fixed-image mask), where a label map's mean squares has a gradient; 0 (the
+    `sample_band_mm` > 0, label maps alone: the B-spline draws its samples only within this of an
+    edge of either map (a fixed-image mask), where a label map's mean squares has a gradient; 0 (the
     recipe): anywhere in the crop, where most samples fall inside a structure and carry nothing.
+    The pre-alignment samples anywhere: masked, its step size estimate diverged on a coarse grid.
     `initial`: a displacement (any grid over the same space) this function returned for another
     frame against the same fixed map (a warm start): elastix applies it first (an external ITK
     transform) and the B-spline alone, no translation or affine stage, finds what is left; the
@@ -92,19 +94,21 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     if sample_band_mm > 0 and is_label and images is None:
         mask = _to_itk(edge_band(sources[0], sample_band_mm))
     maps = dict(n_channels=len(channels), prealign_resolutions=prealign_resolutions, iterations=iterations,
-                final_grid_voxels=final_grid_voxels, seed=seed, image_weight=image_weight, masked=mask is not None)
+                final_grid_voxels=final_grid_voxels, seed=seed, image_weight=image_weight)
+    bspline = _parameter_maps(("bspline",), **maps, masked=mask is not None)   # the band: the B-spline's samples only
     prealign = tuple(prealign_stages) if prealign_resolutions > 0 else ()
     try:
         if start is not None:   # the B-spline alone, applied after the warm start's field
-            transform = _run(channels, _parameter_maps(("bspline",), **maps), external=_itk_field_transform(start),
-                             mask=mask)
+            transform = _run(channels, bspline, external=_itk_field_transform(start), mask=mask)
             transform = _last_map_alone(transform)
-        elif prealign and int(prealign_coarsening) > 1:
-            prealigned = _run(channels_on(spacing * int(prealign_coarsening)), _parameter_maps(prealign, **maps),
-                              mask=mask)   # the mask lies in physical space: any grid
-            transform = _run(channels, _parameter_maps(("bspline",), **maps), prealigned, mask=mask)   # keeps the chain
+        elif prealign and (int(prealign_coarsening) > 1 or mask is not None):
+            # a first run (on the coarser grid) whose transform starts the B-spline's; the chain is kept
+            prealigned = _run(channels_on(spacing * int(prealign_coarsening)), _parameter_maps(prealign, **maps))
+            transform = _run(channels, bspline, prealigned, mask=mask)
+        elif prealign:   # the recipe: one run, one grid
+            transform = _run(channels, _parameter_maps(prealign + ("bspline",), **maps))
         else:
-            transform = _run(channels, _parameter_maps(prealign + ("bspline",), **maps), mask=mask)
+            transform = _run(channels, bspline, mask=mask)
         # transformix evaluates the whole chain on the reference grid at half its resolution
         # (the B-spline is smooth on the scale of its ~15 mm grid); it is interpolated after
         coarse = sitk.BinShrink(fixed, [2, 2, 2])
@@ -181,7 +185,7 @@ def _parameter_maps(names: tuple[str, ...], n_channels: int, prealign_resolution
             pm["NumberOfResolutions"] = [str(int(prealign_resolutions))]
         pm["RandomSeed"] = [str(int(seed))]
         pm["WriteResultImage"] = ["false"]     # the warped image is not used: ~1/3 of the time
-        if masked:   # random voxels among those of the mask (random coordinates would rarely hit a thin band)
+        if masked:   # random voxels among the mask's (random coordinates would rarely land in a thin band)
             pm["ImageSampler"] = ["RandomSparseMask"]
             pm["ErodeMask"] = ["false"]        # a band of a few mm: eroded per level it would vanish
         if name == "bspline":

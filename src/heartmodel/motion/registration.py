@@ -67,7 +67,7 @@ class RegistrationParams:
     elastix_prealign_stages: list = field(default_factory=lambda: list(RECIPE_PREALIGN_STAGES))   # ... which, in turn
     elastix_label_intensities: dict = field(default_factory=lambda: dict(RECIPE_LABEL_INTENSITIES))   # ... structure -> value
     elastix_warm_start: bool = False    # ... each frame starts from the field of its neighbour nearer the reference
-    elastix_sample_band_mm: float = 0.0   # ... > 0: samples only within this of a label edge (0: the whole crop)
+    elastix_sample_band_mm: float = 3.0   # ... label maps alone: samples only within this of a label edge (0: anywhere)
     image_weight: float = 0.5           # source segmentation+image: weight of the scans' metric (labels: 1 - it)
     syn_metric: str = "meansquares"     # method syn (antspyx): meansquares | cc
     syn_iterations: list = field(default_factory=lambda: [100, 70, 20])   # ... per shrink factor
@@ -124,9 +124,6 @@ class RegistrationParams:
         if float(self.elastix_sample_band_mm) < 0:
             raise StageError(f"registration.elastix_sample_band_mm must be >= 0 (0: samples anywhere), "
                              f"not {self.elastix_sample_band_mm}")
-        if float(self.elastix_sample_band_mm) > 0 and (self.method != "elastix" or self.source != "segmentation"):
-            raise StageError("registration.elastix_sample_band_mm needs method 'elastix' and source 'segmentation' "
-                             f"(label maps alone), not '{self.method}' / '{self.source}'")
         if not 0.0 <= float(self.min_label_dice) <= 1.0:
             raise StageError(f"registration.min_label_dice must lie in [0, 1], not {self.min_label_dice}")
         if not 0.0 <= float(self.image_weight) <= 1.0:
