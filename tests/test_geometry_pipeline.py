@@ -188,6 +188,21 @@ def test_netgen_pass_frees_a_sliver_the_default_optimiser_keeps():
 
 
 @pytest.mark.skipif(not gmsh_available(), reason="gmsh not installed")
+def test_a_self_intersecting_surface_is_a_gmsh_failure_not_an_empty_mesh():
+    # The remeshed surface of a predicted CT reference (motion benchmark seed 45, c02) touches
+    # itself at one point: HXT fails and TetGen (algorithm 1) prints a PLC error and returns no
+    # tets, which must count as a failure (`backend: auto` then falls back to pytetwild), not
+    # reach the sliver repair as an empty mesh.
+    from heartmodel.errors import StageError
+    from heartmodel.geometry.meshutil import from_polydata
+    from heartmodel.vtkio import read_mesh
+
+    model = from_polydata(read_mesh(DATA / "self_intersecting_surface.vtp"))
+    with pytest.raises(StageError, match="algorithm 1: no tetrahedra"):
+        tetrahedralize(model, TetmeshParams(backend="gmsh"))
+
+
+@pytest.mark.skipif(not gmsh_available(), reason="gmsh not installed")
 def test_gmsh_mesh_does_not_depend_on_the_thread_count():
     # A cluster job and a laptop run give a rule different thread counts: same model.
     model = capped_cylinder(radius=9.0, length=24.0)

@@ -115,11 +115,14 @@ def _gmsh_tets(model: TriMesh, params: TetmeshParams, log) -> tuple[np.ndarray, 
             gmsh.option.setNumber("Mesh.Algorithm3D", algorithm)
             try:
                 gmsh.model.mesh.generate(3)
-                break
+                if len(gmsh.model.mesh.getElementsByType(4)[0]):
+                    break
+                # the classic Delaunay (TetGen) reports a self-intersecting surface and returns no tets
+                errors.append(f"algorithm {algorithm}: no tetrahedra (does the surface intersect itself?)")
             except Exception as exc:  # gmsh raises plain Exceptions
                 errors.append(f"algorithm {algorithm}: {exc}")
-                log(f"gmsh {errors[-1]}")
-                gmsh.model.mesh.clear(gmsh.model.getEntities(3))
+            log(f"gmsh {errors[-1]}")
+            gmsh.model.mesh.clear(gmsh.model.getEntities(3))
         else:
             raise StageError(f"gmsh could not mesh the volume ({'; '.join(errors)})")
         points, tets = _gmsh_arrays(gmsh)
