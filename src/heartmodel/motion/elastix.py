@@ -64,7 +64,7 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
     `sample_band_mm` > 0, label maps alone: the B-spline draws its samples only within this of an
     edge of either map (a fixed-image mask), where a label map's mean squares has a gradient; 0 (the
     recipe): anywhere in the crop, where most samples fall inside a structure and carry nothing.
-    The pre-alignment samples anywhere: masked, its step size estimate diverged on a coarse grid.
+    The pre-alignment samples anywhere: masked, it doubled the synthetic heart's volume error.
     `initial`: a displacement (any grid over the same space) this function returned for another
     frame against the same fixed map (a warm start): elastix applies it first (an external ITK
     transform) and the B-spline alone, no translation or affine stage, finds what is left; the
@@ -103,7 +103,8 @@ def elastix_registration(fixed: sitk.Image, moving: sitk.Image, is_label: bool, 
             transform = _last_map_alone(transform)
         elif prealign and (int(prealign_coarsening) > 1 or mask is not None):
             # a first run (on the coarser grid) whose transform starts the B-spline's; the chain is kept
-            prealigned = _run(channels_on(spacing * int(prealign_coarsening)), _parameter_maps(prealign, **maps))
+            coarser = channels_on(spacing * int(prealign_coarsening)) if int(prealign_coarsening) > 1 else channels
+            prealigned = _run(coarser, _parameter_maps(prealign, **maps))
             transform = _run(channels, bspline, prealigned, mask=mask)
         elif prealign:   # the recipe: one run, one grid
             transform = _run(channels, _parameter_maps(prealign + ("bspline",), **maps))
