@@ -214,6 +214,7 @@ properties:
       max_surface_distance_mm: {type: number, exclusiveMinimum: 0}
       cap_min_angle_deg: {type: number, minimum: 0, maximum: 34}
       wall_min_angle_deg: {type: number, minimum: 0, maximum: 60}
+      min_rim_edge_fraction: {type: number, minimum: 0, maximum: 0.9}
     additionalProperties: false
   tetmesh:
     type: object

@@ -181,6 +181,7 @@ remesh:
   max_surface_distance_mm: 0.1    # ... (vertices are re-projected onto the trimmed wall anyway)
   cap_min_angle_deg: 28.0         # minimum triangle angle in the re-triangulated caps
   wall_min_angle_deg: 20.0        # wall triangles with a smaller angle get their vertices relaxed
+  min_rim_edge_fraction: 0.3      # rim edges shorter than this x edge_mm are collapsed (no needle, no flat cap ear)
 tetmesh:
   edge_mm: 1.5                    # target tet edge length
   backend: auto                   # auto (gmsh if installed, else pytetwild) | gmsh | pytetwild

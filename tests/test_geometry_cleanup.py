@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 import SimpleITK as sitk
+from scipy import ndimage as ndi
 
 from heartmodel.errors import StageError
-from heartmodel.geometry.cleanup import (CleanupParams, cleanup_label_map, dilate, isotropic_grid,
+from heartmodel.geometry.cleanup import (CleanupParams, cleanup_label_map, dilate, fill_crevices, isotropic_grid,
                                          separate_touching, structure_volume_ml, touches)
 from heartmodel.geometry.reference import choose_reference, lv_volumes_ml
 from heartmodel.geometry.synthetic import rotation_matrix, synthetic_label_map, voxel_centres
@@ -126,3 +127,24 @@ def test_reference_choice(labels, cleaned):
     assert choose_reference(vols, "0")["how"] == "configured"
     with pytest.raises(StageError):
         choose_reference(vols, "7")
+
+
+def test_a_slit_at_the_junction_is_filled_even_next_to_the_third_structure():
+    # As in a predicted CT (seed 45 c02 of the motion benchmark): a one-voxel slit between LV and
+    # LA that runs up to within 2 x separation of the Ao. Left open, the two sides of its smoothed
+    # surface crossed after remeshing and no tet mesher could fill the model.
+    spacing, separation = 1.2, 2.4
+    lv, la, ao = (np.zeros((30, 40, 40), bool) for _ in range(3))
+    lv[5:25, 5:25, 5:20] = True
+    la[5:25, 5:25, 21:35] = True    # slit at x = 20
+    ao[5:25, 26:36, 12:20] = True   # a one-voxel gap to the LV at y = 25, 3.4 mm from the LA
+    out = fill_crevices({"LV": lv, "LA": la, "Ao": ao}, spacing, 4.0, separation)
+    union = out["LV"] | out["LA"] | out["Ao"]
+    # the LV/LA slit right up to the Ao, the LV/Ao gap right up to the LA (corners at the blocks'
+    # faces are the slits' mouths, which no closing fills)
+    assert union[6:24, 6:24, 20].all()
+    assert union[6:24, 25, 12:19].all()
+    la_to_ao = ndi.distance_transform_edt(~out["Ao"], sampling=(spacing,) * 3)[out["LA"]].min()
+    assert la_to_ao >= separation        # the vessels stay apart
+    for name, mask in (("LV", lv), ("LA", la), ("Ao", ao)):
+        assert (out[name] >= mask).all()  # filling only adds

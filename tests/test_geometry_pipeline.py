@@ -203,6 +203,26 @@ def test_a_self_intersecting_surface_is_a_gmsh_failure_not_an_empty_mesh():
 
 
 @pytest.mark.skipif(not gmsh_available(), reason="gmsh not installed")
+@pytest.mark.parametrize("labels", [
+    # that case from its label map (the benchmark's cleaned reference): a one-voxel slit between
+    # LV and LA next to the Ao made the remeshed wall cross itself; cleanup now fills it
+    "junction_slit_labels.nii.gz",
+    # seed 43 c05 frame 4: a 0.06 mm mitral rim edge left a 3.35 deg sliver; remesh collapses it
+    "short_rim_edge_labels.nii.gz",
+])
+def test_predicted_label_maps_that_had_no_tet_mesh_now_mesh_with_gmsh(labels):
+    import SimpleITK as sitk
+
+    from heartmodel.geometry.quality import dihedral_angles
+
+    params = GeometryParams()
+    params.tetmesh.backend = "gmsh"  # no fallback: gmsh itself must mesh it
+    tets = build_model(sitk.ReadImage(str(DATA / labels)), params).tets
+    assert (signed_tet_volumes(tets.points, tets.tets) > 0).all()
+    assert dihedral_angles(tets.points, tets.tets).min() >= params.tetmesh.min_dihedral_deg
+
+
+@pytest.mark.skipif(not gmsh_available(), reason="gmsh not installed")
 def test_gmsh_mesh_does_not_depend_on_the_thread_count():
     # A cluster job and a laptop run give a rule different thread counts: same model.
     model = capped_cylinder(radius=9.0, length=24.0)

@@ -156,8 +156,10 @@ def fill_crevices(final: dict[str, np.ndarray], spacing_mm: float, diameter_mm: 
 
     A slit narrower than about an edge length (e.g. under an overhanging aortic sinus) cannot be
     meshed without slivers; filling it changes the anatomy only inside the slit. Filled voxels
-    join the nearer of the two structures and stay 2 x `separation_mm` away from the third (no new
-    narrow slit towards it).
+    join the nearer of the two structures, except within 2 x `separation_mm` of the third (where
+    the LA/Ao separation opened slits at the LV): there they join the LV, which may touch either
+    vessel, so the vessels stay apart. Left open, such a slit's two smoothed sides cross or nearly
+    touch after remeshing: no tet mesh, or a sliver below `tetmesh.min_dihedral_deg`.
     """
     if diameter_mm <= 0:
         return final
@@ -177,12 +179,11 @@ def fill_crevices(final: dict[str, np.ndarray], spacing_mm: float, diameter_mm: 
         added = closed & ~union[box]
         if not added.any():
             continue
-        # as far from the third structure as separate_touching leaves a flat contact (2 x gap)
-        far = ndi.distance_transform_edt(~final[third][box], sampling=sampling) >= 2 * separation_mm \
-            if final[third][box].any() else np.ones_like(added)
-        added &= far
-        to_lv = ndi.distance_transform_edt(~final["LV"][box], sampling=sampling) <= \
-            ndi.distance_transform_edt(~final[other][box], sampling=sampling)
+        # near the third structure (as near as separate_touching leaves a flat contact, 2 x gap)
+        near_third = ndi.distance_transform_edt(~final[third][box], sampling=sampling) < 2 * separation_mm \
+            if final[third][box].any() else np.zeros_like(added)
+        to_lv = near_third | (ndi.distance_transform_edt(~final["LV"][box], sampling=sampling) <=
+                              ndi.distance_transform_edt(~final[other][box], sampling=sampling))
         out["LV"][box] |= added & to_lv
         out[other][box] |= added & ~to_lv
         union[box] |= added

@@ -29,6 +29,7 @@ class RemeshParams:
     max_surface_distance_mm: float = 0.1  # (vertices are re-projected onto the input wall anyway)
     cap_min_angle_deg: float = 28.0  # minimum triangle angle inside the caps
     wall_min_angle_deg: float = 20.0  # wall triangles with a smaller angle get their vertices relaxed
+    min_rim_edge_fraction: float = 0.3  # rim edges shorter than this x edge_mm are collapsed
 
     @classmethod
     def from_config(cls, cfg: dict | None) -> "RemeshParams":
@@ -118,6 +119,55 @@ def relax_bad_triangles(points: np.ndarray, triangles: np.ndarray, min_angle_deg
     return points
 
 
+def collapse_short_rim_edges(points: np.ndarray, triangles: np.ndarray, min_length_mm: float) -> np.ndarray:
+    """Merge the two ends of each rim (boundary) edge shorter than min_length_mm into one.
+
+    The remesher leaves boundary vertices where the cut put them, so a rim edge can be a few
+    hundredths of a mm long: its wall triangle is a needle, the cap's triangulation closes it with
+    a flat ear, and a tet on either is a sliver that no optimiser frees (seen: a 0.06 mm edge, a
+    3.3 deg tet). The kept end stays in its cap plane, so the rim moves by less than the edge's
+    length. A collapse that would make the wall non-manifold or flip a triangle is skipped.
+    Returns the triangles (the merged-away vertices are left unused).
+    """
+    from .quality import triangle_normals
+
+    tris = np.asarray(triangles, np.int64).copy()
+    for _ in range(3):  # neighbouring short edges take another pass
+        collapsed = False
+        for loop in boundary_loops(tris):
+            if len(loop) <= 4:
+                continue
+            ends = np.column_stack([loop, np.roll(loop, -1)])
+            length = np.linalg.norm(points[ends[:, 0]] - points[ends[:, 1]], axis=1)
+            gone: set[int] = set()
+            for k in np.argsort(length):
+                if length[k] >= min_length_mm:
+                    break
+                keep, drop = (int(v) for v in ends[k])
+                if keep in gone or drop in gone:
+                    continue
+                fan = np.flatnonzero((tris == drop).any(axis=1))
+                edge = fan[(tris[fan] == keep).any(axis=1)]
+                if len(edge) != 1:
+                    continue
+                # link condition: the ends share no neighbour but the edge's third vertex
+                third = set(tris[edge[0]].tolist()) - {keep, drop}
+                around_keep = set(tris[(tris == keep).any(axis=1)].ravel().tolist())
+                if (around_keep & set(tris[fan].ravel().tolist())) - {keep, drop} != third:
+                    continue
+                moved = tris[np.setdiff1d(fan, edge)]
+                after = np.where(moved == drop, keep, moved)
+                if (np.einsum("ij,ij->i", triangle_normals(points, moved), triangle_normals(points, after)) <= 0).any():
+                    continue
+                tris[np.setdiff1d(fan, edge)] = after
+                tris = np.delete(tris, edge[0], axis=0)
+                gone |= {keep, drop}
+                collapsed = True
+        if not collapsed:
+            break
+    return tris
+
+
 def remesh_model(model: TriMesh, params: RemeshParams | None = None) -> TriMesh:
     """Tagged closed model -> isotropically remeshed tagged closed model with planar caps."""
     params = params or RemeshParams()
@@ -129,6 +179,8 @@ def remesh_model(model: TriMesh, params: RemeshParams | None = None) -> TriMesh:
     wall = compact(TriMesh(model.points, model.triangles[model.face_ids == WALL]))
     points, triangles = remesh_wall(wall.points, wall.triangles, params)
     wall = compact(TriMesh(points, triangles))
+    wall = compact(TriMesh(wall.points, collapse_short_rim_edges(wall.points, wall.triangles,
+                                                                 params.min_rim_edge_fraction * params.edge_mm)))
     wall.points = relax_bad_triangles(wall.points, wall.triangles, params.wall_min_angle_deg)
     loops = boundary_loops(wall.triangles)
     if len(loops) < len(planes):
