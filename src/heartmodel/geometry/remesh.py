@@ -155,11 +155,12 @@ def collapse_short_rim_edges(points: np.ndarray, triangles: np.ndarray, min_leng
                 around_keep = set(tris[(tris == keep).any(axis=1)].ravel().tolist())
                 if (around_keep & set(tris[fan].ravel().tolist())) - {keep, drop} != third:
                     continue
-                moved = tris[np.setdiff1d(fan, edge)]
+                rest = np.setdiff1d(fan, edge)
+                moved = tris[rest]
                 after = np.where(moved == drop, keep, moved)
                 if (np.einsum("ij,ij->i", triangle_normals(points, moved), triangle_normals(points, after)) <= 0).any():
                     continue
-                tris[np.setdiff1d(fan, edge)] = after
+                tris[rest] = after
                 tris = np.delete(tris, edge[0], axis=0)
                 gone |= {keep, drop}
                 collapsed = True
@@ -178,9 +179,8 @@ def remesh_model(model: TriMesh, params: RemeshParams | None = None) -> TriMesh:
         raise StageError("the model has no caps")
     wall = compact(TriMesh(model.points, model.triangles[model.face_ids == WALL]))
     points, triangles = remesh_wall(wall.points, wall.triangles, params)
+    triangles = collapse_short_rim_edges(points, triangles, params.min_rim_edge_fraction * params.edge_mm)
     wall = compact(TriMesh(points, triangles))
-    wall = compact(TriMesh(wall.points, collapse_short_rim_edges(wall.points, wall.triangles,
-                                                                 params.min_rim_edge_fraction * params.edge_mm)))
     wall.points = relax_bad_triangles(wall.points, wall.triangles, params.wall_min_angle_deg)
     loops = boundary_loops(wall.triangles)
     if len(loops) < len(planes):
