@@ -251,12 +251,14 @@ class Segmenter:
     """Scan rendering (fixed grid and intensities per cycle) + the networks, as the workflow runs them."""
 
     def __init__(self, contrast: str, weights: Path, seed: int, ed_labels: sitk.Image,
-                 margin_mm: tuple[float, float] | None = None, class_prior: dict | None = None):
+                 margin_mm: tuple[float, float] | None = None, class_prior: dict | None = None,
+                 boundary_prior: dict | None = None):
         from heartmodel.phantom.from_labels import LabelRenderParams, random_grid
         from heartmodel.segmentation.infer import InferParams, load_models
 
         self.contrast, self.seed = contrast, seed
-        self.infer = InferParams() if class_prior is None else InferParams(class_prior=class_prior)
+        self.infer = InferParams(**{k: v for k, v in (("class_prior", class_prior), ("boundary_prior", boundary_prior))
+                                    if v is not None})
         self.params = LabelRenderParams(contrast=contrast, **({"margin_mm": tuple(margin_mm)} if margin_mm else {}))
         self.grid = random_grid(ed_labels, np.random.default_rng([seed, 1]), self.params)
         self.models = load_models(weights)
@@ -329,15 +331,16 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
               segment: str | None = None, weights: Path | None = None, seed: int = 0, name: str = "",
               elastix: bool = False, only_frames: list[int] | None = None, wall: str = "thinning",
               margin_mm: tuple[float, float] | None = None, temporal_fusion: float | None = None,
-              class_prior: dict | None = None) -> dict:
+              class_prior: dict | None = None, boundary_prior: dict | None = None) -> dict:
     """Register and propagate one known cycle; per-frame lines and a summary dict. `wall`:
     "thinning" (the wall contracts radially with the cavity) or "thickening" (it keeps its area).
     `margin_mm`: the rendered scans' field of view beyond the heart (default: the renderer's).
     `temporal_fusion` (with `segment`): each frame's probabilities are kept in `work`, and with a
     weight > 0 blended with its two neighbours' in the cycle by it each (`infer.fuse_over_time`)
     before the argmax; that arm's labels and reference mesh are kept apart from the unfused ones.
-    `class_prior` (with `segment`): `segmentation.class_prior` instead of the default's."""
-    segmenter = Segmenter(segment, weights, seed, labels_img, margin_mm, class_prior) if segment else None
+    `class_prior`, `boundary_prior` (with `segment`): those `segmentation` settings instead of the defaults."""
+    segmenter = Segmenter(segment, weights, seed, labels_img, margin_mm, class_prior, boundary_prior) \
+        if segment else None
     true_reference = cleanup_label_map(labels_img)
     apex, base = lv_axis(true_reference)
     length = float(np.linalg.norm(base - apex))
@@ -365,7 +368,10 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
                                "weights": str(weights) if segment else None, "motion_model": MOTION_MODEL,
                                **({"wall": wall} if wall != "thinning" else {}),   # earlier caches stay valid
                                **({"margin_mm": list(margin_mm)} if margin_mm else {}),
-                               **({"class_prior": segmenter.infer.class_prior} if segmenter else {})})
+                               **({"class_prior": segmenter.infer.class_prior} if segmenter else {}),
+                               # absent when off: caches made before it existed stay valid
+                               **({"boundary_prior": segmenter.infer.boundary_prior}
+                                  if segmenter and segmenter.infer.boundary_prior else {})})
     params = RegistrationParams.from_config(registration)
     if params.source != "segmentation" and segmenter is None:
         raise SystemExit(f"registration source '{params.source}' needs --segment (the rendered scans)")
@@ -730,8 +736,11 @@ def main():
                          "own labels and reference mesh, same scans and probabilities as W 0 in the same --out")
     ap.add_argument("--class-prior", choices=["config", "none"], default="config",
                     help="with --segment: the default segmentation.class_prior, or none (every class's weight 1)")
+    ap.add_argument("--boundary-prior", choices=["config", "none"], default="config",
+                    help="with --segment: the default segmentation.boundary_prior, or none")
     args = ap.parse_args()
     class_prior = {} if args.class_prior == "none" else None
+    boundary_prior = {} if args.boundary_prior == "none" else None
     if args.temporal_fusion is not None and not args.segment:
         raise SystemExit("--temporal-fusion needs --segment (the networks' probabilities)")
     work = args.out or Path(tempfile.mkdtemp(prefix="bench_motion_labels_"))
@@ -746,7 +755,7 @@ def main():
         motion = {"shortening": args.shortening, "contraction": args.contraction, "twist_deg": args.twist, **fade}
         rows.append(run_cycle(labels_img, motion, args.frames, work, registration, args.segment, args.weights,
                               args.seed, args.label_map[0].name, args.elastix, args.only_frames, args.wall,
-                              args.margin_mm, args.temporal_fusion, class_prior))
+                              args.margin_mm, args.temporal_fusion, class_prior, boundary_prior))
     for i in range(args.first, args.first + args.cycles):
         rng = np.random.default_rng([args.seed, 4711, i])
         path, labels_img = args.label_map[i % len(maps)], maps[i % len(maps)]
@@ -760,7 +769,7 @@ def main():
         (work / name).mkdir(exist_ok=True)
         rows.append(run_cycle(labels_img, motion, args.frames, work / name, registration, contrast, args.weights,
                               args.seed * 1000 + i, name, args.elastix, args.only_frames, args.wall,
-                              args.margin_mm, args.temporal_fusion, class_prior))
+                              args.margin_mm, args.temporal_fusion, class_prior, boundary_prior))
         rows[-1]["motion"] = motion
         write_rows(rows, args.json)   # after every cycle: a stopped family keeps the cycles it finished
     print_summaries(rows)

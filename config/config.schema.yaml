@@ -93,6 +93,14 @@ properties:
           type: object
           propertyNames: {enum: [LV_myocardium, LA, LV, RA, RV, Ao, PA]}
           additionalProperties: {type: number, exclusiveMinimum: 0}
+      boundary_prior:
+        type: object
+        propertyNames: {enum: [CT, MR]}
+        additionalProperties:
+          type: object
+          propertyNames:
+            pattern: "^(LV_myocardium|LA|LV|RA|RV|Ao|PA)/(LV_myocardium|LA|LV|RA|RV|Ao|PA)$"
+          additionalProperties: {type: number, exclusiveMinimum: 0}
       component_filter:
         type: object
         propertyNames: {enum: [LV_myocardium, LA, LV, RA, RV, Ao, PA]}

@@ -89,6 +89,8 @@ def main(argv=None) -> int:
     parser.add_argument("--variants", type=int, default=0, help="with --label-maps: deformed anatomies per map")
     parser.add_argument("--class-prior", default="config",
                         help="segmentation.class_prior: 'config' (config/config.yaml's), 'none', or a JSON file")
+    parser.add_argument("--boundary-prior", default="config",
+                        help="segmentation.boundary_prior: 'config' (config/config.yaml's), 'none', or a JSON file")
     parser.add_argument("--dump", help="folder: each scan's probabilities and truth on the networks' cube "
                                        "(scripts/calibrate_class_prior.py)")
     args = parser.parse_args(argv)
@@ -99,8 +101,10 @@ def main(argv=None) -> int:
     sitk.ProcessObject.SetGlobalDefaultNumberOfThreads(args.threads)
     models = load_models(args.weights)
     infer = InferParams(input_size=args.input_size, roi_locate_size=args.roi_locate_size,
-                        class_prior=read_class_prior(args.class_prior))
-    print(f"class prior: {infer.class_prior or 'none'}", file=sys.stderr, flush=True)
+                        class_prior=read_prior(args.class_prior, "class_prior"),
+                        boundary_prior=read_prior(args.boundary_prior, "boundary_prior"))
+    print(f"class prior: {infer.class_prior or 'none'}; boundary prior: {infer.boundary_prior or 'none'}",
+          file=sys.stderr, flush=True)
     percentiles = tuple(float(v) for v in args.mr_percentiles.split(",")) if args.mr_percentiles else None
     preprocess = PreprocessParams(**({"mr_percentiles": percentiles} if percentiles else {}),
                                   mr_percentiles_over=args.mr_percentiles_over)
@@ -135,13 +139,14 @@ def main(argv=None) -> int:
     return 1 if failed else 0
 
 
-def read_class_prior(source: str) -> dict:
+def read_prior(source: str, key: str) -> dict:
+    """`segmentation.<key>` (class_prior, boundary_prior): 'none', 'config' or a JSON file's."""
     if source == "none":
         return {}
     if source == "config":
         import yaml
         config = yaml.safe_load((ROOT / "config" / "config.yaml").read_text(encoding="utf-8"))
-        return config["segmentation"].get("class_prior") or {}
+        return config["segmentation"].get(key) or {}
     return json.loads(Path(source).read_text(encoding="utf-8"))
 
 

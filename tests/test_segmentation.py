@@ -455,6 +455,55 @@ def test_a_bad_class_prior_is_a_clear_error(prior, message):
     assert class_weights(InferParams(class_prior=prior), "MR") is None
 
 
+def test_the_boundary_prior_tips_only_voxels_whose_two_likeliest_classes_are_its_pair():
+    truth, frame, network = _toy_heart_scan(widen=1)
+    models = [ViewModel(v, HesitantOracle(), 64) for v in VIEWS]   # LV voxels: myocardium 1.22 x LV
+    t = sitk.GetArrayViewFromImage(truth) == L.LV
+
+    def lv_dice(prior, modality="CT"):
+        params = InferParams(input_size=0, roi_locate_size=0, component_filter={}, class_prior={},
+                             boundary_prior=prior)
+        a = sitk.GetArrayFromImage(segment_frame(network, frame, models, params, modality=modality)) == L.LV
+        return 2 * (a & t).sum() / (a.sum() + t.sum())
+
+    assert lv_dice({"CT": {"LV/LV_myocardium": 1.5}}) > 0.9
+    assert lv_dice({"CT": {"LV_myocardium/LV": 1 / 1.5}}) > 0.9     # the same boundary, weighed from its other side
+    assert lv_dice({"CT": {"LV/Ao": 1.5}}) < 0.05                   # another pair: those voxels are not its
+    assert lv_dice({"CT": {"LV/LV_myocardium": 1.1}}) < 0.05        # too weak to beat 1.22
+    assert lv_dice({"MR": {"LV/LV_myocardium": 1.5}}) < 0.05        # another modality's
+
+
+def test_the_boundary_prior_moves_a_soft_edge_by_the_known_amount():
+    """LV's probability sigmoid(-x), Ao's the rest: the edge is where w p_LV = p_Ao, x = ln w."""
+    from heartmodel.segmentation.infer import weigh_boundaries
+    x = torch.linspace(-5, 5, 101)
+    lv, ao, myo = (L.CLASS_TO_LABEL.index(v) for v in (L.LV, L.AO, L.LV_MYO))
+    probs = torch.full((L.N_CLASSES, 1, 1, 101), 1e-4)
+    probs[lv, 0, 0] = torch.sigmoid(-x)
+    probs[ao, 0, 0] = 1 - torch.sigmoid(-x)
+    before = probs.clone()
+    weigh_boundaries(probs, [(lv, ao, 2.0)])
+    edge = x[(probs.argmax(0)[0, 0] == lv).sum()]          # the first voxel beyond the LV
+    assert abs(edge - np.log(2.0)) <= 0.1 + 1e-6
+    untouched = before.clone()
+    untouched[ao, 0, 0] = 1e-4
+    untouched[myo, 0, 0] = 1 - torch.sigmoid(-x)               # LV against the myocardium: not the pair
+    assert torch.equal(weigh_boundaries(untouched.clone(), [(lv, ao, 2.0)]), untouched)
+
+
+@pytest.mark.parametrize("prior, message", [({"CT": {"LV-Ao": 1.2}}, "not a pair"),
+                                            ({"CT": {"LV/LVV": 1.2}}, "not a pair"),
+                                            ({"CT": {"LV/LV": 1.2}}, "not a pair"),
+                                            ({"CT": {"LV/Ao": 0.0}}, "must be > 0"),
+                                            ({"CT": {"LV/Ao": 1.2, "Ao/LV": 0.8}}, "given twice")])
+def test_a_bad_boundary_prior_is_a_clear_error(prior, message):
+    from heartmodel.errors import StageError
+    from heartmodel.segmentation.infer import boundary_weights
+    with pytest.raises(StageError, match=message):
+        boundary_weights(InferParams(boundary_prior=prior), "CT")
+    assert boundary_weights(InferParams(boundary_prior=prior), "MR") == []
+
+
 def _cube_grid(origin, spacing=1.5, size=12, direction=OBLIQUE):
     grid = sitk.Image([size] * 3, sitk.sitkUInt8)
     grid.SetOrigin(origin)

@@ -58,6 +58,10 @@ class InferParams:
     # argmax (calibrated per modality, scripts/calibrate_class_prior.py; others 1; {} none). CT's LA
     # weight: the networks under-call the LA on CT (model card)
     class_prior: dict = field(default_factory=lambda: {"CT": {"LA": 1.492}})
+    # modality -> {"A/B": weight}: where A and B are a voxel's two likeliest classes, A's probability
+    # x weight (after class_prior; {} none). The networks put the LV's valve boundaries inside the
+    # LV on real anatomies (model card)
+    boundary_prior: dict = field(default_factory=lambda: {"CT": {"LV/Ao": 4.48, "LV/LA": 1.49}})
     # time series: each frame's probabilities + this x each neighbour's in the cycle (`fuse_over_time`,
     # the `fuse_segmentation` rule); 0: off
     temporal_fusion: float = 0.0
@@ -83,6 +87,46 @@ def class_weights(params: InferParams, modality: str | None) -> torch.Tensor | N
             raise StageError(f"segmentation.class_prior.{modality}.{name} must be > 0, not {weight}")
         weights[L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[name])] = float(weight)
     return weights
+
+
+def boundary_weights(params: InferParams, modality: str | None) -> list[tuple[int, int, float]]:
+    """`params.boundary_prior`'s pairs for `modality` as (class A, class B, weight on A)."""
+    prior = params.boundary_prior.get(modality) if modality else None
+    pairs = []
+    for key, weight in (prior or {}).items():
+        names = str(key).split("/")
+        what = f"segmentation.boundary_prior.{modality}.{key}"
+        if len(names) != 2 or names[0] == names[1] or not set(names) <= set(L.MMWHS_LABELS):
+            raise StageError(f"{what}: not a pair 'A/B' of two structures (of {', '.join(L.MMWHS_LABELS)})")
+        if not float(weight) > 0:
+            raise StageError(f"{what} must be > 0, not {weight}")
+        a, b = (L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[n]) for n in names)
+        if any({a, b} == {c, d} for c, d, _ in pairs):
+            raise StageError(f"{what}: that pair is given twice")
+        pairs.append((a, b, float(weight)))
+    return pairs
+
+
+@torch.inference_mode()
+def weigh_boundaries(probs: torch.Tensor, pairs: list[tuple[int, int, float]]) -> torch.Tensor:
+    """In place: where classes A and B are a voxel's two likeliest, A's probability x its weight.
+    The pairs are found before any weight is applied, so their order does not matter."""
+    if not pairs:
+        return probs
+    top = probs.amax(0)
+    found = []
+    for a, b, _ in pairs:
+        # only where A or B wins can they be the two likeliest (the rest of the cube is skipped:
+        # a full top-2 over the classes took ~4 x longer)
+        where = torch.nonzero(torch.maximum(probs[a], probs[b]) >= top, as_tuple=True)
+        column = probs[(slice(None), *where)]
+        others = column.clone()
+        others[[a, b]] = -torch.inf
+        pair = torch.minimum(column[a], column[b]) >= others.amax(0)
+        found.append(tuple(w[pair] for w in where))
+    for (a, _, weight), where in zip(pairs, found):
+        probs[a][where] *= weight
+    return probs
 
 
 @dataclass
@@ -351,7 +395,7 @@ def network_probabilities(network: sitk.Image, models: list[ViewModel], params: 
         if value % divisor:
             raise StageError(f"segmentation.{key} {value} is not a multiple of {divisor}, "
                              "which the networks' down-sampling levels need")
-    weights = class_weights(params, modality)
+    weights = class_weights(params, modality), boundary_weights(params, modality)
     oblique = _rotation_deg(oriented.GetDirection())
     resliced = oblique > params.reslice_above_deg
     if resliced:
@@ -389,10 +433,11 @@ def network_probabilities(network: sitk.Image, models: list[ViewModel], params: 
 
 def _segment_cube(oriented: sitk.Image, grid: sitk.Image, models: list[ViewModel], params: InferParams,
                   frame: sitk.Image | None, sample: bool,
-                  weights: torch.Tensor | None = None) -> tuple[torch.Tensor, np.ndarray]:
-    """Filtered mean softmax of the networks on `grid`, a cube in the oriented volume (x `weights`
-    per class, `class_weights`), and its argmax. `sample`: the volume is sampled (linear) on it;
-    else `grid` is the oriented volume's own cube and it is area-averaged."""
+                  weights: tuple = (None, [])) -> tuple[torch.Tensor, np.ndarray]:
+    """Filtered mean softmax of the networks on `grid`, a cube in the oriented volume (`weights`:
+    per class, `class_weights`, then per pair, `boundary_weights`), and its argmax. `sample`: the
+    volume is sampled (linear) on it; else `grid` is the oriented volume's own cube and it is
+    area-averaged."""
     n = oriented.GetSize()[0]
     if not sample:
         volume = torch.from_numpy(sitk.GetArrayFromImage(oriented).astype(np.float32, copy=False))
@@ -407,8 +452,10 @@ def _segment_cube(oriented: sitk.Image, grid: sitk.Image, models: list[ViewModel
             oriented, grid, sitk.Transform(), sitk.sitkLinear, -1.0, sitk.sitkFloat32)))
     scanned = None if frame is None else torch.from_numpy(_scanned_voxels(frame, grid))
     probs = predict_probabilities(volume, models, params, scanned)
-    if weights is not None:
-        probs = probs * weights[:, None, None, None]
+    per_class, pairs = weights
+    if per_class is not None:
+        probs = probs * per_class[:, None, None, None]
+    weigh_boundaries(probs, pairs)
     return probs, filter_components(probs, params.component_filter or {})
 
 
