@@ -92,7 +92,7 @@ def main(argv=None) -> int:
     parser.add_argument("--boundary-prior", default="config",
                         help="segmentation.boundary_prior: 'config' (config/config.yaml's), 'none', or a JSON file")
     parser.add_argument("--dump", help="folder: each scan's probabilities and truth on the networks' cube "
-                                       "(scripts/calibrate_class_prior.py)")
+                                       "(scripts/calibrate_class_prior.py, calibrate_boundary_prior.py)")
     args = parser.parse_args(argv)
 
     import torch

@@ -61,7 +61,8 @@ class InferParams:
     # modality -> {"A/B": weight}: where A and B are a voxel's two likeliest classes, A's probability
     # x weight (after class_prior; {} none). The networks put the LV's valve boundaries inside the
     # LV on real anatomies (model card)
-    boundary_prior: dict = field(default_factory=lambda: {"CT": {"LV/Ao": 4.48, "LV/LA": 1.49}})
+    boundary_prior: dict = field(default_factory=lambda: {"CT": {"LV/Ao": 4.48, "LV/LA": 1.49},
+                                                          "MR": {"LV/Ao": 4.48}})
     # time series: each frame's probabilities + this x each neighbour's in the cycle (`fuse_over_time`,
     # the `fuse_segmentation` rule); 0: off
     temporal_fusion: float = 0.0
