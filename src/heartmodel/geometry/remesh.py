@@ -17,7 +17,7 @@ from ..errors import StageError
 from .caps import triangulate_cap
 from .meshutil import WALL, TriMesh, boundary_loops, compact
 from .planes import Plane, fit_plane
-from .quality import is_closed_manifold
+from .quality import is_closed_manifold, triangle_normals
 
 
 @dataclass
@@ -129,8 +129,6 @@ def collapse_short_rim_edges(points: np.ndarray, triangles: np.ndarray, min_leng
     length. A collapse that would make the wall non-manifold or flip a triangle is skipped.
     Returns the triangles (the merged-away vertices are left unused).
     """
-    from .quality import triangle_normals
-
     tris = np.asarray(triangles, np.int64).copy()
     for _ in range(3):  # neighbouring short edges take another pass
         collapsed = False

@@ -120,10 +120,10 @@ def weigh_boundaries(probs: torch.Tensor, pairs: list[tuple[int, int, float]]) -
         # only where A or B wins can they be the two likeliest (the rest of the cube is skipped:
         # a full top-2 over the classes took ~4 x longer)
         where = torch.nonzero(torch.maximum(probs[a], probs[b]) >= top, as_tuple=True)
-        column = probs[(slice(None), *where)]
-        others = column.clone()
-        others[[a, b]] = -torch.inf
-        pair = torch.minimum(column[a], column[b]) >= others.amax(0)
+        column = probs[(slice(None), *where)]           # a copy: its A and B rows may be overwritten
+        lower = torch.minimum(column[a], column[b])
+        column[[a, b]] = -torch.inf
+        pair = lower >= column.amax(0)
         found.append(tuple(w[pair] for w in where))
     for (a, _, weight), where in zip(pairs, found):
         probs[a][where] *= weight
