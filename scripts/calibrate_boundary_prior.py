@@ -33,8 +33,10 @@ from heartmodel import labels as L  # noqa: E402
 SCORED = ("LV", "LA", "Ao")          # the structures the model is built from
 
 
-def class_of(name: str) -> int:
-    return L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[name])
+def overlap_counts(pred: np.ndarray, truth: np.ndarray, c: int) -> np.ndarray:
+    """(both, predicted, true) voxel counts of class c: what Dice and the volume ratio need."""
+    return np.array([np.count_nonzero((pred == c) & (truth == c)), np.count_nonzero(pred == c),
+                     np.count_nonzero(truth == c)])
 
 
 class Scan:
@@ -50,14 +52,12 @@ class Scan:
         in_pair = np.zeros(truth.shape, bool)
         self.pairs = []
         for a, b in pairs:
-            ca, cb = class_of(a), class_of(b)
+            ca, cb = L.class_index(a), L.class_index(b)
             mask = ((first == ca) & (second == cb)) | ((first == cb) & (second == ca))
             self.pairs.append((ca, cb, probs[ca, mask], probs[cb, mask], truth[mask]))
             in_pair |= mask
         fixed_pred, fixed_truth = first[~in_pair], truth[~in_pair]
-        self.fixed = {s: np.array([np.count_nonzero((fixed_pred == class_of(s)) & (fixed_truth == class_of(s))),
-                                   np.count_nonzero(fixed_pred == class_of(s)),
-                                   np.count_nonzero(fixed_truth == class_of(s))]) for s in SCORED}
+        self.fixed = {s: overlap_counts(fixed_pred, fixed_truth, L.class_index(s)) for s in SCORED}
 
     def scores(self, weights: tuple[float, ...]) -> dict:
         """Per scored structure: (Dice, predicted / true volume) with these pair weights."""
@@ -65,9 +65,7 @@ class Scan:
         for (ca, cb, pa, pb, truth), w in zip(self.pairs, weights):
             pred = np.where(w * pa > pb, ca, cb)
             for s in SCORED:
-                c = class_of(s)
-                counts[s] += [np.count_nonzero((pred == c) & (truth == c)), np.count_nonzero(pred == c),
-                              np.count_nonzero(truth == c)]
+                counts[s] += overlap_counts(pred, truth, L.class_index(s))
         return {s: (2.0 * both / (p + t) if p + t else np.nan, p / t if t else np.nan)
                 for s, (both, p, t) in counts.items()}
 

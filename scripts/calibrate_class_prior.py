@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT / "src"))
 from heartmodel import labels as L  # noqa: E402
 
 STRUCTURES = ("LV_myocardium", "LA", "LV", "Ao")
-CLASS_OF = {name: L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[name]) for name in STRUCTURES}
+CLASS_OF = {name: L.class_index(name) for name in STRUCTURES}
 STEPS = np.round(np.arange(-1.0, 1.01, 0.1), 2)     # log-weights tried for each class
 
 

@@ -16,6 +16,12 @@ MMWHS_LABELS = {"LV_myocardium": LV_MYO, "LA": LA, "LV": LV, "RA": RA, "RV": RV,
 CLASS_TO_LABEL = [BACKGROUND, LV_MYO, LA, LV, RA, RV, AO, PA]
 N_CLASSES = len(CLASS_TO_LABEL)
 
+
+def class_index(name: str) -> int:
+    """The network class of a structure named as in MMWHS_LABELS (e.g. "Ao" -> 6)."""
+    return CLASS_TO_LABEL.index(MMWHS_LABELS[name])
+
+
 # --- label tables: source value -> MM-WHS value ------------------------------------------------
 # A table translates the values of an imported label map into the internal MM-WHS values.
 # TotalSegmentator `heartchambers_highres` (class ids of its multilabel output; class names are

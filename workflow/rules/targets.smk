@@ -1,6 +1,5 @@
 # What `snakemake` builds for each case, and the cohort summary written after every run.
 from heartmodel.qc.params import QCParams
-from heartmodel.qc.summary import write_cohort_summary
 
 
 def case_outputs(case):
@@ -22,6 +21,9 @@ def final_outputs(wildcards=None):
 
 def write_qc_summary():
     """Runs after every run (success or failure), so failed cases are listed too."""
+    # Imported here, not above: it pulls in VTK (~1 s), and every cluster job parses this file.
+    from heartmodel.qc.summary import write_cohort_summary
+
     try:
         write_cohort_summary(RESULTS, CASES, COHORT_PROBLEMS, f"{RESULTS}/cohort_summary.csv",
                              f"{RESULTS}/report.html", logs_dir=LOGS,

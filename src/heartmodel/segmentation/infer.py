@@ -86,7 +86,7 @@ def class_weights(params: InferParams, modality: str | None) -> torch.Tensor | N
                              f"(one of {', '.join(L.MMWHS_LABELS)})")
         if not float(weight) > 0:
             raise StageError(f"segmentation.class_prior.{modality}.{name} must be > 0, not {weight}")
-        weights[L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[name])] = float(weight)
+        weights[L.class_index(name)] = float(weight)
     return weights
 
 
@@ -101,7 +101,7 @@ def boundary_weights(params: InferParams, modality: str | None) -> list[tuple[in
             raise StageError(f"{what}: not a pair 'A/B' of two structures (of {', '.join(L.MMWHS_LABELS)})")
         if not float(weight) > 0:
             raise StageError(f"{what} must be > 0, not {weight}")
-        a, b = (L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[n]) for n in names)
+        a, b = (L.class_index(n) for n in names)
         if any({a, b} == {c, d} for c, d, _ in pairs):
             raise StageError(f"{what}: that pair is given twice")
         pairs.append((a, b, float(weight)))
@@ -285,7 +285,7 @@ def filter_components(probs: torch.Tensor, min_fractions: dict, max_rounds: int 
     from one class can make a new stray island of another (e.g. a pulmonary-artery part first
     called aorta becomes "LV", its runner-up, once the aorta's stray part is dropped).
     Returns the filtered probabilities' argmax over classes (numpy)."""
-    classes = {L.CLASS_TO_LABEL.index(L.MMWHS_LABELS[name]): float(f) for name, f in min_fractions.items()}
+    classes = {L.class_index(name): float(f) for name, f in min_fractions.items()}
     winner = probs.argmax(0).numpy()
     for _ in range(max_rounds):
         changed = [keep_large_components(probs, c, f, winner) for c, f in classes.items()]
