@@ -99,7 +99,7 @@ properties:
         additionalProperties:
           type: object
           propertyNames:
-            pattern: "^(LV_myocardium|LA|LV|RA|RV|Ao|PA)/(LV_myocardium|LA|LV|RA|RV|Ao|PA)$"
+            pattern: "^(LV_myocardium|LA|LV|RA|RV|Ao|PA|background)/(LV_myocardium|LA|LV|RA|RV|Ao|PA|background)$"
           additionalProperties: {type: number, exclusiveMinimum: 0}
       component_filter:
         type: object

@@ -3,11 +3,11 @@
 
 Reads the scans written by `evaluate_segmentation.py --dump DIR` (the networks' mean softmax, the
 config's class prior applied, and the true classes on the networks' cube). For each pair "A/B"
-(default LV/Ao and LV/LA), the voxels whose two likeliest classes are A and B go to A where
-w x p_A > p_B. Per contrast, it searches w of every pair on a grid of log-weights (all
-combinations) for the highest mean Dice of LV, LA and aorta over the scans, and prints the Dice
-and volume ratios with and without. Only such boundary voxels can change: a structure's edge
-against the background or another neighbour stays where it is.
+(default LV/Ao and LV/LA; `background` names class 0, e.g. Ao/background), the voxels whose two
+likeliest classes are A and B go to A where w x p_A > p_B. Per contrast, it searches w of every
+pair on a grid of log-weights (all combinations) for the highest mean Dice of LV, LA and aorta
+over the scans, and prints the Dice and volume ratios with and without. Only such boundary voxels
+can change: a structure's edge against a class of none of its pairs stays where it is.
 
 Calibrate on scans you will not evaluate on, then judge the weights on others
 (`evaluate_segmentation.py --boundary-prior FILE`).
@@ -100,8 +100,8 @@ def main(argv=None) -> int:
     parser.add_argument("--out", help="write {contrast: {'A/B': weight}} here (pairs at 1 left out)")
     args = parser.parse_args(argv)
     pairs = [tuple(p.split("/")) for p in args.pairs.split(",")]
-    if any(len(p) != 2 or not set(p) <= set(L.MMWHS_LABELS) for p in pairs):
-        parser.error(f"--pairs: each must be A/B of {', '.join(L.MMWHS_LABELS)}")
+    if any(len(p) != 2 or not set(p) <= set(L.CLASS_NAMES) for p in pairs):
+        parser.error(f"--pairs: each must be A/B of {', '.join(L.CLASS_NAMES)}")
     scans = [Scan(p, pairs) for p in sorted(Path(args.dump).glob("*.npz"))]
     if not scans:
         parser.error(f"no .npz scans in {args.dump}")

@@ -491,9 +491,37 @@ def test_the_boundary_prior_moves_a_soft_edge_by_the_known_amount():
     assert torch.equal(weigh_boundaries(untouched.clone(), [(lv, ao, 2.0)]), untouched)
 
 
+def test_the_boundary_prior_names_the_background_and_moves_its_edge():
+    """Ao's probability sigmoid(-x), the background's the rest: weight 0.5 on Ao puts the edge at x = ln 0.5;
+    the schema takes the name and refuses others."""
+    from pathlib import Path
+
+    import jsonschema
+    import yaml
+
+    from heartmodel.segmentation.infer import boundary_weights, weigh_boundaries
+    ao = L.class_index("Ao")
+    pairs = boundary_weights(InferParams(boundary_prior={"MR": {"Ao/background": 0.5}}), "MR")
+    assert pairs == [(ao, 0, 0.5)]
+    x = torch.linspace(-5, 5, 101)
+    probs = torch.full((L.N_CLASSES, 1, 1, 101), 1e-4)
+    probs[ao, 0, 0] = torch.sigmoid(-x)
+    probs[0, 0, 0] = 1 - torch.sigmoid(-x)
+    weigh_boundaries(probs, pairs)
+    edge = x[(probs.argmax(0)[0, 0] == ao).sum()]
+    assert abs(edge - np.log(0.5)) <= 0.1 + 1e-6
+
+    schema = yaml.safe_load((Path(__file__).parents[1] / "config" / "config.schema.yaml").read_text())
+    prior_schema = schema["properties"]["segmentation"]["properties"]["boundary_prior"]
+    jsonschema.validate({"MR": {"Ao/background": 0.5}}, prior_schema)
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({"MR": {"Ao/bg": 0.5}}, prior_schema)
+
+
 @pytest.mark.parametrize("prior, message", [({"CT": {"LV-Ao": 1.2}}, "not a pair"),
                                             ({"CT": {"LV/LVV": 1.2}}, "not a pair"),
                                             ({"CT": {"LV/LV": 1.2}}, "not a pair"),
+                                            ({"CT": {"background/background": 1.2}}, "not a pair"),
                                             ({"CT": {"LV/Ao": 0.0}}, "must be > 0"),
                                             ({"CT": {"LV/Ao": 1.2, "Ao/LV": 0.8}}, "given twice")])
 def test_a_bad_boundary_prior_is_a_clear_error(prior, message):

@@ -17,9 +17,14 @@ CLASS_TO_LABEL = [BACKGROUND, LV_MYO, LA, LV, RA, RV, AO, PA]
 N_CLASSES = len(CLASS_TO_LABEL)
 
 
+# the networks' class 0 by name, where a setting names classes (segmentation.boundary_prior)
+BACKGROUND_NAME = "background"
+CLASS_NAMES = (*MMWHS_LABELS, BACKGROUND_NAME)   # every name class_index knows
+
+
 def class_index(name: str) -> int:
-    """The network class of a structure named as in MMWHS_LABELS (e.g. "Ao" -> 6)."""
-    return CLASS_TO_LABEL.index(MMWHS_LABELS[name])
+    """The network class of a structure named as in MMWHS_LABELS (e.g. "Ao" -> 6), or of the background."""
+    return 0 if name == BACKGROUND_NAME else CLASS_TO_LABEL.index(MMWHS_LABELS[name])
 
 
 # --- label tables: source value -> MM-WHS value ------------------------------------------------

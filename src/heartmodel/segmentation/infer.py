@@ -97,8 +97,8 @@ def boundary_weights(params: InferParams, modality: str | None) -> list[tuple[in
     for key, weight in (prior or {}).items():
         names = str(key).split("/")
         what = f"segmentation.boundary_prior.{modality}.{key}"
-        if len(names) != 2 or names[0] == names[1] or not set(names) <= set(L.MMWHS_LABELS):
-            raise StageError(f"{what}: not a pair 'A/B' of two structures (of {', '.join(L.MMWHS_LABELS)})")
+        if len(names) != 2 or names[0] == names[1] or not set(names) <= set(L.CLASS_NAMES):
+            raise StageError(f"{what}: not a pair 'A/B' of two classes (of {', '.join(L.CLASS_NAMES)})")
         if not float(weight) > 0:
             raise StageError(f"{what} must be > 0, not {weight}")
         a, b = (L.class_index(n) for n in names)
