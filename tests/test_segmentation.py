@@ -491,6 +491,26 @@ def test_the_boundary_prior_moves_a_soft_edge_by_the_known_amount():
     assert torch.equal(weigh_boundaries(untouched.clone(), [(lv, ao, 2.0)]), untouched)
 
 
+def test_the_boundary_prior_weighs_exactly_the_voxels_a_full_top_two_finds():
+    """Its shortcuts (skip voxels where neither class wins or the lower is below the others' mean) change
+    nothing: the same probabilities as weighing every voxel whose two likeliest classes are the pair,
+    on unnormalised probabilities (a class prior applied) where the background wins most voxels."""
+    from heartmodel.segmentation.infer import weigh_boundaries
+    torch.manual_seed(3)
+    logits = torch.randn(L.N_CLASSES, 24, 24, 24) * 2
+    logits[0] += 2.0
+    probs = torch.softmax(logits, 0) * torch.tensor([1.0, 1.3, 1.5, 1.0, 0.8, 1.0, 1.0, 1.0]).view(-1, 1, 1, 1)
+    pairs = [(L.class_index("LV"), L.class_index("Ao"), 4.48), (L.class_index("Ao"), 0, 0.5),
+             (L.class_index("LV"), L.class_index("LA"), 1.49)]
+    expected = probs.clone()
+    two = probs.topk(2, dim=0).indices
+    for a, b, w in pairs:
+        where = ((two[0] == a) & (two[1] == b)) | ((two[0] == b) & (two[1] == a))
+        assert where.sum() > 20    # each pair has voxels to weigh
+        expected[a][where] *= w
+    assert torch.equal(weigh_boundaries(probs.clone(), pairs), expected)
+
+
 def test_the_boundary_prior_names_the_background_and_moves_its_edge():
     """Ao's probability sigmoid(-x), the background's the rest: weight 0.5 on Ao puts the edge at x = ln 0.5;
     the schema takes the name and refuses others."""

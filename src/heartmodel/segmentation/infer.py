@@ -114,12 +114,17 @@ def weigh_boundaries(probs: torch.Tensor, pairs: list[tuple[int, int, float]]) -
     The pairs are found before any weight is applied, so their order does not matter."""
     if not pairs:
         return probs
-    top = probs.amax(0)
+    top, total = probs.amax(0), probs.sum(0)
+    others = probs.shape[0] - 2
     found = []
     for a, b, _ in pairs:
-        # only where A or B wins can they be the two likeliest (the rest of the cube is skipped:
-        # a full top-2 over the classes took ~4 x longer)
-        where = torch.nonzero(torch.maximum(probs[a], probs[b]) >= top, as_tuple=True)
+        # Only where A or B wins, and the lower of the two is at least the mean of the other classes,
+        # can they be the two likeliest: the rest of the cube is skipped (a full top-2 over the classes
+        # took ~4 x longer; without the mean test a pair with the background, which wins most of
+        # the cube, took ~4 x longer too). The mean test has a margin for rounding; the exact test follows.
+        pa, pb = probs[a], probs[b]
+        candidate = (torch.maximum(pa, pb) >= top) & (others * torch.minimum(pa, pb) >= (total - pa - pb) * (1 - 1e-5))
+        where = torch.nonzero(candidate, as_tuple=True)
         column = probs[(slice(None), *where)]           # a copy: its A and B rows may be overwritten
         lower = torch.minimum(column[a], column[b])
         column[[a, b]] = -torch.inf
