@@ -4,6 +4,7 @@ import gzip
 import json
 from pathlib import Path
 
+import nibabel
 import numpy as np
 import SimpleITK as sitk
 
@@ -43,6 +44,13 @@ def build_bad_cohort(root: Path) -> None:
     write(oblique_image(size=(10, 10, 12)), root / "mixed_grid" / "p2.nii.gz")
     # 4D with one frame
     write(sitk.JoinSeries([oblique_image(size=(10, 10, 10))]), root / "four_d_one" / "cine.nii.gz")
+    # three values per voxel (ITK reads it as 3D: it must not pass for a 4D image with one frame)
+    grey = sitk.GetArrayFromImage(oblique_image(size=(10, 10, 10)))
+    write(sitk.GetImageFromArray(np.stack([grey] * 3, axis=-1), isVector=True), root / "vector" / "scan.nii.gz")
+    # 5D: a NIfTI whose 5th axis is not a vector intent
+    (root / "five_d").mkdir()
+    nibabel.save(nibabel.Nifti1Image(np.zeros((10, 10, 10, 1, 3), np.float32), np.eye(4)),
+                 str(root / "five_d" / "scan.nii.gz"))
     # DICOM: two series in one folder, and a series with a missing slice
     write_dicom_series(oblique_image(size=(10, 10, 8), low=-500, high=500), root / "two_series", series_uid="1.2.3.1")
     write_dicom_series(oblique_image(size=(10, 10, 8), seed=3, low=-500, high=500), root / "two_series",
@@ -81,7 +89,9 @@ def test_bad_cases_fail_alone_with_clear_reasons(tmp_path):
     # problems found while discovering the cohort are reported before any job runs, and recorded
     assert "four_d_one" in proc.stderr and "single time frame" in proc.stderr
     assert "two_series" in proc.stderr and "2 DICOM series cover the same slice positions" in proc.stderr
-    for case, words in (("four_d_one", "single time frame"), ("two_series", "2 DICOM series")):
+    for case, words in (("four_d_one", "single time frame"), ("two_series", "2 DICOM series"),
+                        ("vector", "3 values per voxel"), ("five_d", "5D image")):
+        assert case in proc.stderr and words in proc.stderr
         metrics = json.loads((results / case / "qc" / "metrics.json").read_text(encoding="utf-8"))
         assert metrics["status"] == "failed" and metrics["failed_stage"] == "discovery" and words in metrics["reason"]
     assert proc.returncode != 0     # snakemake itself reports the failed jobs

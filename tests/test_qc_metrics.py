@@ -8,6 +8,7 @@ import pytest
 import vtk
 from vtk.util.numpy_support import vtk_to_numpy
 
+from heartmodel.geometry.meshutil import to_unstructured_grid
 from heartmodel.qc import meshstats, synthetic
 from heartmodel.qc.metrics import STATUS_FIELDS, case_metrics, update_case_metrics, write_case_metrics
 from heartmodel.qc.params import QCParams
@@ -28,7 +29,7 @@ def test_tet_measures_agree_with_brute_force_and_vtk():
     rng = np.random.default_rng(1)
     points, tets = synthetic.box_tets((0, 0, 0), cells=(3, 3, 2))
     points = points + rng.normal(0, 0.6, points.shape)
-    grid = synthetic.unstructured(points, tets)
+    grid = to_unstructured_grid(points, tets)
     quality = vtk.vtkMeshQuality()
     quality.SetInputData(grid)
     quality.SetTetQualityMeasureToRadiusRatio()
@@ -107,7 +108,7 @@ def test_inverted_tets_in_a_frame_are_flagged(results, tmp_path):
     # push a corner of one tet through its opposite face
     points[tets[0, 3]] = points[tets[0, :3]].mean(axis=0) - 50 * np.cross(
         points[tets[0, 1]] - points[tets[0, 0]], points[tets[0, 2]] - points[tets[0, 0]])
-    write_mesh(synthetic.unstructured(points, tets), paths.motion("01"))
+    write_mesh(to_unstructured_grid(points, tets), paths.motion("01"))
     metrics = case_metrics(tmp_path / "results", "ts", tmp_path / "logs", QCParams())
     assert metrics["motion"]["01"]["n_inverted"] >= 1 and metrics["min_tet_volume_mm3"] < 0
     assert any("inverted tets" in f for f in metrics["flags"])

@@ -27,8 +27,8 @@ import SimpleITK as sitk
 
 from . import dicomio
 from .errors import InputError
-from .imageio import (dicom_modality, dicom_series_ids, image_frame_count, is_image_file, nifti_time_points,
-                      read_image)
+from .imageio import (check_image_layout, dicom_modality, dicom_series_ids, image_frame_count, is_image_file,
+                      nifti_time_points, read_image)
 from .modality import MODALITIES, ModalityParams, choose_modality  # noqa: F401  (MODALITIES re-exported)
 
 CASE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -288,6 +288,8 @@ def looks_like_label_map(path: str | Path) -> bool:
 
 
 def _image_sources(files: list[Path]) -> list[FrameSource]:
+    for p in files:
+        check_image_layout(p)
     counts = [image_frame_count(p) for p in files]
     if len(files) == 1 and counts[0] == 1 and _is_4d(files[0]):
         raise InputError(f"{files[0].name} is a 4D image with a single time frame; "

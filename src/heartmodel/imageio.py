@@ -61,19 +61,38 @@ def nifti_time_points(path: str | os.PathLike) -> int | None:
     return int(header["dim"][4]) if ndim >= 4 else None
 
 
-def image_frame_count(path: str | os.PathLike) -> int:
-    """Number of time frames: 4th dimension of a 4D file, else 1 (header only)."""
-    path = Path(path)
-    if path.is_dir():
-        return 1
+def _header(path: Path) -> sitk.ImageFileReader:
     reader = sitk.ImageFileReader()
     reader.SetFileName(str(path))
     try:
         reader.ReadImageInformation()
     except RuntimeError as exc:
         raise InputError(f"{path}: unreadable image header ({itk_message(exc)})") from None
-    size = reader.GetSize()
+    return reader
+
+
+def image_frame_count(path: str | os.PathLike) -> int:
+    """Number of time frames: 4th dimension of a 4D file, else 1 (header only)."""
+    path = Path(path)
+    if path.is_dir():
+        return 1
+    size = _header(path).GetSize()
     return int(size[3]) if len(size) == 4 else 1
+
+
+def check_image_layout(path: str | os.PathLike) -> None:
+    """Refuse, from the header, a file that is neither a 3D volume nor a 4D time series of grey values.
+    Needed before counting frames: ITK reads a vector NIfTI (dim 5) as 3D, a 4D image with one frame."""
+    path = Path(path)
+    if path.is_dir():
+        return
+    header = _header(path)
+    if (components := header.GetNumberOfComponents()) != 1:
+        raise InputError(f"{path.name} has {components} values per voxel (a vector, colour or complex image); "
+                         "a scalar (grey-value) image is needed")
+    if (dimension := header.GetDimension()) > 4:
+        raise InputError(f"{path.name} is a {dimension}D image (size {header.GetSize()}); "
+                         "a 3D volume or a 4D time series is needed")
 
 
 def extract_frame(image: sitk.Image, index: int) -> sitk.Image:

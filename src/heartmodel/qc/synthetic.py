@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import SimpleITK as sitk
 import vtk
-from vtk.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
 
 from ..atomic import write_json, write_text
+from ..geometry.meshutil import TriMesh, to_polydata, to_unstructured_grid
 from ..imageio import write_image
 from ..labels import AO, LA, LV, LV_MYO
 from ..svfsi.simulation import SimulationParams, estimated_cost
@@ -101,33 +101,8 @@ def boundary_triangles(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     return faces[counts[inverse.ravel()] == 1]
 
 
-def unstructured(points: np.ndarray, tets: np.ndarray) -> vtk.vtkUnstructuredGrid:
-    grid = vtk.vtkUnstructuredGrid()
-    vtk_points = vtk.vtkPoints()
-    vtk_points.SetData(numpy_to_vtk(np.ascontiguousarray(points, float), deep=True))
-    grid.SetPoints(vtk_points)
-    cells = vtk.vtkCellArray()
-    cells.SetData(numpy_to_vtkIdTypeArray(np.arange(0, 4 * len(tets) + 1, 4, dtype=np.int64), deep=True),
-                  numpy_to_vtkIdTypeArray(tets.ravel().astype(np.int64), deep=True))
-    grid.SetCells(vtk.VTK_TETRA, cells)
-    return grid
-
-
 def polydata(points: np.ndarray, triangles: np.ndarray, cell_arrays=None, point_arrays=None) -> vtk.vtkPolyData:
-    poly = vtk.vtkPolyData()
-    vtk_points = vtk.vtkPoints()
-    vtk_points.SetData(numpy_to_vtk(np.ascontiguousarray(points, float), deep=True))
-    poly.SetPoints(vtk_points)
-    cells = vtk.vtkCellArray()
-    cells.SetData(numpy_to_vtkIdTypeArray(np.arange(0, 3 * len(triangles) + 1, 3, dtype=np.int64), deep=True),
-                  numpy_to_vtkIdTypeArray(triangles.ravel().astype(np.int64), deep=True))
-    poly.SetPolys(cells)
-    for target, arrays in ((poly.GetCellData(), cell_arrays), (poly.GetPointData(), point_arrays)):
-        for name, values in (arrays or {}).items():
-            array = numpy_to_vtk(np.ascontiguousarray(values, np.int32), deep=True, array_type=vtk.VTK_INT)
-            array.SetName(name)
-            target.AddArray(array)
-    return poly
+    return to_polydata(TriMesh(np.asarray(points, float), np.asarray(triangles, np.int64)), cell_arrays, point_arrays)
 
 
 def face_tags(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
@@ -143,7 +118,7 @@ def face_tags(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 
 def write_model(root: Path, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     points, tets = box_tets(centre)
-    write_mesh(unstructured(points, tets), root / "mesh-complete" / "mesh-complete.mesh.vtu")
+    write_mesh(to_unstructured_grid(points, tets), root / "mesh-complete" / "mesh-complete.mesh.vtu")
     triangles = boundary_triangles(points, tets)
     ids = face_tags(points, triangles)
     write_mesh(polydata(points, triangles, {"ModelFaceID": ids}), root / "model" / "remeshed.vtp")
@@ -213,7 +188,7 @@ def write_case(results: str | Path, logs: str | Path, case: str, n_frames: int =
         rows = ["frame,time_s,volume_ml"]
         for f in range(n_frames):
             moved = base + (points - base) * (1, 1, frame_scale(f, n_frames))
-            write_mesh(unstructured(moved, tets), root / "motion" / f"frame{f:02d}.vtu")
+            write_mesh(to_unstructured_grid(moved, tets), root / "motion" / f"frame{f:02d}.vtu")
             rows.append(f"{f},{f / n_frames:.4f},{volumes[f'{f:02d}']:.4f}")
         write_text(root / "motion" / "volume_curve.csv", "\n".join(rows) + "\n")
         params = SimulationParams()
