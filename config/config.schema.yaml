@@ -126,6 +126,7 @@ properties:
           phantom_cases: {type: integer, minimum: 0}
           phantom_seed: {type: integer}
           phantom_frames: {type: integer, minimum: 1}
+          phantom_lvot_mm: {type: array, items: {type: number, minimum: 0}, minItems: 2, maxItems: 2}
           val_cases: {type: integer, minimum: 0}
           val_seed: {type: integer}
           label_dirs: {type: array, items: {type: string}}

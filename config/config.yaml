@@ -64,6 +64,7 @@ segmentation:
     phantom_cases: 20             # training phantoms (random anatomy, phase, grid, CT/MR alternating)
     phantom_seed: 10000           # seed of the first training phantom
     phantom_frames: 2             # cardiac phases per phantom (ED and mid-cycle)
+    phantom_lvot_mm: [0.0, 0.0]   # LV outflow tract of the phantoms, drawn in [lo, hi] mm (config/README)
     val_cases: 3                  # validation phantoms (best-checkpoint selection, LR schedule)
     val_seed: 20000
     label_dirs: []                # extra folders of label maps (shapes only; images synthesised)

@@ -268,3 +268,37 @@ def test_demo_cohort_layout(tmp_path):
     mr = json.loads((tmp_path / "truth" / "demo_mr_single" / "truth.json").read_text(encoding="utf-8"))
     ct = json.loads((tmp_path / "truth" / "demo_ct_cycle" / "truth.json").read_text(encoding="utf-8"))
     assert mr["params"]["contrast"] == "MR" and mr["grid"]["direction"] != ct["grid"]["direction"]
+
+
+def valve_heights(label: sitk.Image) -> dict:
+    """scripts/measure_valve_heights.py's measure (the model card's table)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "measure_valve_heights.py"
+    spec = importlib.util.spec_from_file_location("measure_valve_heights_cli", path)
+    cli = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cli)
+    return cli.valve_heights(label)
+
+
+def test_outflow_tract_raises_the_aortic_valve_above_the_mitral_one():
+    """`lvot_mm`: the aorta's root below the raised valve becomes LV; nothing else changes."""
+    params = PhantomParams(n_frames=1, size=(96, 96, 64), spacing_mm=(1.6, 1.6, 2.0))
+    flat, raised = (generate_phantom(replace(params, lvot_mm=v), seed=4) for v in (0.0, 3.0))
+    a, b = (sitk.GetArrayFromImage(c.labels[0]) for c in (flat, raised))
+    changed = a != b
+    assert changed.any() and np.all(a[changed] == L.AO) and np.all(b[changed] == L.LV)
+    ml = np.prod(params.spacing_mm) / 1000.0
+    assert 0.3 < changed.sum() * ml < 3.0      # a disc of the root ~3 mm deep, not the whole aorta
+
+    # along the LV axis the LV/Ao boundary now lies ~3 mm (less the root's tilt) above the LV/LA one, and tilted
+    rise = [valve_heights(c.labels[0]) for c in (flat, raised)]
+    assert abs(rise[0]["ao_above_la_mm"]) < 1.5 and 1.5 < rise[1]["ao_above_la_mm"] - rise[0]["ao_above_la_mm"] < 4.0
+    assert rise[0]["ao_height_sd_mm"] < 1.0 < rise[1]["ao_height_sd_mm"], rise
+    t0, t1 = flat.truth["frames"][0], raised.truth["frames"][0]
+    # the truth's aortic valve moves up the root with it, tilted from the LV axis
+    moved = np.subtract(t1["aortic_center_mm"], t0["aortic_center_mm"])
+    assert np.linalg.norm(moved) == pytest.approx(3.0 * params.scale, abs=1e-6)
+    assert 0.8 < np.dot(t1["aortic_normal"], t1["mitral_normal"]) < 0.999
+    assert t0["aortic_normal"] == t0["mitral_normal"]

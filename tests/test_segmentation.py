@@ -663,3 +663,17 @@ def test_no_first_pass_when_the_whole_cube_is_already_as_fine_as_a_heart_cube_ma
     assert "no 32³ first pass" in caplog.text and "fills the cube" in caplog.text
     for name in ("floored", "run"):    # the same labels: a first pass here can only choose the whole cube
         np.testing.assert_array_equal(labels[name][0], labels["none"][0])
+
+
+def test_phantom_outflow_tract_range_is_drawn_last_and_reaches_the_training_settings():
+    from dataclasses import replace
+
+    from heartmodel.segmentation.sources import random_phantom_params
+    from heartmodel.segmentation.train import _apply_overrides
+
+    flat = random_phantom_params(np.random.default_rng(5), "CT", 2)
+    raised = random_phantom_params(np.random.default_rng(5), "CT", 2, lvot_mm=(1.5, 4.0))
+    assert flat.lvot_mm == 0.0 and 1.5 <= raised.lvot_mm <= 4.0
+    assert replace(raised, lvot_mm=0.0) == flat      # every other draw as before: old phantom seeds keep their anatomy
+    assert TrainParams.from_config({"phantom_lvot_mm": [1.5, 4.0]}).phantom_lvot_mm == (1.5, 4.0)
+    assert _apply_overrides(TrainParams(), ["phantom_lvot_mm=[2, 3]"]).phantom_lvot_mm == (2, 3)

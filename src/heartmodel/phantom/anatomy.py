@@ -4,7 +4,8 @@ Coordinates are body LPS millimetres (x: patient left, y: posterior, z: superior
 described in its own frame (`LVGeometry`): origin at the endocardial apex, z along the long
 axis towards the base. The blood pool is the half ellipsoid {x²+y² ≤ a²(1-((z-L)/L)²), z ≤ L}
 so its volume is 2/3·π·a²·L exactly, and the base plane z = L holds the mitral and aortic
-openings.
+openings. With `lvot_mm` > 0 the aortic valve sits that far up the root (an outflow tract, labelled
+LV, beyond the analytic volume).
 
 `Anatomy.classify(points)` gives a tissue code per point, in a fixed priority so that every
 point has exactly one code: codes 1-7 are the heart labels in `labels.CLASS_TO_LABEL` order
@@ -73,8 +74,9 @@ class LVGeometry:
 
 class Anatomy:
     def __init__(self, lv: LVGeometry, shapes: dict, landmarks: dict, thorax: dict,
-                 papillary: dict | None = None):
+                 papillary: dict | None = None, outflow_valve: tuple | None = None):
         self.lv = lv
+        self.outflow_valve = outflow_valve   # (centre, normal up the root, radius) of a valve above the base plane
         self.papillary = papillary or {}   # muscles inside the LV cavity (labelled LV)
         self.shapes = shapes          # name -> Ellipsoid | Tube (heart chambers and vessels)
         self.landmarks = landmarks    # name -> point or vector (body mm)
@@ -111,6 +113,12 @@ class Anatomy:
                 for name in self.papillary:
                     claim(blood & inside[name][g], PAPILLARY)
                 claim(blood, LV)
+                if self.outflow_valve is not None:   # the root below the valve is the LV's outflow tract
+                    centre, normal, radius = self.outflow_valve
+                    # near the valve only: the descending aorta also lies below the valve's plane
+                    near_valve = np.linalg.norm(points - centre, axis=1) < 2.0 * radius
+                    claim(inside["ao"][g] & near_valve & (local[:, 2] > self.lv.length)
+                          & ((points - centre) @ normal < 0.0), LV)
                 openings = (inside["ao"][g] | inside["la_neck"][g]) & (local[:, 2] > self.lv.length)
                 claim(self.lv.outer_inside(local, top=BASAL_CAP_MM) & ~openings, MYO)
             else:
@@ -374,9 +382,10 @@ def build_anatomy(params: PhantomParams, rng: np.random.Generator) -> Anatomy:
             papillary[name] = _ellipsoid(centre, [frame @ radial, frame @ np.cross([0.0, 0.0, 1.0], radial), ez],
                                          [j(5.5 * s), j(5.0 * s), j(15.0 * s)])
 
-    landmarks = {"mitral_center": mitral, "aortic_center": aortic, "base_center": base_center,
+    valve = aortic + params.lvot_mm * s * root_dir
+    landmarks = {"mitral_center": mitral, "aortic_center": valve, "base_center": base_center,
                  "apex": apex.copy(), "arch_top": aorta.centerline[np.argmax(aorta.centerline[:, 2])],
                  "mitral_radius": r_m, "aortic_radius": r_v, "pulmonary_center": pulm_valve,
                  "pulmonary_normal": pa_trunk.tangent_at(pa_trunk.arclength[np.argmin(
                      np.linalg.norm(pa_trunk.centerline - pulm_valve, axis=1))])}
-    return Anatomy(lv, shapes, landmarks, thorax, papillary)
+    return Anatomy(lv, shapes, landmarks, thorax, papillary, (valve, root_dir, r_v) if params.lvot_mm > 0 else None)

@@ -173,7 +173,7 @@ def _frame_truth(anat: Anatomy, deform: LVDeformation) -> dict:
         "mitral_normal": axis.tolist(),
         "mitral_diameter_mm": float(2 * lm["mitral_radius"] * deform.sigma),
         "aortic_center_mm": pts[3].tolist(),
-        "aortic_normal": axis.tolist(),
+        "aortic_normal": (axis if anat.outflow_valve is None else anat.outflow_valve[1]).tolist(),
         "aortic_diameter_mm": float(2 * lm["aortic_radius"] * deform.sigma),
     }
 

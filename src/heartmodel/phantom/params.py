@@ -19,6 +19,10 @@ class PhantomParams:
     aortic_diameter_mm: float = 22.0    # LV/Ao opening (valve) at ED
     aorta_diameter_mm: float = 27.0     # ascending aorta tube
     aorta_length_mm: float = 60.0       # valve to start of the arch (ascending part)
+    # LV outflow tract: the aortic valve this far up the root from the base plane, the root's blood below it LV.
+    # 0 puts the LV/Ao boundary on the base plane beside the mitral one; the real maps in ../shared/data put it
+    # 2.0-3.2 mm above the LV/LA boundary along the LV axis, tilted with the root
+    lvot_mm: float = 0.0
     papillary_muscles: bool = True     # two muscles in the cavity (labelled LV, imaged as muscle)
     scale: float = 1.0                  # multiplies every length except those setting the EDV
     heart_rotation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # heart tilt in the body (xyz Euler)

@@ -19,8 +19,9 @@ from .shape_augment import ShapeAugmentParams, augment_label_map
 log = logging.getLogger(__name__)
 
 
-def random_phantom_params(rng: np.random.Generator, contrast: str, n_frames: int):
-    """PhantomParams with randomised anatomy, cardiac function, image grid and imaging physics."""
+def random_phantom_params(rng: np.random.Generator, contrast: str, n_frames: int, lvot_mm=(0.0, 0.0)):
+    """PhantomParams with randomised anatomy, cardiac function, image grid and imaging physics; the LV outflow
+    tract `lvot_mm` (lo, hi) is drawn after everything else, so the other parameters do not depend on it."""
     from ..phantom import PhantomParams
 
     u = rng.uniform
@@ -41,23 +42,26 @@ def random_phantom_params(rng: np.random.Generator, contrast: str, n_frames: int
         fov_shift_mm=tuple(u(-15.0, 15.0, 3)), fov_truncate_aorta=bool(rng.random() < 0.15),
         blur_mm=u(0.5, 1.4), noise_sigma=(18.0 if contrast == "CT" else 25.0) * u(0.4, 2.0),
         mr_bias=u(0.05, 0.4), ct_blood_hu=u(250.0, 500.0))
-    return replace(params, ct_right_blood_hu=params.ct_blood_hu * u(0.55, 1.0))
+    params = replace(params, ct_right_blood_hu=params.ct_blood_hu * u(0.55, 1.0))
+    return replace(params, lvot_mm=u(*lvot_mm)) if lvot_mm[1] > 0 else params
 
 
 def phantom_case_sources(seed: int, contrast: str, n_frames: int = 2, randomise: bool = True,
-                         cache_dir: str | os.PathLike | None = None) -> list[Source]:
-    """One phantom case as sources: per frame the class map and the pipeline-normalised image."""
+                         cache_dir: str | os.PathLike | None = None, lvot_mm=(0.0, 0.0)) -> list[Source]:
+    """One phantom case as sources: per frame the class map and the pipeline-normalised image; `lvot_mm`:
+    the range of its LV outflow tract (`PhantomParams.lvot_mm`; not randomised: the range's mean)."""
     from ..phantom import PhantomParams, generate_phantom
     from ..preprocess import normalise_intensity
 
-    names = [f"phantom{seed}_{contrast}_f{k}" for k in range(n_frames)]
+    outflow = f"_lvot{lvot_mm[0]:g}-{lvot_mm[1]:g}" if lvot_mm[1] > 0 else ""   # another anatomy: its own cache
+    names = [f"phantom{seed}_{contrast}{outflow}_f{k}" for k in range(n_frames)]
     cached = _read_cache(cache_dir, names)
     if cached is not None:
         return cached
     rng = np.random.default_rng([seed, 4242])
     for _ in range(20):
-        params = random_phantom_params(rng, contrast, n_frames) if randomise else PhantomParams(
-            n_frames=n_frames, contrast=contrast)
+        params = random_phantom_params(rng, contrast, n_frames, lvot_mm) if randomise else PhantomParams(
+            n_frames=n_frames, contrast=contrast, lvot_mm=float(np.mean(lvot_mm)))
         try:
             case = generate_phantom(params, seed=seed)
             break

@@ -60,6 +60,7 @@ class TrainParams:
     workers: int = 1                # processes drawing samples beside the training process (0: inline)
     view_sample: dict = field(default_factory=dict)  # SampleParams changes for the view fine-tuning stage
     class_weights: dict = field(default_factory=dict)  # loss weight per structure (MM-WHS name, e.g. "LV"); others 1
+    phantom_lvot_mm: tuple[float, float] = (0.0, 0.0)  # phantoms' LV outflow tract (PhantomParams.lvot_mm), uniform
     sample: SampleParams = field(default_factory=SampleParams)
     synth: SynthParams = field(default_factory=SynthParams)
     shape: ShapeAugmentParams = field(default_factory=ShapeAugmentParams)  # deformed anatomies of label maps
@@ -74,6 +75,8 @@ class TrainParams:
         synth = SynthParams(**_tuples(section.pop("synth", {}), SynthParams))
         shape = ShapeAugmentParams(**_tuples(section.pop("shape", {}), ShapeAugmentParams))
         known = {k: v for k, v in section.items() if k in cls.__dataclass_fields__}
+        if "phantom_lvot_mm" in known:
+            known["phantom_lvot_mm"] = tuple(known["phantom_lvot_mm"])
         return cls(**known, sample=sample, synth=synth, shape=shape)
 
 
@@ -340,14 +343,15 @@ def train_all(train_sources: list[Source], val_sources: list[Source], params: Tr
 # --- sources ------------------------------------------------------------------------------------
 
 def phantom_sources(n_cases: int, first_seed: int, frames_per_case: int = 2, randomise: bool = True,
-                    contrasts=("CT", "MR"), cache_dir=None) -> list[Source]:
+                    contrasts=("CT", "MR"), cache_dir=None, lvot_mm=(0.0, 0.0)) -> list[Source]:
     """Phantom cases `first_seed .. first_seed + n_cases - 1` (contrasts alternate): labels + images."""
     from .sources import phantom_case_sources
 
     sources = []
     for k in range(n_cases):
         seed = first_seed + k
-        sources += phantom_case_sources(seed, contrasts[k % len(contrasts)], frames_per_case, randomise, cache_dir)
+        sources += phantom_case_sources(seed, contrasts[k % len(contrasts)], frames_per_case, randomise, cache_dir,
+                                        lvot_mm)
     return sources
 
 
@@ -408,11 +412,11 @@ def main(argv: list[str] | None = None, configure_logging: bool = True) -> int:
     sitk.ProcessObject.SetGlobalDefaultNumberOfThreads(params.threads)
     t0 = time.perf_counter()
     train_sources = phantom_sources(args.phantom_cases, args.phantom_seed, args.phantom_frames,
-                                    cache_dir=args.cache)
+                                    cache_dir=args.cache, lvot_mm=params.phantom_lvot_mm)
     exclude = tuple(args.label_exclude)
     train_sources += label_dir_sources(args.label_dir, args.label_table, exclude, args.label_variants,
                                        params.seed, True, params.shape, args.cache)
-    val_sources = phantom_sources(args.val_cases, args.val_seed, 1, cache_dir=args.cache)
+    val_sources = phantom_sources(args.val_cases, args.val_seed, 1, cache_dir=args.cache, lvot_mm=params.phantom_lvot_mm)
     if args.val_label_variants:
         val_sources += label_dir_sources(args.label_dir, args.label_table, exclude, args.val_label_variants,
                                          params.seed + 1000, False, params.shape, args.cache)
@@ -448,7 +452,7 @@ def _apply_overrides(params: TrainParams, items: list[str]) -> TrainParams:
             updates = value if not sub else {sub: value}
             params = replace(params, **{group: replace(inner, **_tuples(updates, type(inner)))})
         else:
-            params = replace(params, **{key: value})
+            params = replace(params, **{key: tuple(value) if isinstance(value, list) else value})
     return params
 
 
