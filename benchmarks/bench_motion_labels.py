@@ -734,13 +734,15 @@ def main():
                     help="with --segment: keep each frame's probabilities in --out and, W > 0, blend them with its "
                          "two neighbours' in the cycle, W each, before the argmax (segmentation.temporal_fusion); "
                          "own labels and reference mesh, same scans and probabilities as W 0 in the same --out")
-    ap.add_argument("--class-prior", choices=["config", "none"], default="config",
-                    help="with --segment: the default segmentation.class_prior, or none (every class's weight 1)")
-    ap.add_argument("--boundary-prior", choices=["config", "none"], default="config",
-                    help="with --segment: the default segmentation.boundary_prior, or none")
+    ap.add_argument("--class-prior", default="config",
+                    help="with --segment: the default segmentation.class_prior ('config'), 'none' (every class's "
+                         "weight 1) or a JSON file {modality: {structure: weight}}")
+    ap.add_argument("--boundary-prior", default="config",
+                    help="with --segment: the default segmentation.boundary_prior ('config'), 'none' or a JSON file "
+                         "{modality: {'A/B': weight}}")
     args = ap.parse_args()
-    class_prior = {} if args.class_prior == "none" else None
-    boundary_prior = {} if args.boundary_prior == "none" else None
+    class_prior, boundary_prior = (None if v == "config" else {} if v == "none" else json.loads(Path(v).read_text())
+                                   for v in (args.class_prior, args.boundary_prior))
     if args.temporal_fusion is not None and not args.segment:
         raise SystemExit("--temporal-fusion needs --segment (the networks' probabilities)")
     work = args.out or Path(tempfile.mkdtemp(prefix="bench_motion_labels_"))
