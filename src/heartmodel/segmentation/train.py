@@ -416,7 +416,8 @@ def main(argv: list[str] | None = None, configure_logging: bool = True) -> int:
     exclude = tuple(args.label_exclude)
     train_sources += label_dir_sources(args.label_dir, args.label_table, exclude, args.label_variants,
                                        params.seed, True, params.shape, args.cache)
-    val_sources = phantom_sources(args.val_cases, args.val_seed, 1, cache_dir=args.cache, lvot_mm=params.phantom_lvot_mm)
+    val_sources = phantom_sources(args.val_cases, args.val_seed, 1, cache_dir=args.cache,
+                                  lvot_mm=params.phantom_lvot_mm)
     if args.val_label_variants:
         val_sources += label_dir_sources(args.label_dir, args.label_table, exclude, args.val_label_variants,
                                          params.seed + 1000, False, params.shape, args.cache)
