@@ -266,3 +266,30 @@ def test_multiframe_pixels_pydicom_cannot_decode_are_read_by_gdcm(tmp_path, monk
     dicomio._phase_headers.cache_clear()
     with pytest.raises(InputError, match="differ in rescale"):
         dicomio.read_series(path.parent, 0)
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 18.0])
+def test_a_gantry_tilted_series_lies_where_its_slices_say(tmp_path, caplog, tilt_deg):
+    """Each slice of a tilted series is shifted in its own plane: ITK alone would stack them straight."""
+    grid = oblique_image(size=(48, 44, 30), spacing=(0.9, 1.1, 2.0))
+    d = np.asarray(grid.GetDirection()).reshape(3, 3)
+    origin, spacing = np.asarray(grid.GetOrigin()), np.asarray(grid.GetSpacing())
+    shift = np.tan(np.radians(tilt_deg)) * spacing[2] * d[:, 1]     # per slice, along the columns
+    k, j, i = np.mgrid[:30, :44, :48]
+    true_points = (origin + (i[..., None] * spacing[0]) * d[:, 0] + (j[..., None] * spacing[1]) * d[:, 1]
+                   + (k[..., None] * spacing[2]) * d[:, 2] + k[..., None] * shift)
+    centre = origin + d @ (spacing * [24, 22, 15])
+    array = np.where(np.linalg.norm(true_points - centre, axis=-1) < 12.0, 1000, -1000).astype(np.int16)
+    image = sitk.GetImageFromArray(array)
+    image.CopyInformation(grid)
+    position = lambda n: {"0020|0032": "\\".join(f"{v:.6f}" for v in origin + n * spacing[2] * d[:, 2] + n * shift)}
+    folder = write_dicom_series(image, tmp_path / "tilted", extra_tags=position)
+
+    with caplog.at_level("WARNING"):
+        read = dicomio.read_series(folder)
+    assert ("gantry-tilted" in caplog.text) == (tilt_deg > 0)
+    ball = sitk.GetArrayFromImage(read) > 0
+    points = np.array([read.TransformIndexToPhysicalPoint(p[::-1].tolist()) for p in np.argwhere(ball)])
+    assert np.linalg.norm(points.mean(axis=0) - centre) < 0.3
+    assert ball.sum() * np.prod(read.GetSpacing()) == pytest.approx(4 / 3 * np.pi * 12.0 ** 3, rel=0.05)
+    assert np.allclose(read.GetDirection(), grid.GetDirection(), atol=1e-6)

@@ -272,7 +272,7 @@ def read_series(folder: str | os.PathLike, phase: int | None = None) -> sitk.Ima
     except RuntimeError as exc:
         raise InputError(f"{folder}: cannot read DICOM series: {itk_message(exc)}") from None
     check_spacing(headers, str(folder))
-    return image
+    return untilt(image, headers, str(folder))
 
 
 def _stack_multiframe(headers: list[SliceHeader], folder: str) -> sitk.Image:
@@ -289,7 +289,54 @@ def _stack_multiframe(headers: list[SliceHeader], folder: str) -> sitk.Image:
     image.SetOrigin(frames[0].position.tolist())
     image.SetSpacing([*frames[0].pixel_spacing, step])
     image.SetDirection(np.column_stack([row, column, normal]).ravel().tolist())
-    return image
+    return untilt(image, frames, folder)
+
+
+# In-plane shift per slice, relative to the step along the normal, above which a series counts as tilted (0.3 deg).
+TILT_TOLERANCE = np.tan(np.radians(0.3))
+
+
+def untilt(image: sitk.Image, slices, folder: str) -> sitk.Image:
+    """A gantry-tilted series (each slice shifted in its own plane) on an orthogonal grid, in true positions.
+
+    ITK stacks the slices as if each lay straight above the first (the spacing the distance between positions), so a
+    tilt would misplace every slice but the first. The slices' true positions are an affine (sheared) grid; the
+    volume is resampled (linear) onto the orthogonal grid of the slice planes that covers it. Others pass unchanged."""
+    positions = np.asarray([h.position for h in slices], float)
+    if len(positions) < 2 or np.isnan(positions).any():
+        return image
+    direction = np.asarray(image.GetDirection()).reshape(3, 3)
+    normal = direction[:, 2]
+    step = (positions[-1] - positions[0]) / (len(positions) - 1)
+    along = float(step @ normal)
+    shift = step - along * normal                     # in-plane drift per slice
+    if along <= 0 or np.linalg.norm(shift) <= TILT_TOLERANCE * along:
+        return image
+    sheared = sitk.Image(image)
+    sheared.SetSpacing((*image.GetSpacing()[:2], along))
+    sheared.SetOrigin(positions[0].tolist())
+    # the value at a true point x is the sheared grid's at x - k(x) * shift, k(x) its slice index
+    matrix = np.eye(3) - np.outer(shift, normal) / along
+    transform = sitk.AffineTransform(matrix.ravel().tolist(), (float(positions[0] @ normal / along) * shift).tolist())
+    corners = np.array([sheared.TransformContinuousIndexToPhysicalPoint([i, j, k])
+                        for i in (-0.5, sheared.GetWidth() - 0.5) for j in (-0.5, sheared.GetHeight() - 0.5)
+                        for k in (0, sheared.GetDepth() - 1)])
+    corners += np.outer((corners - positions[0]) @ normal / along, shift)
+    spacing = np.asarray(sheared.GetSpacing())
+    local = (corners - positions[0]) @ direction     # grid axes, mm
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    lo[:2] += spacing[:2] / 2                         # in-plane voxel edges -> first and last voxel centres
+    hi[:2] -= spacing[:2] / 2
+    size = [int(np.floor((h - l) / sp + 1e-6)) + 1 for l, h, sp in zip(lo, hi, spacing)]
+    reference = sitk.Image(size, sheared.GetPixelID())
+    reference.SetSpacing(spacing.tolist())
+    reference.SetDirection(image.GetDirection())
+    reference.SetOrigin((positions[0] + direction @ lo).tolist())
+    fill = float(np.min(sitk.GetArrayViewFromImage(image)))
+    angle = float(np.degrees(np.arctan2(np.linalg.norm(shift), along)))
+    log.warning("%s: gantry-tilted series (%.1f deg, %.2f mm in-plane shift per slice): resampled onto an orthogonal "
+                "grid in the slices' true positions", folder, angle, np.linalg.norm(shift))
+    return sitk.Resample(sheared, reference, transform, sitk.sitkLinear, fill, sheared.GetPixelID())
 
 
 def check_spacing(headers, folder: str) -> None:
