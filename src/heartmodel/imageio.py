@@ -36,7 +36,17 @@ def read_image(path: str | os.PathLike) -> sitk.Image:
     try:
         return sitk.ReadImage(str(path))
     except RuntimeError as exc:
-        raise InputError(f"{path}: unreadable or truncated image file ({itk_message(exc)})") from None
+        raise InputError(f"{path}: {_unreadable(exc, 'unreadable or truncated image file')}") from None
+
+
+SHEARED_HINT = ("its axes are not at right angles (a sheared affine, e.g. a gantry-tilted CT converted without tilt "
+                "correction); give the DICOM series (a tilt is corrected on reading) or resample it onto an "
+                "orthogonal grid")
+
+
+def _unreadable(exc: RuntimeError, what: str) -> str:
+    message = itk_message(exc)
+    return f"{SHEARED_HINT} ({message})" if "orthonormal" in message else f"{what} ({message})"
 
 
 def _check_gzip_complete(path: Path) -> None:
@@ -67,7 +77,7 @@ def _header(path: Path) -> sitk.ImageFileReader:
     try:
         reader.ReadImageInformation()
     except RuntimeError as exc:
-        raise InputError(f"{path}: unreadable image header ({itk_message(exc)})") from None
+        raise InputError(f"{path}: {_unreadable(exc, 'unreadable image header')}") from None
     return reader
 
 
