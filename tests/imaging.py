@@ -27,6 +27,38 @@ def oblique_image(size=(40, 32, 20), spacing=(0.8, 1.1, 2.5), origin=(-12.0, 30.
     return image
 
 
+class TiltedBall:
+    """A ball (1000 inside, -1000 outside) drawn in the true positions of a gantry-tilted, oblique, anisotropic
+    grid: slice k is shifted by k x `shift` in its own plane. `image` holds the voxels on the untilted grid, as
+    a reader ignoring the tilt would place them; `matrix` and `origin` map an index to its true point."""
+
+    def __init__(self, tilt_deg: float, size=(48, 44, 30), spacing=(0.9, 1.1, 2.0), radius=12.0, offset=(0, 0, 0)):
+        grid = oblique_image(size=size, spacing=spacing)
+        d = np.asarray(grid.GetDirection()).reshape(3, 3)
+        self.origin, spacing = np.asarray(grid.GetOrigin()), np.asarray(grid.GetSpacing())
+        self.shift = np.tan(np.radians(tilt_deg)) * spacing[2] * d[:, 1]     # per slice, along the columns
+        self.matrix = d * spacing + np.outer(self.shift, [0, 0, 1])
+        self.direction, self.spacing, self.radius = d, spacing, radius
+        self.centre = self.origin + d @ (spacing * (np.asarray(size) / 2 + offset))
+        k, j, i = np.mgrid[:size[2], :size[1], :size[0]]
+        true_points = self.origin + np.stack([i, j, k], axis=-1) @ self.matrix.T
+        array = np.where(np.linalg.norm(true_points - self.centre, axis=-1) < radius, 1000, -1000).astype(np.int16)
+        self.image = sitk.GetImageFromArray(array)
+        self.image.CopyInformation(grid)
+
+    def slice_position(self, k: int) -> np.ndarray:
+        return self.origin + self.matrix[:, 2] * k
+
+    def assert_read_in_place(self, read: sitk.Image, tol_mm: float = 0.3) -> None:
+        direction = np.asarray(read.GetDirection()).reshape(3, 3)
+        assert np.allclose(direction @ direction.T, np.eye(3), atol=1e-6), "axes not orthonormal"
+        ball = sitk.GetArrayFromImage(read) > 0
+        points = np.array([read.TransformIndexToPhysicalPoint(p[::-1].tolist()) for p in np.argwhere(ball)])
+        assert np.linalg.norm(points.mean(axis=0) - self.centre) < tol_mm
+        volume = ball.sum() * np.prod(read.GetSpacing())
+        assert abs(volume / (4 / 3 * np.pi * self.radius ** 3) - 1) < 0.05
+
+
 def write_dicom_series(image: sitk.Image, folder: Path, modality: str = "CT",
                        series_uid: str | None = None, prefix: str = "slice",
                        extra_tags=None, first_instance: int = 1) -> Path:
@@ -65,11 +97,13 @@ def write_dicom_series(image: sitk.Image, folder: Path, modality: str = "CT",
 
 def write_enhanced_dicom(phases: list[sitk.Image], path: Path, modality: str = "MR",
                          rescale: tuple[float, float] | None = None, temporal: str = "index",
-                         shuffle_seed: int | None = 0, rr_interval_ms: float | None = None) -> Path:
+                         shuffle_seed: int | None = 0, rr_interval_ms: float | None = None,
+                         slice_position=None) -> Path:
     """Every phase (3D images on one grid) as frames of one enhanced multi-frame DICOM file,
     geometry in the functional groups as scanners write it; frames in a shuffled order.
     `rescale` (slope, intercept): stored values are (value - intercept) / slope. `temporal`:
-    'index' (TemporalPositionIndex) or 'trigger' (NominalCardiacTriggerDelayTime)."""
+    'index' (TemporalPositionIndex) or 'trigger' (NominalCardiacTriggerDelayTime). `slice_position(k)`: the
+    ImagePositionPatient of slice k where it is not the grid's (e.g. a gantry tilt)."""
     from pydicom.dataset import Dataset, FileMetaDataset
     from pydicom.sequence import Sequence
     from pydicom.uid import ExplicitVRLittleEndian, generate_uid
@@ -112,7 +146,8 @@ def write_enhanced_dicom(phases: list[sitk.Image], path: Path, modality: str = "
     per_frame, planes = [], []
     for t, k in frames:
         item, position, content = Dataset(), Dataset(), Dataset()
-        position.ImagePositionPatient = [f"{v:.6f}" for v in first.TransformIndexToPhysicalPoint((0, 0, k))]
+        where = slice_position(k) if slice_position else first.TransformIndexToPhysicalPoint((0, 0, k))
+        position.ImagePositionPatient = [f"{v:.6f}" for v in where]
         item.PlanePositionSequence = Sequence([position])
         content.InStackPositionNumber = k + 1
         if temporal == "index":

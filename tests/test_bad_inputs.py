@@ -51,10 +51,10 @@ def build_bad_cohort(root: Path) -> None:
     (root / "five_d").mkdir()
     nibabel.save(nibabel.Nifti1Image(np.zeros((10, 10, 10, 1, 3), np.float32), np.eye(4)),
                  str(root / "five_d" / "scan.nii.gz"))
-    # a sheared affine (a gantry-tilted CT converted without tilt correction): ITK reads only orthogonal axes
+    # a good case with a sheared affine (a gantry-tilted CT converted without tilt correction), which ITK refuses
     (root / "sheared").mkdir()
     tilted = np.array([[0.8, 0, 0, 0], [0, 0.8, 0.5, 0], [0, 0, 2.0, 0], [0, 0, 0, 1]])
-    nibabel.save(nibabel.Nifti1Image(np.zeros((10, 10, 10), np.float32), tilted), str(root / "sheared" / "scan.nii.gz"))
+    nibabel.save(nibabel.Nifti1Image(grey.T.copy(), tilted), str(root / "sheared" / "scan.nii.gz"))
     # DICOM: two series in one folder, and a series with a missing slice
     write_dicom_series(oblique_image(size=(10, 10, 8), low=-500, high=500), root / "two_series", series_uid="1.2.3.1")
     write_dicom_series(oblique_image(size=(10, 10, 8), seed=3, low=-500, high=500), root / "two_series",
@@ -69,9 +69,12 @@ def test_bad_cases_fail_alone_with_clear_reasons(tmp_path):
     proc = snakemake("--keep-going", "--until", "preprocess_frame", tmp=tmp_path,
                      config={"cohort": str(root)}, check=False)
     results = tmp_path / "results"
-    for good in ("good", "oddlabels"):
+    for good in ("good", "oddlabels", "sheared"):
         assert (results / good / "images" / "frame00.nii.gz").exists(), proc.stderr[-3000:]
         assert json.loads((results / good / "qc" / "metrics.json").read_text(encoding="utf-8"))["status"] != "failed"
+    sheared = sitk.ReadImage(str(results / "sheared" / "images" / "frame00.nii.gz"))
+    direction = np.asarray(sheared.GetDirection()).reshape(3, 3)
+    assert np.allclose(direction @ direction.T, np.eye(3), atol=1e-5)
     expected = {
         "truncated": "unreadable or truncated",
         "flat2d": "2D",
@@ -94,8 +97,7 @@ def test_bad_cases_fail_alone_with_clear_reasons(tmp_path):
     assert "four_d_one" in proc.stderr and "single time frame" in proc.stderr
     assert "two_series" in proc.stderr and "2 DICOM series cover the same slice positions" in proc.stderr
     for case, words in (("four_d_one", "single time frame"), ("two_series", "2 DICOM series"),
-                        ("vector", "3 values per voxel"), ("five_d", "5D image"),
-                        ("sheared", "axes are not at right angles")):
+                        ("vector", "3 values per voxel"), ("five_d", "5D image")):
         assert case in proc.stderr and words in proc.stderr
         metrics = json.loads((results / case / "qc" / "metrics.json").read_text(encoding="utf-8"))
         assert metrics["status"] == "failed" and metrics["failed_stage"] == "discovery" and words in metrics["reason"]

@@ -10,7 +10,7 @@ from heartmodel import dicomio
 from heartmodel.cohort import discover_cohort
 from heartmodel.errors import InputError
 from heartmodel.preprocess import load_frame
-from imaging import oblique_image, write_dicom_series, write_enhanced_dicom
+from imaging import TiltedBall, oblique_image, write_dicom_series, write_enhanced_dicom
 
 SIZE = (12, 10, 9)
 UID = "1.2.826.0.1.3680043.2.1125.77"
@@ -268,28 +268,19 @@ def test_multiframe_pixels_pydicom_cannot_decode_are_read_by_gdcm(tmp_path, monk
         dicomio.read_series(path.parent, 0)
 
 
-@pytest.mark.parametrize("tilt_deg", [0.0, 18.0])
-def test_a_gantry_tilted_series_lies_where_its_slices_say(tmp_path, caplog, tilt_deg):
+@pytest.mark.parametrize("tilt_deg, storage", [(0.0, "series"), (18.0, "series"), (12.0, "multiframe")])
+def test_a_gantry_tilted_series_lies_where_its_slices_say(tmp_path, caplog, tilt_deg, storage):
     """Each slice of a tilted series is shifted in its own plane: ITK alone would stack them straight."""
-    grid = oblique_image(size=(48, 44, 30), spacing=(0.9, 1.1, 2.0))
-    d = np.asarray(grid.GetDirection()).reshape(3, 3)
-    origin, spacing = np.asarray(grid.GetOrigin()), np.asarray(grid.GetSpacing())
-    shift = np.tan(np.radians(tilt_deg)) * spacing[2] * d[:, 1]     # per slice, along the columns
-    k, j, i = np.mgrid[:30, :44, :48]
-    true_points = (origin + (i[..., None] * spacing[0]) * d[:, 0] + (j[..., None] * spacing[1]) * d[:, 1]
-                   + (k[..., None] * spacing[2]) * d[:, 2] + k[..., None] * shift)
-    centre = origin + d @ (spacing * [24, 22, 15])
-    array = np.where(np.linalg.norm(true_points - centre, axis=-1) < 12.0, 1000, -1000).astype(np.int16)
-    image = sitk.GetImageFromArray(array)
-    image.CopyInformation(grid)
-    position = lambda n: {"0020|0032": "\\".join(f"{v:.6f}" for v in origin + n * spacing[2] * d[:, 2] + n * shift)}
-    folder = write_dicom_series(image, tmp_path / "tilted", extra_tags=position)
+    ball = TiltedBall(tilt_deg)
+    if storage == "series":
+        folder = write_dicom_series(ball.image, tmp_path / "tilted", extra_tags=lambda n: {
+            "0020|0032": "\\".join(f"{v:.6f}" for v in ball.slice_position(n))})
+    else:
+        folder = write_enhanced_dicom([ball.image], tmp_path / "tilted" / "IM0001", modality="CT",
+                                      slice_position=ball.slice_position).parent
 
     with caplog.at_level("WARNING"):
         read = dicomio.read_series(folder)
     assert ("gantry-tilted" in caplog.text) == (tilt_deg > 0)
-    ball = sitk.GetArrayFromImage(read) > 0
-    points = np.array([read.TransformIndexToPhysicalPoint(p[::-1].tolist()) for p in np.argwhere(ball)])
-    assert np.linalg.norm(points.mean(axis=0) - centre) < 0.3
-    assert ball.sum() * np.prod(read.GetSpacing()) == pytest.approx(4 / 3 * np.pi * 12.0 ** 3, rel=0.05)
-    assert np.allclose(read.GetDirection(), grid.GetDirection(), atol=1e-6)
+    ball.assert_read_in_place(read)
+    assert np.allclose(read.GetDirection(), ball.image.GetDirection(), atol=1e-6)

@@ -27,8 +27,8 @@ import SimpleITK as sitk
 
 from . import dicomio
 from .errors import InputError
-from .imageio import (check_image_layout, dicom_modality, dicom_series_ids, image_frame_count, is_image_file,
-                      nifti_time_points, read_image)
+from .imageio import (check_image_layout, dicom_modality, dicom_series_ids, image_frame_count, image_header,
+                      is_image_file, nifti_time_points, read_image)
 from .modality import MODALITIES, ModalityParams, choose_modality  # noqa: F401  (MODALITIES re-exported)
 
 CASE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -271,15 +271,13 @@ def distinguishing_names(file_names: list[str], names: tuple[str, ...] = ()) -> 
 def looks_like_label_map(path: str | Path) -> bool:
     """Whether an image file's voxels look like a label map: one component, whole numbers, at
     most LABEL_MAX_VALUES distinct values (judged on an even sample of the voxels)."""
-    reader = sitk.ImageFileReader()
-    reader.SetFileName(str(path))
     try:
-        reader.ReadImageInformation()
-    except RuntimeError:
+        header = image_header(Path(path))
+    except InputError:
         return False        # unreadable: left to the image reader to report
-    if reader.GetNumberOfComponents() != 1:
+    if header.GetNumberOfComponents() != 1:
         return False
-    image = read_image(path)       # kept: the view below does not keep the image alive
+    image = read_image(path, labels=True)       # kept: the view below does not keep the image alive
     array = sitk.GetArrayViewFromImage(image).ravel()
     sample = array[::max(1, array.size // LABEL_SAMPLE_VOXELS)]
     if sample.dtype.kind == "f" and not (np.isfinite(sample).all() and np.all(sample == np.round(sample))):

@@ -28,6 +28,7 @@ import SimpleITK as sitk
 from . import dicom_enhanced
 from .atomic import write_json
 from .errors import InputError, itk_message
+from .shear import resample_sheared
 
 POSITION, ORIENTATION = "0020|0032", "0020|0037"
 TEMPORAL_POSITION, TRIGGER_TIME, INSTANCE_NUMBER = "0020|0100", "0018|1060", "0020|0013"
@@ -312,31 +313,11 @@ def untilt(image: sitk.Image, slices, folder: str) -> sitk.Image:
     shift = step - along * normal                     # in-plane drift per slice
     if along <= 0 or np.linalg.norm(shift) <= TILT_TOLERANCE * along:
         return image
-    sheared = sitk.Image(image)
-    sheared.SetSpacing((*image.GetSpacing()[:2], along))
-    sheared.SetOrigin(positions[0].tolist())
-    # the value at a true point x is the sheared grid's at x - k(x) * shift, k(x) its slice index
-    matrix = np.eye(3) - np.outer(shift, normal) / along
-    transform = sitk.AffineTransform(matrix.ravel().tolist(), (float(positions[0] @ normal / along) * shift).tolist())
-    corners = np.array([sheared.TransformContinuousIndexToPhysicalPoint([i, j, k])
-                        for i in (-0.5, sheared.GetWidth() - 0.5) for j in (-0.5, sheared.GetHeight() - 0.5)
-                        for k in (0, sheared.GetDepth() - 1)])
-    corners += np.outer((corners - positions[0]) @ normal / along, shift)
-    spacing = np.asarray(sheared.GetSpacing())
-    local = (corners - positions[0]) @ direction     # grid axes, mm
-    lo, hi = local.min(axis=0), local.max(axis=0)
-    lo[:2] += spacing[:2] / 2                         # in-plane voxel edges -> first and last voxel centres
-    hi[:2] -= spacing[:2] / 2
-    size = [int(np.floor((h - l) / sp + 1e-6)) + 1 for l, h, sp in zip(lo, hi, spacing)]
-    reference = sitk.Image(size, sheared.GetPixelID())
-    reference.SetSpacing(spacing.tolist())
-    reference.SetDirection(image.GetDirection())
-    reference.SetOrigin((positions[0] + direction @ lo).tolist())
-    fill = float(np.min(sitk.GetArrayViewFromImage(image)))
+    in_plane = direction[:, :2] * np.asarray(image.GetSpacing()[:2])
     angle = float(np.degrees(np.arctan2(np.linalg.norm(shift), along)))
     log.warning("%s: gantry-tilted series (%.1f deg, %.2f mm in-plane shift per slice): resampled onto an orthogonal "
                 "grid in the slices' true positions", folder, angle, np.linalg.norm(shift))
-    return sitk.Resample(sheared, reference, transform, sitk.sitkLinear, fill, sheared.GetPixelID())
+    return resample_sheared(image, np.column_stack([in_plane, step]), positions[0])
 
 
 def check_spacing(headers, folder: str) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gzip
+import logging
 import os
 import zlib
 from pathlib import Path
@@ -15,6 +16,9 @@ from .dicomio import dicom_series_ids  # noqa: F401  (re-exported)
 from .dicomio import modality as dicom_modality  # noqa: F401
 from .dicomio import read_series as read_dicom_series
 from .errors import InputError, itk_message
+from .shear import resample_sheared, shear_deg
+
+log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".nii.gz", ".nii", ".mha", ".mhd", ".nrrd", ".nhdr")
 
@@ -24,8 +28,9 @@ def is_image_file(path: str | os.PathLike) -> bool:
     return any(name.endswith(s) for s in IMAGE_SUFFIXES) and not name.startswith(".")
 
 
-def read_image(path: str | os.PathLike) -> sitk.Image:
-    """Read a 3D or 4D image file or a (single-phase) DICOM series folder, geometry kept."""
+def read_image(path: str | os.PathLike, labels: bool = False) -> sitk.Image:
+    """Read a 3D or 4D image file or a (single-phase) DICOM series folder, geometry kept. A file with sheared
+    axes is resampled onto an orthogonal grid (`labels`: nearest neighbour, else linear)."""
     path = Path(path)
     if path.is_dir():
         return read_dicom_series(path)
@@ -33,15 +38,86 @@ def read_image(path: str | os.PathLike) -> sitk.Image:
         raise InputError(f"{path}: file does not exist")
     if path.name.lower().endswith(".gz"):
         _check_gzip_complete(path)
+    interpolator = sitk.sitkNearestNeighbor if labels else sitk.sitkLinear
+    if (sform := sheared_sform(path)) is not None:
+        return _read_sheared_nifti(path, *sform, interpolator)
     try:
-        return sitk.ReadImage(str(path))
+        image = sitk.ReadImage(str(path))
     except RuntimeError as exc:
         raise InputError(f"{path}: {_unreadable(exc, 'unreadable or truncated image file')}") from None
+    return _unsheared(image, path, interpolator)
 
 
-SHEARED_HINT = ("its axes are not at right angles (a sheared affine, e.g. a gantry-tilted CT converted without tilt "
-                "correction); give the DICOM series (a tilt is corrected on reading) or resample it onto an "
-                "orthogonal grid")
+def _unsheared(image: sitk.Image, path: Path, interpolator) -> sitk.Image:
+    """ITK keeps the sheared axes of an NRRD or MetaImage file as a direction that is not orthonormal, which
+    nothing downstream expects: resample it onto orthogonal axes."""
+    if image.GetDimension() not in (3, 4):
+        return image
+    n = image.GetDimension()
+    direction = np.asarray(image.GetDirection()).reshape(n, n)[:3, :3]
+    if shear_deg(direction) <= SHEAR_TOLERANCE_DEG:
+        return image
+    matrix = direction * np.asarray(image.GetSpacing()[:3])
+    origin = np.asarray(image.GetOrigin()[:3])
+    frames = [image] if n == 3 else [extract_frame(image, t) for t in range(image.GetSize()[3])]
+    _log_resampled(path, direction)
+    resampled = [resample_sheared(f, matrix, origin, interpolator) for f in frames]
+    return resampled[0] if n == 3 else sitk.JoinSeries(resampled)
+
+
+SHEARED_HINT = ("its axes are not at right angles (a sheared grid, e.g. a gantry-tilted CT converted without tilt "
+                "correction) and ITK cannot read it; give the DICOM series or a NIfTI file with the shear in its "
+                "sform (both are resampled on reading), or resample it onto an orthogonal grid")
+# ITK orthonormalises a NIfTI sform up to a few thousandths of a degree off right angles; beyond, it refuses the
+# file or places it by the qform, which cannot hold a shear (voxels off by up to tan(tilt) x the stack's height).
+# NRRD and MetaImage keep the shear in a direction that is not orthonormal.
+SHEAR_TOLERANCE_DEG = 0.003
+
+
+def _is_nifti(path: Path) -> bool:
+    name = path.name.lower()
+    return name.endswith((".nii", ".nii.gz"))
+
+
+def sheared_sform(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray] | None:
+    """(index-to-LPS matrix, origin) of a NIfTI file whose sform's axes are not at right angles; else None."""
+    path = Path(path)
+    if not _is_nifti(path):
+        return None
+    import nibabel
+
+    try:
+        header = nibabel.load(str(path)).header
+    except Exception:                                 # left to ITK to report
+        return None
+    if int(header["sform_code"]) <= 0:
+        return None
+    affine = np.diag([-1.0, -1.0, 1.0, 1.0]) @ header.get_sform()     # RAS -> LPS
+    matrix = affine[:3, :3]
+    if not np.all(np.isfinite(matrix)) or np.any(np.linalg.norm(matrix, axis=0) == 0):
+        return None
+    return (matrix, affine[:3, 3]) if shear_deg(matrix) > SHEAR_TOLERANCE_DEG else None
+
+
+def _read_sheared_nifti(path: Path, matrix: np.ndarray, origin: np.ndarray, interpolator) -> sitk.Image:
+    import nibabel
+
+    data = np.asanyarray(nibabel.load(str(path)).dataobj)
+    if data.dtype == np.float64:
+        data = data.astype(np.float32)                # scaled values (scl_slope), as ITK gives them
+    if data.ndim not in (3, 4):
+        raise InputError(f"{path.name} is a {data.ndim}D image (size {data.shape}); "
+                         "a 3D volume or a 4D time series is needed")
+    frames = [data] if data.ndim == 3 else [data[..., t] for t in range(data.shape[3])]
+    _log_resampled(path, matrix)
+    resampled = [resample_sheared(sitk.GetImageFromArray(np.ascontiguousarray(f.transpose(2, 1, 0))),
+                                  matrix, origin, interpolator) for f in frames]
+    return resampled[0] if data.ndim == 3 else sitk.JoinSeries(resampled)
+
+
+def _log_resampled(path: Path, matrix: np.ndarray) -> None:
+    log.warning("%s: its axes are %.2f deg from right angles (a gantry tilt?): resampled onto an orthogonal grid "
+                "in the voxels' true positions", path, shear_deg(matrix))
 
 
 def _unreadable(exc: RuntimeError, what: str) -> str:
@@ -61,8 +137,7 @@ def _check_gzip_complete(path: Path) -> None:
 
 def nifti_time_points(path: str | os.PathLike) -> int | None:
     """Length of the 4th axis of a NIfTI file from its header (ITK hides a singleton 4th axis)."""
-    name = Path(path).name.lower()
-    if not (name.endswith(".nii") or name.endswith(".nii.gz")):
+    if not _is_nifti(Path(path)):
         return None
     import nibabel
 
@@ -71,7 +146,35 @@ def nifti_time_points(path: str | os.PathLike) -> int | None:
     return int(header["dim"][4]) if ndim >= 4 else None
 
 
-def _header(path: Path) -> sitk.ImageFileReader:
+class _ShearedNiftiHeader:
+    """What discovery asks of a header, for a NIfTI file ITK cannot open (its voxels are read by nibabel)."""
+
+    def __init__(self, path: Path):
+        import nibabel
+
+        header = nibabel.load(str(path)).header
+        shape = list(header.get_data_shape())
+        vector = header.get_intent()[0] == "vector" and len(shape) == 5
+        self.components = shape.pop() if vector else 1
+        while len(shape) > 3 and shape[-1] == 1:      # as ITK: a trailing single time point is no axis
+            shape.pop()
+        self.size = tuple(int(n) for n in shape)
+
+    # SimpleITK's reader's names
+    def GetSize(self):
+        return self.size
+
+    def GetDimension(self):
+        return len(self.size)
+
+    def GetNumberOfComponents(self):
+        return self.components
+
+
+def image_header(path: Path):
+    """The header of an image file: size, dimension and values per voxel (ITK's reader, unread voxels)."""
+    if sheared_sform(path) is not None:
+        return _ShearedNiftiHeader(path)
     reader = sitk.ImageFileReader()
     reader.SetFileName(str(path))
     try:
@@ -86,7 +189,7 @@ def image_frame_count(path: str | os.PathLike) -> int:
     path = Path(path)
     if path.is_dir():
         return 1
-    size = _header(path).GetSize()
+    size = image_header(path).GetSize()
     return int(size[3]) if len(size) == 4 else 1
 
 
@@ -96,7 +199,7 @@ def check_image_layout(path: str | os.PathLike) -> None:
     path = Path(path)
     if path.is_dir():
         return
-    header = _header(path)
+    header = image_header(path)
     if (components := header.GetNumberOfComponents()) != 1:
         raise InputError(f"{path.name} has {components} values per voxel (a vector, colour or complex image); "
                          "a scalar (grey-value) image is needed")

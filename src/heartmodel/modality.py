@@ -202,6 +202,10 @@ def read_frame_array(source) -> np.ndarray:
         from .dicomio import read_series
 
         return sitk.GetArrayFromImage(read_series(path, source.index))
+    from .imageio import extract_frame, read_image, sheared_sform
+
+    if sheared_sform(path) is not None:                # ITK cannot open it
+        return sitk.GetArrayFromImage(extract_frame(read_image(path), int(source.index)))
     reader = sitk.ImageFileReader()
     reader.SetFileName(str(path))
     reader.ReadImageInformation()

@@ -52,7 +52,7 @@ def read_label_map(path: str | os.PathLike, index: int = 0) -> sitk.Image:
     path = Path(path)
     if path.is_dir() and not _looks_like_dicom(path):
         return _read_mask_folder(path)
-    image = extract_frame(read_image(path), index)
+    image = extract_frame(read_image(path, labels=True), index)
     if image.GetNumberOfComponentsPerPixel() != 1:
         raise StageError(f"label map {path}: has {image.GetNumberOfComponentsPerPixel()} components per voxel")
     return image
@@ -72,7 +72,7 @@ def _read_mask_folder(folder: Path) -> sitk.Image:
         found = next((f for f in files if f.exists()), None)
         if found is None:
             continue
-        mask = read_image(found)
+        mask = read_image(found, labels=True)
         if reference is None:
             reference = mask
             combined = np.zeros(sitk.GetArrayViewFromImage(mask).shape, np.uint16)
