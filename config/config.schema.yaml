@@ -176,6 +176,7 @@ properties:
           max_lv_elongation: {type: number, minimum: 1}
           min_myocardium_cover: {type: number, minimum: 0, maximum: 1}
           max_vessel_distance_mm: {type: number, exclusiveMinimum: 0}
+          min_blood_contrast: {type: number, minimum: 0}
         additionalProperties: false
       root_recovery:
         type: object

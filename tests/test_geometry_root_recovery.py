@@ -20,14 +20,15 @@ GRIDS = {"oblique": dict(spacing=(1.1, 1.4, 2.2), rotation_deg=30.0),
          "thick_slices": dict(spacing=(0.8, 0.8, 3.0), rotation_deg=50.0)}
 
 
-def contrast_ct(labels: sitk.Image, heart, walls_mm: float = 2.0, seed: int = 0) -> sitk.Image:
+def contrast_ct(labels: sitk.Image, heart, walls_mm: float = 2.0, seed: int = 0, blood_hu: float = 350.0,
+                right_blood_hu: float = 330.0) -> sitk.Image:
     """A contrast-CT-like image of the synthetic heart (HU): blood 350, myocardium 100, tissue 40,
     RV 330, the atrial and aortic walls (100) where LA and Ao meet, noise 15 HU."""
     arr = sitk.GetArrayViewFromImage(labels)
     pts = voxel_centres(labels)
     lv, la, ao = heart.lv(pts), heart.la(pts), heart.ao(pts)
-    hu = np.where(heart.union(pts) < 0, 350.0, np.where(arr == LV_MYO, 100.0, 40.0))
-    hu[arr == RV] = 330.0
+    hu = np.where(heart.union(pts) < 0, blood_hu, np.where(arr == LV_MYO, 100.0, 40.0))
+    hu[arr == RV] = right_blood_hu
     hu[(lv > 0) & (np.abs(la - ao) < walls_mm) & (np.minimum(la, ao) < 0)] = 100.0
     hu += np.random.default_rng(seed).normal(0.0, 15.0, hu.shape)
     image = sitk.GetImageFromArray(hu.astype(np.float32))
@@ -99,6 +100,21 @@ def test_blood_statistics_come_from_inside_an_over_called_lv():
     assert 3.0 < info["volume_ml"] < 8.0 and info["blood_sigma"] < 0.25 * (info["blood_median"] - info["wall_median"])
     arr = sitk.GetArrayViewFromImage(cleaned)
     assert touches(arr == LV, arr == AO)
+
+
+@pytest.mark.parametrize("blood_hu", [350.0, 160.0, 100.0])
+def test_a_scan_without_blood_pool_contrast_is_flagged(blood_hu):
+    """Blood at the myocardium's HU (a non-contrast CT): the labels still look like a heart, so the frame goes on,
+    with a warning that the LV cannot be told from its wall; a contrast CT, even a weak one, has none."""
+    labels, heart = synthetic_label_map(**GRIDS["oblique"])
+    image = contrast_ct(labels, heart, blood_hu=blood_hu, right_blood_hu=blood_hu)
+    warnings = []
+    _, record = cleanup_with_record(labels, image=image, warn=warnings.append)
+    low = [w for w in warnings if "hardly stands out from its myocardium" in w]
+    assert len(low) == (blood_hu == 100.0) and low == [w for w in record["warnings"] if w in low]
+    contrast = record["heart"]["blood_contrast"]
+    assert (contrast < HeartCheckParams().min_blood_contrast) == (blood_hu == 100.0)
+    assert contrast == pytest.approx((blood_hu - 100.0) / 15.0, abs=0.5)     # the noise's sd: 15 HU
 
 
 @pytest.mark.parametrize("relabel", [0, LA])

@@ -25,7 +25,7 @@ from scipy import ndimage as ndi
 
 from ..errors import StageError
 from ..labels import AO, LA, LV
-from .heart_check import HeartCheckParams, check_heart
+from .heart_check import HeartCheckParams, blood_pool_contrast, check_heart
 from .masks import bounding_box, largest_component
 from .root_recovery import RootRecoveryParams, describe, recover_aortic_root
 
@@ -244,7 +244,20 @@ def _image_on_grid(image: sitk.Image, label_map: sitk.Image) -> np.ndarray:
             and np.allclose(image.GetDirection(), label_map.GetDirection(), atol=1e-6))
     if not same:
         image = sitk.Resample(image, label_map, sitk.Transform(), sitk.sitkLinear, 0.0, sitk.sitkFloat32)
-    return sitk.GetArrayFromImage(image).astype(np.float32)
+    return np.asarray(sitk.GetArrayFromImage(image), dtype=np.float32)
+
+
+def _low_contrast(labels: np.ndarray, intensities: np.ndarray, params: CleanupParams, record: dict) -> str | None:
+    """A warning where the LV blood pool hardly stands out from its wall (records the contrast)."""
+    found = blood_pool_contrast(labels, intensities)
+    record["heart"]["blood_contrast"] = None if found is None else found["contrast"]
+    limit = params.heart.min_blood_contrast
+    if found is None or abs(found["contrast"]) >= limit:
+        return None
+    return (f"the LV blood pool hardly stands out from its myocardium (median {found['lv_median']:.0f} against "
+            f"{found['myocardium_median']:.0f}, {found['contrast']:.1f} x the myocardium's spread; "
+            f"cleanup.heart.min_blood_contrast {limit:g}): a scan without blood-pool contrast (a non-contrast "
+            "CT?), where the networks' LV is a guess")
 
 
 def cleanup_with_record(label_map: sitk.Image, params: CleanupParams | None = None, log=None,
@@ -263,6 +276,10 @@ def cleanup_with_record(label_map: sitk.Image, params: CleanupParams | None = No
     labels = sitk.GetArrayViewFromImage(label_map)
     sampling = np.asarray(label_map.GetSpacing(), dtype=float)[::-1]
     record: dict = {"heart": check_heart(labels, sampling, params.heart), "root_recovery": None, "warnings": []}
+    intensities = None if image is None else _image_on_grid(image, label_map)
+    if intensities is not None and (message := _low_contrast(labels, intensities, params, record)):
+        warn(message)
+        record["warnings"].append(message)
     grid = isotropic_grid(label_map, params.spacing_mm)
     final = _clean_structures(labels, label_map, grid, params, log)
     if not touches(final["LV"], final["Ao"]):
@@ -270,8 +287,7 @@ def cleanup_with_record(label_map: sitk.Image, params: CleanupParams | None = No
             why = "no image given" if image is None else "cleanup.root_recovery.enabled is false"
             raise StageError(f"the Ao does not touch the LV after cleanup and its root was not looked for in the "
                              f"image ({why}): no aortic valve plane can be found")
-        repaired, info = recover_aortic_root(labels, _image_on_grid(image, label_map), sampling,
-                                             params.root_recovery)
+        repaired, info = recover_aortic_root(labels, intensities, sampling, params.root_recovery)
         message = describe(info)
         warn(message)
         record["root_recovery"] = info

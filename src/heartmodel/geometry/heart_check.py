@@ -12,6 +12,11 @@ the grid's direction):
   of its voxel positions) is bounded (no long tube);
 - where the label map has LV myocardium at all, enough of the LV's surface borders it;
 - the LA or the Ao lies near it (a missing or far one alone fails later, with its own message).
+
+Given the image, it also measures how far the LV blood pool stands out from its wall
+(`blood_pool_contrast`): a scan without blood-pool contrast (a non-contrast CT) still gets a
+plausible-looking LV from the networks, which cannot be told from the myocardium; that is a
+warning, not a failure.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ class HeartCheckParams:
     max_lv_elongation: float = 5.0       # longest / shortest principal axis of the LV blood pool
     min_myocardium_cover: float = 0.3    # fraction of the LV surface bordering myocardium (when labelled)
     max_vessel_distance_mm: float = 30.0  # the LA or the Ao lies within this of the LV blood pool
+    min_blood_contrast: float = 1.0      # warn below this LV-to-myocardium contrast (blood_pool_contrast)
 
     @classmethod
     def from_dict(cls, cfg: dict | None) -> "HeartCheckParams":
@@ -122,3 +128,23 @@ def check_heart(labels: np.ndarray, sampling, params: HeartCheckParams | None = 
     if all(v is None for v in near.values()):
         raise no_heart(f"neither an LA nor an Ao lies within {reach:g} mm of the LV blood pool")
     return measures
+
+
+def blood_pool_contrast(labels: np.ndarray, intensities: np.ndarray) -> dict | None:
+    """How far the LV blood pool stands out from its myocardium: the difference of their median intensities in
+    robust standard deviations of the myocardium's (IQR / 1.349), each eroded by a voxel so that partial-volume
+    voxels at their border count for neither. Negative for dark blood. None without both."""
+    heart = (labels == LV) | (labels == LV_MYO)
+    if not heart.any():
+        return None
+    box = bounding_box(heart, 1)
+    lv = ndi.binary_erosion(labels[box] == LV)
+    myo = ndi.binary_erosion(labels[box] == LV_MYO)
+    if lv.sum() < 50 or myo.sum() < 50:
+        return None
+    blood, wall = intensities[box][lv], intensities[box][myo]
+    q1, median, q3 = np.percentile(wall, [25, 50, 75])
+    spread = max(float(q3 - q1) / 1.349, 1e-6 * max(1.0, abs(float(median))))
+    blood_median = float(np.median(blood))
+    return {"contrast": (blood_median - float(median)) / spread, "lv_median": blood_median,
+            "myocardium_median": float(median), "myocardium_spread": spread}
