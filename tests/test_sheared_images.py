@@ -8,7 +8,8 @@ import pytest
 import SimpleITK as sitk
 
 from heartmodel.cohort import FrameSource
-from heartmodel.imageio import extract_frame, read_image
+from heartmodel.errors import InputError
+from heartmodel.imageio import extract_frame, read_frame, read_image
 from heartmodel.modality import read_frame_array
 from imaging import TiltedBall
 
@@ -61,9 +62,13 @@ def test_a_sheared_time_series_and_label_map(tmp_path):
     assert cine.GetDimension() == 4 and cine.GetSize()[3] == 2
     for t, ball in enumerate(frames):
         ball.assert_read_in_place(extract_frame(cine, t))
-    # what the modality detection reads: the voxels of one frame, as the image reader gives them
-    source = FrameSource(str(path), 1)
-    np.testing.assert_array_equal(read_frame_array(source), sitk.GetArrayFromImage(extract_frame(cine, 1)))
+    # one frame alone (what preprocessing and the modality detection read): the same voxels
+    np.testing.assert_array_equal(sitk.GetArrayFromImage(read_frame(path, 1)),
+                                  sitk.GetArrayFromImage(extract_frame(cine, 1)))
+    np.testing.assert_array_equal(read_frame_array(FrameSource(str(path), 1)),
+                                  sitk.GetArrayFromImage(extract_frame(cine, 1)))
+    with pytest.raises(InputError, match="frame 2 requested, the image has 2 frame"):
+        read_frame(path, 2)
 
     labels = tmp_path / "labels.nii.gz"
     write_nifti(np.where(sitk.GetArrayFromImage(frames[0].image) > 0, 3, 0).astype(np.uint8), frames[0], labels,

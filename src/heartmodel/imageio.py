@@ -48,6 +48,37 @@ def read_image(path: str | os.PathLike, labels: bool = False) -> sitk.Image:
     return _unsheared(image, path, interpolator)
 
 
+def read_frame(path: str | os.PathLike, index: int = 0, labels: bool = False) -> sitk.Image:
+    """Frame `index` of an image file (of a 4D file only that frame is read) or of a DICOM series folder, as a
+    3D image in physical space; sheared axes resampled as by `read_image`."""
+    path = Path(path)
+    if path.is_dir():
+        return read_dicom_series(path, index)
+    if not path.exists():
+        raise InputError(f"{path}: file does not exist")
+    if path.name.lower().endswith(".gz"):
+        _check_gzip_complete(path)
+    interpolator = sitk.sitkNearestNeighbor if labels else sitk.sitkLinear
+    if (sform := sheared_sform(path)) is not None:
+        return _read_sheared_nifti(path, *sform, interpolator, index)
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(str(path))
+    try:
+        reader.ReadImageInformation()
+        size = reader.GetSize()
+        if len(size) == 4:
+            if not 0 <= index < size[3]:
+                raise InputError(f"{path}: frame {index} requested, the 4D image has {size[3]} frames")
+            reader.SetExtractIndex([0, 0, 0, int(index)])
+            reader.SetExtractSize([size[0], size[1], size[2], 0])
+        elif index != 0:
+            raise InputError(f"{path}: frame {index} requested from a 3D image")
+        image = reader.Execute()
+    except RuntimeError as exc:
+        raise InputError(f"{path}: {_unreadable(exc, 'unreadable or truncated image file')}") from None
+    return _unsheared(image, path, interpolator)
+
+
 def _unsheared(image: sitk.Image, path: Path, interpolator) -> sitk.Image:
     """ITK keeps the sheared axes of an NRRD or MetaImage file as a direction that is not orthonormal, which
     nothing downstream expects: resample it onto orthogonal axes."""
@@ -99,20 +130,29 @@ def sheared_sform(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray] | No
     return (matrix, affine[:3, 3]) if shear_deg(matrix) > SHEAR_TOLERANCE_DEG else None
 
 
-def _read_sheared_nifti(path: Path, matrix: np.ndarray, origin: np.ndarray, interpolator) -> sitk.Image:
+def _read_sheared_nifti(path: Path, matrix: np.ndarray, origin: np.ndarray, interpolator,
+                        index: int | None = None) -> sitk.Image:
+    """Every frame (`index` None: a 4D image for a 4D file) or frame `index`, resampled."""
     import nibabel
 
-    data = np.asanyarray(nibabel.load(str(path)).dataobj)
-    if data.dtype == np.float64:
-        data = data.astype(np.float32)                # scaled values (scl_slope), as ITK gives them
-    if data.ndim not in (3, 4):
-        raise InputError(f"{path.name} is a {data.ndim}D image (size {data.shape}); "
+    proxy = nibabel.load(str(path)).dataobj
+    shape = proxy.shape
+    if len(shape) not in (3, 4):
+        raise InputError(f"{path.name} is a {len(shape)}D image (size {shape}); "
                          "a 3D volume or a 4D time series is needed")
-    frames = [data] if data.ndim == 3 else [data[..., t] for t in range(data.shape[3])]
+    count = 1 if len(shape) == 3 else shape[3]
+    if index is not None and not 0 <= index < count:
+        raise InputError(f"{path}: frame {index} requested, the image has {count} frame(s)")
+    wanted = range(count) if index is None else [index]
     _log_resampled(path, matrix)
-    resampled = [resample_sheared(sitk.GetImageFromArray(np.ascontiguousarray(f.transpose(2, 1, 0))),
-                                  matrix, origin, interpolator) for f in frames]
-    return resampled[0] if data.ndim == 3 else sitk.JoinSeries(resampled)
+    resampled = []
+    for t in wanted:
+        data = np.asanyarray(proxy if len(shape) == 3 else proxy[..., t])
+        if data.dtype == np.float64:
+            data = data.astype(np.float32)            # scaled values (scl_slope), as ITK gives them
+        voxels = sitk.GetImageFromArray(np.ascontiguousarray(data.transpose(2, 1, 0)))
+        resampled.append(resample_sheared(voxels, matrix, origin, interpolator))
+    return sitk.JoinSeries(resampled) if index is None and len(shape) == 4 else resampled[0]
 
 
 def _log_resampled(path: Path, matrix: np.ndarray) -> None:

@@ -197,23 +197,9 @@ def detect_frame_modality(source, params: ModalityParams = ModalityParams(),
 def read_frame_array(source) -> np.ndarray:
     """The voxels of frame `source.index` of `source.path` (a 4D file: only that frame is read;
     DICOM with its rescale applied), without preprocessing's checks."""
-    path = Path(source.path)
-    if path.is_dir():
-        from .dicomio import read_series
+    from .imageio import read_frame
 
-        return sitk.GetArrayFromImage(read_series(path, source.index))
-    from .imageio import extract_frame, read_image, sheared_sform
-
-    if sheared_sform(path) is not None:                # ITK cannot open it
-        return sitk.GetArrayFromImage(extract_frame(read_image(path), int(source.index)))
-    reader = sitk.ImageFileReader()
-    reader.SetFileName(str(path))
-    reader.ReadImageInformation()
-    size = reader.GetSize()
-    if len(size) == 4:
-        reader.SetExtractIndex([0, 0, 0, int(source.index)])
-        reader.SetExtractSize([size[0], size[1], size[2], 0])
-    return sitk.GetArrayFromImage(reader.Execute())
+    return sitk.GetArrayFromImage(read_frame(source.path, int(source.index)))
 
 
 def _source_stamp(source, params: ModalityParams) -> str:

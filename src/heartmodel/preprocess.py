@@ -11,7 +11,7 @@ import SimpleITK as sitk
 
 from .cohort import FrameSource
 from .errors import InputError
-from .imageio import extract_frame, read_dicom_series, read_image, same_grid, validate_volume
+from .imageio import read_frame, same_grid, validate_volume
 
 
 @dataclass(frozen=True)
@@ -34,10 +34,7 @@ class PreprocessParams:
 
 def load_frame(source: FrameSource, params: PreprocessParams = PreprocessParams()) -> sitk.Image:
     """The frame as a float32 3D image with origin, spacing and direction of the input."""
-    if Path(source.path).is_dir():     # a DICOM series, maybe holding every phase
-        image = read_dicom_series(source.path, source.index)
-    else:
-        image = extract_frame(read_image(source.path), source.index)
+    image = read_frame(source.path, source.index)     # a DICOM series may hold every phase
     if image.GetNumberOfComponentsPerPixel() != 1:
         raise InputError(f"{source}: image has {image.GetNumberOfComponentsPerPixel()} components per voxel; "
                          "a scalar (grey-value) image is needed")

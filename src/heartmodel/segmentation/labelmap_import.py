@@ -19,7 +19,7 @@ import SimpleITK as sitk
 
 from .. import labels as L
 from ..errors import StageError
-from ..imageio import extract_frame, is_image_file, read_image, same_grid
+from ..imageio import is_image_file, read_frame, read_image, same_grid
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +52,7 @@ def read_label_map(path: str | os.PathLike, index: int = 0) -> sitk.Image:
     path = Path(path)
     if path.is_dir() and not _looks_like_dicom(path):
         return _read_mask_folder(path)
-    image = extract_frame(read_image(path, labels=True), index)
+    image = read_frame(path, index, labels=True)
     if image.GetNumberOfComponentsPerPixel() != 1:
         raise StageError(f"label map {path}: has {image.GetNumberOfComponentsPerPixel()} components per voxel")
     return image
