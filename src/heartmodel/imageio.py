@@ -34,11 +34,7 @@ def read_image(path: str | os.PathLike, labels: bool = False) -> sitk.Image:
     path = Path(path)
     if path.is_dir():
         return read_dicom_series(path)
-    if not path.exists():
-        raise InputError(f"{path}: file does not exist")
-    if path.name.lower().endswith(".gz"):
-        _check_gzip_complete(path)
-    interpolator = sitk.sitkNearestNeighbor if labels else sitk.sitkLinear
+    interpolator = _check_file(path, labels)
     if (sform := sheared_sform(path)) is not None:
         return _read_sheared_nifti(path, *sform, interpolator)
     try:
@@ -54,11 +50,7 @@ def read_frame(path: str | os.PathLike, index: int = 0, labels: bool = False) ->
     path = Path(path)
     if path.is_dir():
         return read_dicom_series(path, index)
-    if not path.exists():
-        raise InputError(f"{path}: file does not exist")
-    if path.name.lower().endswith(".gz"):
-        _check_gzip_complete(path)
-    interpolator = sitk.sitkNearestNeighbor if labels else sitk.sitkLinear
+    interpolator = _check_file(path, labels)
     if (sform := sheared_sform(path)) is not None:
         return _read_sheared_nifti(path, *sform, interpolator, index)
     reader = sitk.ImageFileReader()
@@ -77,6 +69,15 @@ def read_frame(path: str | os.PathLike, index: int = 0, labels: bool = False) ->
     except RuntimeError as exc:
         raise InputError(f"{path}: {_unreadable(exc, 'unreadable or truncated image file')}") from None
     return _unsheared(image, path, interpolator)
+
+
+def _check_file(path: Path, labels: bool) -> int:
+    """Refuse a missing or truncated file; the interpolator for resampling it (label maps: nearest neighbour)."""
+    if not path.exists():
+        raise InputError(f"{path}: file does not exist")
+    if path.name.lower().endswith(".gz"):
+        _check_gzip_complete(path)
+    return sitk.sitkNearestNeighbor if labels else sitk.sitkLinear
 
 
 def _unsheared(image: sitk.Image, path: Path, interpolator) -> sitk.Image:
