@@ -177,6 +177,7 @@ properties:
           min_myocardium_cover: {type: number, minimum: 0, maximum: 1}
           max_vessel_distance_mm: {type: number, exclusiveMinimum: 0}
           min_blood_contrast: {type: number, minimum: 0}
+          max_lv_right_of_rv_mm: {type: number}
         additionalProperties: false
       root_recovery:
         type: object

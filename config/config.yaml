@@ -150,6 +150,7 @@ cleanup:
     min_myocardium_cover: 0.3     # fraction of the LV surface bordering LV myocardium (when any is labelled)
     max_vessel_distance_mm: 30.0  # the LA or the Ao lies within this of the LV
     min_blood_contrast: 1.0       # warn (not fail) where the LV's median is within this many sd of its wall's
+    max_lv_right_of_rv_mm: 10.0   # warn (not fail) where the LV's centre lies more than this to the RV's right
   root_recovery:                  # an Ao ending short of the LV: its root bridged from the image's blood pool
     enabled: true
     max_gap_mm: 25.0              # longest blood-pool path from the Ao to the LV that is bridged

@@ -102,6 +102,25 @@ def test_blood_statistics_come_from_inside_an_over_called_lv():
     assert touches(arr == LV, arr == AO)
 
 
+@pytest.mark.parametrize("rv_side", [-1, 1])
+def test_an_lv_on_the_patients_right_of_the_rv_is_flagged(rv_side):
+    """RV on the patient's right (-x in LPS) as in a heart, or on the left: a header with left and right swapped
+    (or a dextrocardia) goes on, with a warning."""
+    labels, _ = synthetic_label_map(**GRIDS["oblique"])
+    arr = sitk.GetArrayFromImage(labels)
+    offset = voxel_centres(labels) - voxel_centres(labels)[arr == LV].mean(axis=0)
+    arr[arr == RV] = 0
+    arr[(arr == 0) & (rv_side * offset[..., 0] > 20.0) & (np.linalg.norm(offset, axis=-1) < 45.0)] = RV
+    moved = sitk.GetImageFromArray(arr)
+    moved.CopyInformation(labels)
+    warnings = []
+    _, record = cleanup_with_record(moved, warn=warnings.append)
+    flagged = [w for w in warnings if "to the patient's right of the RV" in w]
+    assert len(flagged) == (rv_side == 1) and flagged == [w for w in record["warnings"] if w in flagged]
+    right = record["heart"]["lv_right_of_rv_mm"]
+    assert (right > HeartCheckParams().max_lv_right_of_rv_mm) == (rv_side == 1) and abs(right) > 20.0
+
+
 @pytest.mark.parametrize("blood_hu", [350.0, 160.0, 100.0])
 def test_a_scan_without_blood_pool_contrast_is_flagged(blood_hu):
     """Blood at the myocardium's HU (a non-contrast CT): the labels still look like a heart, so the frame goes on,

@@ -25,7 +25,7 @@ from scipy import ndimage as ndi
 
 from ..errors import StageError
 from ..labels import AO, LA, LV
-from .heart_check import HeartCheckParams, blood_pool_contrast, check_heart
+from .heart_check import HeartCheckParams, blood_pool_contrast, check_heart, lv_right_of_rv_mm
 from .masks import bounding_box, largest_component
 from .root_recovery import RootRecoveryParams, describe, recover_aortic_root
 
@@ -247,6 +247,18 @@ def _image_on_grid(image: sitk.Image, label_map: sitk.Image) -> np.ndarray:
     return np.asarray(sitk.GetArrayFromImage(image), dtype=np.float32)
 
 
+def _lv_on_the_right(label_map: sitk.Image, params: CleanupParams, record: dict) -> str | None:
+    """A warning where the LV does not lie to the patient's left of the RV (records how far it does)."""
+    right = lv_right_of_rv_mm(label_map)
+    record["heart"]["lv_right_of_rv_mm"] = right
+    limit = params.heart.max_lv_right_of_rv_mm
+    if right is None or right <= limit:
+        return None
+    return (f"the LV lies {right:.0f} mm to the patient's right of the RV (cleanup.heart.max_lv_right_of_rv_mm "
+            f"{limit:g}): are the image's left and right swapped in its header? (Or a dextrocardia.) The networks "
+            "expect the patient's left at +x of LPS space")
+
+
 def _low_contrast(labels: np.ndarray, intensities: np.ndarray, params: CleanupParams, record: dict) -> str | None:
     """A warning where the LV blood pool hardly stands out from its wall (records the contrast)."""
     found = blood_pool_contrast(labels, intensities)
@@ -276,6 +288,9 @@ def cleanup_with_record(label_map: sitk.Image, params: CleanupParams | None = No
     labels = sitk.GetArrayViewFromImage(label_map)
     sampling = np.asarray(label_map.GetSpacing(), dtype=float)[::-1]
     record: dict = {"heart": check_heart(labels, sampling, params.heart), "root_recovery": None, "warnings": []}
+    if message := _lv_on_the_right(label_map, params, record):
+        warn(message)
+        record["warnings"].append(message)
     intensities = None if image is None else _image_on_grid(image, label_map)
     if intensities is not None and (message := _low_contrast(labels, intensities, params, record)):
         warn(message)

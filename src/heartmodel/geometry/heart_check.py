@@ -13,6 +13,9 @@ the grid's direction):
 - where the label map has LV myocardium at all, enough of the LV's surface borders it;
 - the LA or the Ao lies near it (a missing or far one alone fails later, with its own message).
 
+Two measures warn rather than fail. Where the labels hold an RV, the LV lies to the patient's
+left of it (`lv_right_of_rv_mm`, in LPS physical space): the other way round is a header whose
+left and right are swapped (the networks then see a mirrored heart) or a dextrocardia.
 Given the image, it also measures how far the LV blood pool stands out from its wall
 (`blood_pool_contrast`): a scan without blood-pool contrast (a non-contrast CT) still gets a
 plausible-looking LV from the networks, which cannot be told from the myocardium; that is a
@@ -28,7 +31,7 @@ from scipy import ndimage as ndi
 from scipy.spatial import cKDTree
 
 from ..errors import StageError
-from ..labels import AO, LA, LV, LV_MYO
+from ..labels import AO, LA, LV, LV_MYO, RV
 from .masks import bounding_box, largest_component
 
 _MAX_PCA_POINTS = 200_000  # principal axes from a regular subsample of at most this many voxels
@@ -43,6 +46,7 @@ class HeartCheckParams:
     min_myocardium_cover: float = 0.3    # fraction of the LV surface bordering myocardium (when labelled)
     max_vessel_distance_mm: float = 30.0  # the LA or the Ao lies within this of the LV blood pool
     min_blood_contrast: float = 1.0      # warn below this LV-to-myocardium contrast (blood_pool_contrast)
+    max_lv_right_of_rv_mm: float = 10.0  # warn where the LV's centre lies more than this to the RV's right
 
     @classmethod
     def from_dict(cls, cfg: dict | None) -> "HeartCheckParams":
@@ -148,3 +152,21 @@ def blood_pool_contrast(labels: np.ndarray, intensities: np.ndarray) -> dict | N
     blood_median = float(np.median(blood))
     return {"contrast": (blood_median - float(median)) / spread, "lv_median": blood_median,
             "myocardium_median": float(median), "myocardium_spread": spread}
+
+
+def lv_right_of_rv_mm(label_map) -> float | None:
+    """How far (mm) the LV blood pool's centre lies to the patient's right (LPS -x) of the RV's, negative in a
+    normal heart; None without both. `label_map`: a SimpleITK MM-WHS label image (its direction counts)."""
+    import SimpleITK as sitk
+
+    labels = sitk.GetArrayViewFromImage(label_map)
+    spacing, origin = np.asarray(label_map.GetSpacing()), np.asarray(label_map.GetOrigin())
+    direction = np.asarray(label_map.GetDirection()).reshape(3, 3)
+    centres = []
+    for value in (LV, RV):
+        index = np.argwhere(labels == value)
+        if len(index) < 50:
+            return None
+        index = index[:: max(1, len(index) // _MAX_PCA_POINTS)]
+        centres.append(origin + direction @ (index[:, ::-1].mean(axis=0) * spacing))
+    return float(centres[1][0] - centres[0][0])
