@@ -288,13 +288,16 @@ def cleanup_with_record(label_map: sitk.Image, params: CleanupParams | None = No
     labels = sitk.GetArrayViewFromImage(label_map)
     sampling = np.asarray(label_map.GetSpacing(), dtype=float)[::-1]
     record: dict = {"heart": check_heart(labels, sampling, params.heart), "root_recovery": None, "warnings": []}
-    if message := _lv_on_the_right(label_map, params, record):
+
+    def surface(message: str) -> None:            # to the caller and into the record
         warn(message)
         record["warnings"].append(message)
+
+    if message := _lv_on_the_right(label_map, params, record):
+        surface(message)
     intensities = None if image is None else _image_on_grid(image, label_map)
     if intensities is not None and (message := _low_contrast(labels, intensities, params, record)):
-        warn(message)
-        record["warnings"].append(message)
+        surface(message)
     grid = isotropic_grid(label_map, params.spacing_mm)
     final = _clean_structures(labels, label_map, grid, params, log)
     if not touches(final["LV"], final["Ao"]):
@@ -303,10 +306,8 @@ def cleanup_with_record(label_map: sitk.Image, params: CleanupParams | None = No
             raise StageError(f"the Ao does not touch the LV after cleanup and its root was not looked for in the "
                              f"image ({why}): no aortic valve plane can be found")
         repaired, info = recover_aortic_root(labels, intensities, sampling, params.root_recovery)
-        message = describe(info)
-        warn(message)
         record["root_recovery"] = info
-        record["warnings"].append(message)
+        surface(describe(info))
         final = _clean_structures(repaired, label_map, grid, params, log)
         if not touches(final["LV"], final["Ao"]):
             raise StageError(f"the Ao does not touch the LV after cleanup, even with its root recovered from the "

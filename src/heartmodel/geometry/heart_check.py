@@ -27,6 +27,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 import numpy as np
+import SimpleITK as sitk
 from scipy import ndimage as ndi
 from scipy.spatial import cKDTree
 
@@ -157,16 +158,12 @@ def blood_pool_contrast(labels: np.ndarray, intensities: np.ndarray) -> dict | N
 def lv_right_of_rv_mm(label_map) -> float | None:
     """How far (mm) the LV blood pool's centre lies to the patient's right (LPS -x) of the RV's, negative in a
     normal heart; None without both. `label_map`: a SimpleITK MM-WHS label image (its direction counts)."""
-    import SimpleITK as sitk
-
     labels = sitk.GetArrayViewFromImage(label_map)
-    spacing, origin = np.asarray(label_map.GetSpacing()), np.asarray(label_map.GetOrigin())
-    direction = np.asarray(label_map.GetDirection()).reshape(3, 3)
     centres = []
     for value in (LV, RV):
         index = np.argwhere(labels == value)
         if len(index) < 50:
             return None
-        index = index[:: max(1, len(index) // _MAX_PCA_POINTS)]
-        centres.append(origin + direction @ (index[:, ::-1].mean(axis=0) * spacing))
+        centre = index[:: max(1, len(index) // _MAX_PCA_POINTS)].mean(axis=0)[::-1]     # (x, y, z) order
+        centres.append(label_map.TransformContinuousIndexToPhysicalPoint(centre.tolist()))
     return float(centres[1][0] - centres[0][0])
