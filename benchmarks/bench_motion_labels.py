@@ -251,7 +251,7 @@ class Segmenter:
     """Scan rendering (fixed grid and intensities per cycle) + the networks, as the workflow runs them."""
 
     def __init__(self, contrast: str, weights: Path, seed: int, ed_labels: sitk.Image,
-                 margin_mm: tuple[float, float] | None = None, class_prior: dict | None = None,
+                 render: dict | None = None, class_prior: dict | None = None,
                  boundary_prior: dict | None = None):
         from heartmodel.phantom.from_labels import LabelRenderParams, random_grid
         from heartmodel.segmentation.infer import InferParams, load_models
@@ -259,7 +259,7 @@ class Segmenter:
         self.contrast, self.seed = contrast, seed
         self.infer = InferParams(**{k: v for k, v in (("class_prior", class_prior), ("boundary_prior", boundary_prior))
                                     if v is not None})
-        self.params = LabelRenderParams(contrast=contrast, **({"margin_mm": tuple(margin_mm)} if margin_mm else {}))
+        self.params = LabelRenderParams(contrast=contrast, **(render or {}))
         self.grid = random_grid(ed_labels, np.random.default_rng([seed, 1]), self.params)
         self.models = load_models(weights)
         self.seconds = []
@@ -330,16 +330,16 @@ def read_map(path: Path) -> sitk.Image:
 def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path, registration: dict,
               segment: str | None = None, weights: Path | None = None, seed: int = 0, name: str = "",
               elastix: bool = False, only_frames: list[int] | None = None, wall: str = "thinning",
-              margin_mm: tuple[float, float] | None = None, temporal_fusion: float | None = None,
+              render: dict | None = None, temporal_fusion: float | None = None,
               class_prior: dict | None = None, boundary_prior: dict | None = None) -> dict:
     """Register and propagate one known cycle; per-frame lines and a summary dict. `wall`:
     "thinning" (the wall contracts radially with the cavity) or "thickening" (it keeps its area).
-    `margin_mm`: the rendered scans' field of view beyond the heart (default: the renderer's).
+    `render`: `LabelRenderParams` of the rendered scans other than the renderer's defaults (e.g. `margin_mm`).
     `temporal_fusion` (with `segment`): each frame's probabilities are kept in `work`, and with a
     weight > 0 blended with its two neighbours' in the cycle by it each (`infer.fuse_over_time`)
     before the argmax; that arm's labels and reference mesh are kept apart from the unfused ones.
     `class_prior`, `boundary_prior` (with `segment`): those `segmentation` settings instead of the defaults."""
-    segmenter = Segmenter(segment, weights, seed, labels_img, margin_mm, class_prior, boundary_prior) \
+    segmenter = Segmenter(segment, weights, seed, labels_img, render, class_prior, boundary_prior) \
         if segment else None
     true_reference = cleanup_label_map(labels_img)
     apex, base = lv_axis(true_reference)
@@ -367,7 +367,7 @@ def run_cycle(labels_img: sitk.Image, motion_args: dict, frames: int, work: Path
     keep_cache_only_for(work, {"motion": motion_args, "frames": frames, "segment": segment, "seed": seed,
                                "weights": str(weights) if segment else None, "motion_model": MOTION_MODEL,
                                **({"wall": wall} if wall != "thinning" else {}),   # earlier caches stay valid
-                               **({"margin_mm": list(margin_mm)} if margin_mm else {}),
+                               **{key: list(v) if isinstance(v, tuple) else v for key, v in (render or {}).items()},
                                **({"class_prior": segmenter.infer.class_prior} if segmenter else {}),
                                # absent when off: caches made before it existed stay valid
                                **({"boundary_prior": segmenter.infer.boundary_prior}
@@ -720,6 +720,13 @@ def main():
     ap.add_argument("--margin-mm", type=float, nargs=2, metavar=("LO", "HI"),
                     help="with --segment: the rendered scans reach this far beyond the heart (mm, drawn per "
                          "axis; default: the renderer's 20-45), e.g. 80 120 for a wide MR field")
+    ap.add_argument("--inplane-mm", type=float, nargs=2, metavar=("LO", "HI"),
+                    help="with --segment: the rendered scans' in-plane voxel size (default: the renderer's 0.6-1.0)")
+    ap.add_argument("--slice-mm", type=float, nargs=2, metavar=("LO", "HI"),
+                    help="with --segment: slice spacing and thickness (default: the renderer's 0.8-2.0, sampled at "
+                         "the slice centre); given, each slice averages across itself (e.g. 6 10 for cine MR)")
+    ap.add_argument("--contrasts", default="CT,MR",
+                    help="with --segment and --cycles: the cycles' contrasts in turn (default CT,MR alternating)")
     ap.add_argument("--ef-range", type=float, nargs=2, default=EF_RANGE, metavar=("LO", "HI"),
                     help="with --cycles: the LV blood pool's EF drawn in this range (the same draws otherwise, "
                          "so a seed gives the same anatomies, grids and other motion)")
@@ -752,12 +759,17 @@ def main():
     maps = [read_map(path) for path in args.label_map]
     rows = []
     fade = {} if args.fade_length is None else {"fade_length": args.fade_length}   # absent: old caches stay valid
+    render = {key: tuple(v) for key, v in [("margin_mm", args.margin_mm), ("spacing_xy_mm", args.inplane_mm),
+                                           ("spacing_z_mm", args.slice_mm)] if v}
+    if args.slice_mm:  # a thick slice averages across itself, as a scanner's does
+        render["slice_profile_mm"] = 1.0
+    contrasts = args.contrasts.split(",")
     if not args.cycles:
         labels_img = maps[0]
         motion = {"shortening": args.shortening, "contraction": args.contraction, "twist_deg": args.twist, **fade}
         rows.append(run_cycle(labels_img, motion, args.frames, work, registration, args.segment, args.weights,
                               args.seed, args.label_map[0].name, args.elastix, args.only_frames, args.wall,
-                              args.margin_mm, args.temporal_fusion, class_prior, boundary_prior))
+                              render, args.temporal_fusion, class_prior, boundary_prior))
     for i in range(args.first, args.first + args.cycles):
         rng = np.random.default_rng([args.seed, 4711, i])
         path, labels_img = args.label_map[i % len(maps)], maps[i % len(maps)]
@@ -765,13 +777,13 @@ def main():
         if rng.random() < 0.5:  # another anatomy: the map deformed (segmentation.shape_augment)
             labels_img = deformed_map(labels_img, rng)
             name += "_deformed"
-        contrast = (("CT", "MR")[i % 2]) if args.segment else None
+        contrast = contrasts[i % len(contrasts)] if args.segment else None
         motion = {**random_cycle(rng, ef_range=tuple(args.ef_range)), **fade}
         print(f"{name}: motion {json.dumps({k: round(v, 3) for k, v in motion.items()})}", flush=True)
         (work / name).mkdir(exist_ok=True)
         rows.append(run_cycle(labels_img, motion, args.frames, work / name, registration, contrast, args.weights,
                               args.seed * 1000 + i, name, args.elastix, args.only_frames, args.wall,
-                              args.margin_mm, args.temporal_fusion, class_prior, boundary_prior))
+                              render, args.temporal_fusion, class_prior, boundary_prior))
         rows[-1]["motion"] = motion
         write_rows(rows, args.json)   # after every cycle: a stopped family keeps the cycles it finished
     print_summaries(rows)

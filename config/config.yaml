@@ -118,6 +118,8 @@ segmentation:
       fat_shell_px: [1.0, 6.0]    # its thickness in pixels (varies smoothly around the heart)
       fat_bright_probability: 0.5 # of bright-blood images: the shell nearly as bright as blood (MR fat)
       fat_bright_ratio: [0.55, 0.9]  # ... its intensity / the blood's
+      thick_slice_probability: 0.0  # the sample seen through thick slices (cine MR, thick CT; config/README)
+      thick_slice_mm: [3.0, 10.0]   # ... their thickness and spacing
     shape:                        # new anatomies from each label map (one composite deformation, nearest)
       spacing_mm: 1.0             # grid of a deformed map
       margin_mm: 25.0             # around its heart

@@ -85,6 +85,11 @@ def main(argv=None) -> int:
     parser.add_argument("--label-maps", help="folder of real label maps to render instead of phantoms")
     parser.add_argument("--margin-mm", default=None,
                         help="with --label-maps: field of view beyond the heart, LO,HI mm (default: the renderer's)")
+    parser.add_argument("--inplane-mm", default=None,
+                        help="with --label-maps: in-plane voxel size, LO,HI mm (default: the renderer's 0.6-1.0)")
+    parser.add_argument("--slice-mm", default=None,
+                        help="with --label-maps: slice spacing and thickness, LO,HI mm (default: the renderer's "
+                             "0.8-2.0, sampled at the slice centre); given, each slice averages across itself")
     parser.add_argument("--include", default="*", help="with --label-maps: file-name glob")
     parser.add_argument("--variants", type=int, default=0, help="with --label-maps: deformed anatomies per map")
     parser.add_argument("--class-prior", default="config",
@@ -194,7 +199,10 @@ def label_map_rows(args, models, seeds: list[int], infer: InferParams, preproces
     from heartmodel.segmentation.shape_augment import augment_mmwhs
 
     rows = []
-    margin = {"margin_mm": tuple(float(v) for v in args.margin_mm.split(","))} if args.margin_mm else {}
+    grid = {key: tuple(float(v) for v in text.split(",")) for key, text in
+            [("margin_mm", args.margin_mm), ("spacing_xy_mm", args.inplane_mm), ("spacing_z_mm", args.slice_mm)] if text}
+    if args.slice_mm:  # a thick slice averages across itself, as a scanner's does
+        grid["slice_profile_mm"] = 1.0
     paths = sorted(p for p in Path(args.label_maps).iterdir()
                    if is_image_file(p) and fnmatch.fnmatch(p.name, args.include))
     for path in paths:
@@ -204,7 +212,7 @@ def label_map_rows(args, models, seeds: list[int], infer: InferParams, preproces
                 rng = np.random.default_rng([seed, 31337, variant])
                 shape = augment_mmwhs(mmwhs, rng) if variant else mmwhs
                 for contrast in args.contrasts.split(","):
-                    render = LabelRenderParams(contrast=contrast, **margin)
+                    render = LabelRenderParams(contrast=contrast, **grid)
                     image, truth = render_label_map(shape, rng, render)
                     dump = (Path(args.dump) / f"{path.name.split('.')[0]}_{contrast}_s{seed}_v{variant}.npz"
                             if args.dump else None)

@@ -48,3 +48,23 @@ def test_ct_intensities_are_hounsfield_and_mr_is_bright_blood(heart):
     lv, myo = _eroded(labels, L.LV), _eroded(labels, L.LV_MYO)
     assert au.min() >= 0 and au[lv].mean() > 2.0 * au[myo].mean()
     assert detect_modality(au, ModalityParams()).modality == "MR"
+
+
+def test_thick_slices_average_across_the_slice_and_keep_the_grid(heart):
+    thick = {"spacing_xy_mm": (1.4, 1.8), "spacing_z_mm": (7.0, 8.0), "blur_mm": (0.1, 0.1), "ct_noise_hu": (0.0, 0.0)}
+    sampled, labels = render_label_map(heart, np.random.default_rng(3), LabelRenderParams(contrast="CT", **thick))
+    profiled, labels_p = render_label_map(heart, np.random.default_rng(3),
+                                          LabelRenderParams(contrast="CT", slice_profile_mm=1.0, **thick))
+    for a, b in [(sampled, profiled), (labels, labels_p)]:
+        assert (a.GetSize(), a.GetOrigin(), a.GetSpacing(), a.GetDirection()) == \
+               (b.GetSize(), b.GetOrigin(), b.GetSpacing(), b.GetDirection())
+    assert np.array_equal(sitk.GetArrayViewFromImage(labels), sitk.GetArrayViewFromImage(labels_p))
+    hu, hu_p = sitk.GetArrayFromImage(sampled), sitk.GetArrayFromImage(profiled)
+    # Where the blood pool ends within a slice, that slice mixes blood and wall: values between
+    # the two that the slice's centre alone never shows.
+    between = lambda a: np.count_nonzero((a > 160) & (a < 230))  # noqa: E731  (wall 70-140, blood 250-500)
+    lv = sitk.GetArrayViewFromImage(labels) == L.LV
+    assert between(hu_p[lv]) > 3 * between(hu[lv]) + 10
+    # Away from any edge a slice is what its centre is.
+    inner = _eroded(labels, L.LV)
+    assert np.median(np.abs(hu_p[inner] - hu[inner])) < 5.0

@@ -6,7 +6,7 @@ import SimpleITK as sitk
 from heartmodel import labels as L
 from heartmodel.segmentation.dataset import OUTSIDE, SampleParams, Source, classes_from_mmwhs, sample_slice
 from heartmodel.segmentation.synth import (BLOOD_CLASSES, MYO_CLASS, SynthParams, _tie_blood, intensity_augment,
-                                          synthesise)
+                                          synthesise, thick_slices)
 from heartmodel.segmentation.toy import toy_heart_image, toy_heart_labels
 from imaging import rotation
 
@@ -106,3 +106,37 @@ def test_fat_shell_hugs_the_heart_and_is_nearly_as_bright_as_blood_when_asked():
     bare = [np.ptp(synthesise(classes, np.random.default_rng(s), SynthParams(**flat, fat_shell_probability=0.0))[ring])
             for s in range(6)]
     assert max(bare) > 0.05
+
+
+def _edge_width(profile: np.ndarray) -> int:
+    """Pixels of a 0 -> 1 step profile strictly between 0.05 and 0.95."""
+    return int(np.count_nonzero((profile > 0.05) & (profile < 0.95)))
+
+
+def test_thick_slices_blur_across_the_slices_only():
+    image = np.zeros((96, 96), np.float32)
+    image[:, 48:] = 1.0  # a step along the columns
+    across = thick_slices(image, 8.0, 90.0, 0.3)   # the slices' rows run across the step
+    along = thick_slices(image, 8.0, 0.0, 0.3)     # ... along it
+    assert across.shape == image.shape and across.dtype == image.dtype
+    assert 8 <= _edge_width(across[48]) <= 17      # a ramp: box mean + interpolation over ~2 slices
+    assert _edge_width(along[48]) <= 2             # sharp: each slice holds one side of the step
+    assert np.allclose(thick_slices(np.full((40, 40), 0.25, np.float32), 6.0, 33.0, 0.5), 0.25, atol=1e-5)
+    assert np.array_equal(thick_slices(image, 1.0, 30.0, 0.0), image)  # thinner than a pixel: unchanged
+
+
+def test_thick_slice_samples_keep_their_labels_and_off_means_the_samples_of_before():
+    labels = toy_heart_labels(size=(30, 28, 24), spacing=(3.0, 3.2, 3.5))
+    source = Source("toy", classes_from_mmwhs(labels), None)
+    params = SampleParams(size=64, crop=0, spacing_mm=(1.5, 1.5), foreground_probability=1.0)
+    plain = sample_slice(source, "axial", np.random.default_rng(4), params, SynthParams())
+    off = sample_slice(source, "axial", np.random.default_rng(4), params,
+                       SynthParams(thick_slice_probability=0.0, thick_slice_mm=(8.0, 9.0)))
+    thick = sample_slice(source, "axial", np.random.default_rng(4), params,
+                         SynthParams(thick_slice_probability=1.0, thick_slice_mm=(8.0, 9.0)))
+    assert np.array_equal(plain[0], off[0]) and np.array_equal(plain[1], off[1])
+    assert np.array_equal(plain[1], thick[1])
+    assert thick[0].min() >= -1.0 and thick[0].max() <= 1.0
+    # Thick slices smooth the image: less pixel-to-pixel variation than the same sample without.
+    assert np.abs(np.diff(thick[0], axis=0)).mean() + np.abs(np.diff(thick[0], axis=1)).mean() < \
+        0.8 * (np.abs(np.diff(plain[0], axis=0)).mean() + np.abs(np.diff(plain[0], axis=1)).mean())

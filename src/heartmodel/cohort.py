@@ -27,7 +27,7 @@ import SimpleITK as sitk
 
 from . import dicomio
 from .errors import InputError
-from .imageio import (check_image_layout, dicom_modality, dicom_series_ids, image_frame_count, image_header,
+from .imageio import (check_image_layout, dicom_modality, dicom_series_ids, image_header,
                       is_image_file, nifti_time_points, read_image)
 from .modality import MODALITIES, ModalityParams, choose_modality  # noqa: F401  (MODALITIES re-exported)
 
@@ -286,9 +286,7 @@ def looks_like_label_map(path: str | Path) -> bool:
 
 
 def _image_sources(files: list[Path]) -> list[FrameSource]:
-    for p in files:
-        check_image_layout(p)
-    counts = [image_frame_count(p) for p in files]
+    counts = [check_image_layout(p) for p in files]
     if len(files) == 1 and counts[0] == 1 and _is_4d(files[0]):
         raise InputError(f"{files[0].name} is a 4D image with a single time frame; "
                          "save it as a 3D volume or add the missing frames")

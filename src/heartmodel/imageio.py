@@ -225,21 +225,13 @@ def image_header(path: Path):
     return reader
 
 
-def image_frame_count(path: str | os.PathLike) -> int:
-    """Number of time frames: 4th dimension of a 4D file, else 1 (header only)."""
-    path = Path(path)
-    if path.is_dir():
-        return 1
-    size = image_header(path).GetSize()
-    return int(size[3]) if len(size) == 4 else 1
-
-
-def check_image_layout(path: str | os.PathLike) -> None:
-    """Refuse, from the header, a file that is neither a 3D volume nor a 4D time series of grey values.
+def check_image_layout(path: str | os.PathLike) -> int:
+    """Refuse, from the header, a file that is neither a 3D volume nor a 4D time series of grey values;
+    return its number of frames (the 4th dimension of a 4D file, else 1).
     Needed before counting frames: ITK reads a vector NIfTI (dim 5) as 3D, a 4D image with one frame."""
     path = Path(path)
     if path.is_dir():
-        return
+        return 1
     header = image_header(path)
     if (components := header.GetNumberOfComponents()) != 1:
         raise InputError(f"{path.name} has {components} values per voxel (a vector, colour or complex image); "
@@ -247,6 +239,8 @@ def check_image_layout(path: str | os.PathLike) -> None:
     if (dimension := header.GetDimension()) > 4:
         raise InputError(f"{path.name} is a {dimension}D image (size {header.GetSize()}); "
                          "a 3D volume or a 4D time series is needed")
+    size = header.GetSize()
+    return int(size[3]) if len(size) == 4 else 1
 
 
 def extract_frame(image: sitk.Image, index: int) -> sitk.Image:

@@ -32,6 +32,9 @@ class LabelRenderParams:
     ct_noise_hu: tuple[float, float] = (8.0, 35.0)
     mr_noise: tuple[float, float] = (0.01, 0.05)   # of the blood intensity
     mr_bias: tuple[float, float] = (0.05, 0.4)
+    # > 0: each slice is the mean of sub-slices at most this far apart (a box slice profile), so a
+    # thick slice mixes what lies across it as a scanner's does, instead of sampling its centre.
+    slice_profile_mm: float = 0.0
 
 
 def render_label_map(label: sitk.Image, rng: np.random.Generator,
@@ -44,12 +47,20 @@ def render_label_map(label: sitk.Image, rng: np.random.Generator,
     """
     grid = random_grid(label, rng, params) if grid is None else grid
     noise_rng = rng if noise_rng is None else noise_rng
-    labels = sitk.Resample(label, grid, sitk.Transform(), sitk.sitkNearestNeighbor, 0, sitk.sitkInt16)
+    sub_slices = (int(np.ceil(grid.GetSpacing()[2] / params.slice_profile_mm - 1e-6))
+                  if params.slice_profile_mm > 0 else 1)
+    fine = subdivided_slices(grid, sub_slices)
+    labels = sitk.Resample(label, fine, sitk.Transform(), sitk.sitkNearestNeighbor, 0, sitk.sitkInt16)
     array = sitk.GetArrayFromImage(labels)
     intensity = _intensities(array, labels, rng, params)
     image = sitk.GetImageFromArray(intensity.astype(np.float32))
     image.CopyInformation(labels)
     image = sitk.SmoothingRecursiveGaussian(image, float(rng.uniform(*params.blur_mm)))
+    if sub_slices > 1:
+        image = sitk.BinShrink(image, [1, 1, sub_slices])
+        assert np.allclose(image.GetOrigin(), grid.GetOrigin(), atol=1e-3) and image.GetSize() == grid.GetSize()
+        image.CopyInformation(grid)  # the same grid up to rounding
+        labels = sitk.Resample(label, grid, sitk.Transform(), sitk.sitkNearestNeighbor, 0, sitk.sitkInt16)
     values = sitk.GetArrayFromImage(image)
     if params.contrast.upper() == "CT":
         values += noise_rng.normal(0.0, rng.uniform(*params.ct_noise_hu), values.shape).astype(np.float32)
@@ -79,6 +90,20 @@ def random_grid(label: sitk.Image, rng, params: LabelRenderParams = LabelRenderP
     grid.SetDirection(direction.ravel().tolist())
     grid.SetOrigin((direction @ lo).tolist())
     return grid
+
+
+def subdivided_slices(grid: sitk.Image, n: int) -> sitk.Image:
+    """`grid` with each slice (third axis) split into n, so that `sitk.BinShrink(.., [1, 1, n])` gives it back."""
+    if n <= 1:
+        return grid
+    spacing = np.array(grid.GetSpacing())
+    direction = np.array(grid.GetDirection()).reshape(3, 3)
+    fine = sitk.Image([grid.GetSize()[0], grid.GetSize()[1], grid.GetSize()[2] * n], sitk.sitkUInt8)
+    fine.SetSpacing((spacing[0], spacing[1], spacing[2] / n))
+    fine.SetDirection(grid.GetDirection())
+    # BinShrink puts a bin's voxel at the mean of its sub-voxels' centres, i.e. at the thick slice's centre.
+    fine.SetOrigin(tuple(np.array(grid.GetOrigin()) - direction[:, 2] * spacing[2] * (n - 1) / (2 * n)))
+    return fine
 
 
 def _intensities(array: np.ndarray, labels: sitk.Image, rng, params: LabelRenderParams) -> np.ndarray:

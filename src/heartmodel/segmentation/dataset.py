@@ -18,7 +18,7 @@ import SimpleITK as sitk
 
 from .. import labels as L
 from ..imageio import index_points
-from .synth import SynthParams, intensity_augment, synthesise
+from .synth import SynthParams, intensity_augment, synthesise, thick_slices
 
 VIEWS = ("axial", "coronal", "sagittal")
 OUTSIDE = 255  # class value marking slice pixels outside the source grid
@@ -147,6 +147,10 @@ def sample_slice(source: Source, view: str, rng: np.random.Generator, params: Sa
         image = intensity_augment(image, rng, synth)
     else:
         image = synthesise(classes, rng, synth)
+    # Drawn only when enabled, so that the samples of a seed stay those of the weights trained without it.
+    if synth.thick_slice_probability > 0 and rng.random() < synth.thick_slice_probability:
+        thickness_px = rng.uniform(*synth.thick_slice_mm) / spacing
+        image = np.clip(thick_slices(image, thickness_px, rng.uniform(0.0, 180.0), rng.random()), -1.0, 1.0)
     image[outside] = -1.0
     for axis in (0, 1):
         if rng.random() < params.flip_probability:

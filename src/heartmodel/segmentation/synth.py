@@ -46,6 +46,8 @@ class SynthParams:
     fat_shell_px: tuple[float, float] = (1.0, 6.0)    # its thickness (varies smoothly around the heart)
     fat_bright_probability: float = 0.5   # of bright-blood draws: the shell nearly as bright as blood (MR)
     fat_bright_ratio: tuple[float, float] = (0.55, 0.9)  # ... its intensity / the blood's
+    thick_slice_probability: float = 0.0  # the sample seen as a scan with thick slices (`thick_slices`)
+    thick_slice_mm: tuple[float, float] = (3.0, 10.0)  # ... their thickness and spacing
 
 
 def synthesise(classes: np.ndarray, rng: np.random.Generator, params: SynthParams = SynthParams()) -> np.ndarray:
@@ -91,6 +93,28 @@ def intensity_augment(image: np.ndarray, rng: np.random.Generator, params: Synth
     out = np.clip(2.0 * x - 1.0, -1.0, 1.0)
     out[~inside] = -1.0
     return out.astype(np.float32)
+
+
+def thick_slices(image: np.ndarray, thickness_px: float, angle_deg: float, phase: float) -> np.ndarray:
+    """`image` as a scan whose slices are `thickness_px` thick and apart along the in-plane direction
+    `angle_deg` shows it once resliced: each slice the mean across its thickness (box profile), and
+    between slice centres (`phase` of a slice past the first pixel) the linear interpolation of two.
+
+    A 2D stand-in for a 3D acquisition (cine MR 6-10 mm, thick CT reconstructions): it cannot mix
+    what lies across the training slice's own plane.
+    """
+    if thickness_px <= 1.0:
+        return image
+    # Rotated so that the slices are rows; reshape=False maps back onto the same pixels.
+    rows = ndimage.rotate(image, angle_deg, reshape=False, order=1, mode="nearest")
+    mean = ndimage.uniform_filter1d(rows, size=max(2, int(round(thickness_px))), axis=0, mode="nearest")
+    n, m = rows.shape
+    centres = np.arange(phase * thickness_px, n, thickness_px)
+    cols = np.arange(m, dtype=float)
+    slab = ndimage.map_coordinates(mean, np.meshgrid(centres, cols, indexing="ij"), order=1, mode="nearest")
+    back = np.meshgrid((np.arange(n) - centres[0]) / thickness_px, cols, indexing="ij")
+    rows = ndimage.map_coordinates(slab, back, order=1, mode="nearest")
+    return ndimage.rotate(rows, -angle_deg, reshape=False, order=1, mode="nearest").astype(image.dtype)
 
 
 def _fat_shell(heart: np.ndarray, rng, params) -> np.ndarray | None:
