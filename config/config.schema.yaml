@@ -64,6 +64,7 @@ properties:
         items: {type: number, exclusiveMinimum: 0}
         minItems: 2
         maxItems: 2
+      thick_slice_warning_mm: {type: number, exclusiveMinimum: 0}
     required: [network_size, network_spacing, ct_clip_hu, mr_percentiles]
     additionalProperties: false
   # --- sections owned by the stage areas (each typed below by its area) ---

@@ -35,6 +35,7 @@ preprocess:
   mr_percentiles_over: heart_cube # heart_cube | image: MR percentiles of the heart's cube (segment stage) or the scan
   max_voxels: 1000000000          # refuse larger volumes
   spacing_range_mm: [0.05, 20.0]  # plausible voxel spacings
+  thick_slice_warning_mm: 5.0     # warn when voxels are longer than this along an axis (thick slices)
 
 # --- segmentation (stage 2) ----------------------------------------------------
 segmentation:

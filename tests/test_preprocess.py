@@ -7,7 +7,8 @@ import SimpleITK as sitk
 from heartmodel.cohort import FrameSource
 from heartmodel.errors import InputError
 from heartmodel.preprocess import (PreprocessParams, check_same_grid, heart_cube_normaliser, load_frame,
-                                   network_grid, network_input, normalise_intensity, to_frame_grid)
+                                   network_grid, network_input, normalise_intensity, thick_slice_warning,
+                                   to_frame_grid)
 from imaging import oblique_image, write_dicom_series
 
 
@@ -216,3 +217,13 @@ def test_index_points_are_itks_physical_points_on_an_oblique_anisotropic_grid():
     np.testing.assert_allclose(index_points(image, index_zyx), expected, atol=1e-9)
     assert not np.allclose(np.asarray(image.GetDirection()), np.eye(3).ravel())   # oblique for real
     assert len(set(image.GetSpacing())) > 1                                       # anisotropic
+
+
+def test_thick_slices_are_warned_about_whichever_axis_is_long():
+    for spacing in [(1.4, 1.4, 8.0), (8.0, 1.4, 1.4)]:
+        image = oblique_image(size=(12, 10, 6), spacing=spacing)
+        warning = thick_slice_warning(image)
+        assert warning and "8.0 mm" in warning and "thick_slice_warning_mm" in warning
+    assert thick_slice_warning(oblique_image(size=(12, 10, 6), spacing=(0.8, 0.8, 5.0))) is None  # CT 5 mm: measured fine
+    assert thick_slice_warning(oblique_image(size=(12, 10, 6), spacing=(1.4, 1.4, 8.0)),
+                               PreprocessParams(thick_slice_warning_mm=10.0)) is None

@@ -24,6 +24,7 @@ class PreprocessParams:
     mr_percentiles_over: str = "heart_cube"  # or "image": the segment stage's cube round the heart, or the scan
     max_voxels: int = 1_000_000_000
     spacing_range_mm: tuple[float, float] = (0.05, 20.0)
+    thick_slice_warning_mm: float = 5.0      # warn when voxels are longer than this along an axis
 
     @classmethod
     def from_config(cls, section: dict) -> "PreprocessParams":
@@ -41,6 +42,17 @@ def load_frame(source: FrameSource, params: PreprocessParams = PreprocessParams(
     image = sitk.Cast(image, sitk.sitkFloat32)
     validate_volume(image, str(source), spacing_range_mm=params.spacing_range_mm, max_voxels=params.max_voxels)
     return image
+
+
+def thick_slice_warning(image: sitk.Image, params: PreprocessParams = PreprocessParams()) -> str | None:
+    """Why a scan with thick slices needs a second look, or None (the networks were measured on such scans)."""
+    spacing = max(image.GetSpacing())
+    if spacing <= params.thick_slice_warning_mm:
+        return None
+    return (f"voxels {spacing:.1f} mm long along one axis (thick slices, > preprocess.thick_slice_warning_mm "
+            f"{params.thick_slice_warning_mm:g} mm): on such scans the networks were measured 0.02-0.04 Dice lower "
+            "(cine-like MR with 6-10 mm slices; resources/models/README.md, 'Results: thick slices'); check the "
+            "segmentation overlay")
 
 
 def check_same_grid(image: sitk.Image, reference: sitk.Image, what: str) -> None:
