@@ -58,7 +58,8 @@ def render_label_map(label: sitk.Image, rng: np.random.Generator,
     image = sitk.SmoothingRecursiveGaussian(image, float(rng.uniform(*params.blur_mm)))
     if sub_slices > 1:
         image = sitk.BinShrink(image, [1, 1, sub_slices])
-        assert np.allclose(image.GetOrigin(), grid.GetOrigin(), atol=1e-3) and image.GetSize() == grid.GetSize()
+        if image.GetSize() != grid.GetSize() or not np.allclose(image.GetOrigin(), grid.GetOrigin(), atol=1e-3):
+            raise RuntimeError("thick slices: the averaged sub-slices do not give back the scan's grid")
         image.CopyInformation(grid)  # the same grid up to rounding
         labels = sitk.Resample(label, grid, sitk.Transform(), sitk.sitkNearestNeighbor, 0, sitk.sitkInt16)
     values = sitk.GetArrayFromImage(image)
