@@ -759,10 +759,9 @@ def main():
     maps = [read_map(path) for path in args.label_map]
     rows = []
     fade = {} if args.fade_length is None else {"fade_length": args.fade_length}   # absent: old caches stay valid
-    render = {key: tuple(v) for key, v in [("margin_mm", args.margin_mm), ("spacing_xy_mm", args.inplane_mm),
-                                           ("spacing_z_mm", args.slice_mm)] if v}
-    if args.slice_mm:  # a thick slice averages across itself, as a scanner's does
-        render["slice_profile_mm"] = 1.0
+    from heartmodel.phantom.from_labels import grid_overrides
+
+    render = grid_overrides(args.margin_mm, args.inplane_mm, args.slice_mm)
     contrasts = args.contrasts.split(",")
     if not args.cycles:
         labels_img = maps[0]

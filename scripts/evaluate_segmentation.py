@@ -194,15 +194,13 @@ def label_map_rows(args, models, seeds: list[int], infer: InferParams, preproces
     import fnmatch
 
     from heartmodel.imageio import is_image_file
-    from heartmodel.phantom.from_labels import LabelRenderParams, render_label_map
+    from heartmodel.phantom.from_labels import LabelRenderParams, grid_overrides, render_label_map
     from heartmodel.segmentation.labelmap_import import read_mmwhs
     from heartmodel.segmentation.shape_augment import augment_mmwhs
 
     rows = []
-    grid = {key: tuple(float(v) for v in text.split(",")) for key, text in
-            [("margin_mm", args.margin_mm), ("spacing_xy_mm", args.inplane_mm), ("spacing_z_mm", args.slice_mm)] if text}
-    if args.slice_mm:  # a thick slice averages across itself, as a scanner's does
-        grid["slice_profile_mm"] = 1.0
+    ranges = (args.margin_mm, args.inplane_mm, args.slice_mm)
+    grid = grid_overrides(*(text.split(",") if text else None for text in ranges))
     paths = sorted(p for p in Path(args.label_maps).iterdir()
                    if is_image_file(p) and fnmatch.fnmatch(p.name, args.include))
     for path in paths:

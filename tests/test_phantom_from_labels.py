@@ -6,7 +6,7 @@ import SimpleITK as sitk
 
 from heartmodel import labels as L
 from heartmodel.modality import ModalityParams, detect_modality
-from heartmodel.phantom.from_labels import LabelRenderParams, render_label_map
+from heartmodel.phantom.from_labels import LabelRenderParams, grid_overrides, render_label_map
 from heartmodel.segmentation.toy import toy_heart_labels
 
 
@@ -68,3 +68,10 @@ def test_thick_slices_average_across_the_slice_and_keep_the_grid(heart):
     # Away from any edge a slice is what its centre is.
     inner = _eroded(labels, L.LV)
     assert np.median(np.abs(hu_p[inner] - hu[inner])) < 5.0
+
+
+def test_grid_overrides_average_only_the_slices_given():
+    assert grid_overrides(slice_mm=("6", "10")) == {"spacing_z_mm": (6.0, 10.0), "slice_profile_mm": 1.0}
+    assert grid_overrides(margin_mm=(20, 45), inplane_mm=(1.2, 1.8)) == {"margin_mm": (20.0, 45.0),
+                                                                        "spacing_xy_mm": (1.2, 1.8)}
+    assert grid_overrides() == {}

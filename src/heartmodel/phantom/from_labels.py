@@ -37,6 +37,16 @@ class LabelRenderParams:
     slice_profile_mm: float = 0.0
 
 
+def grid_overrides(margin_mm=None, inplane_mm=None, slice_mm=None) -> dict:
+    """`LabelRenderParams` fields for the scan grid's (lo, hi) ranges given (None: the renderer's own).
+    Slices given are averaged across their thickness (1 mm sub-slices), as a scanner's are."""
+    fields = {key: tuple(float(v) for v in value) for key, value in
+              [("margin_mm", margin_mm), ("spacing_xy_mm", inplane_mm), ("spacing_z_mm", slice_mm)] if value}
+    if slice_mm:
+        fields["slice_profile_mm"] = 1.0
+    return fields
+
+
 def render_label_map(label: sitk.Image, rng: np.random.Generator,
                      params: LabelRenderParams = LabelRenderParams(), grid: sitk.Image | None = None,
                      noise_rng: np.random.Generator | None = None) -> tuple[sitk.Image, sitk.Image]:
