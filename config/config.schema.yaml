@@ -86,6 +86,7 @@ properties:
       roi_locate_size: {type: integer, minimum: 0}
       roi_margin_mm: {type: number, minimum: 0}
       roi_min_voxel_mm: {type: number, minimum: 0}
+      mirror_above_mm: {type: [number, "null"]}
       temporal_fusion: {type: number, minimum: 0, exclusiveMaximum: 0.5}
       class_prior:
         type: object

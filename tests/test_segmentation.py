@@ -677,3 +677,118 @@ def test_phantom_outflow_tract_range_is_drawn_last_and_reaches_the_training_sett
     assert replace(raised, lvot_mm=0.0) == flat      # every other draw as before: old phantom seeds keep their anatomy
     assert TrainParams.from_config({"phantom_lvot_mm": [1.5, 4.0]}).phantom_lvot_mm == (1.5, 4.0)
     assert _apply_overrides(TrainParams(), ["phantom_lvot_mm=[2, 3]"]).phantom_lvot_mm == (2, 3)
+
+
+class NormalHeartOracle(IntensityOracle):
+    """IntensityOracle that is sure only of slices showing a normal heart: in axial and coronal
+    slices (their last axis is the patient's x, to the left) an LV clearly to the right of the RV gets
+    weak logits, as networks trained on normal hearts only would be unsure of it."""
+
+    def forward(self, x):
+        logits = super().forward(x)
+        classes = logits.argmax(1)
+        columns = torch.arange(x.shape[-1], dtype=torch.float32)
+        for i in range(len(x)):
+            lv, rv = (classes[i] == L.class_index("LV")), (classes[i] == L.class_index("RV"))
+            if self.shows_x and lv.any() and rv.any() and columns[lv.nonzero()[:, 1]].mean() < \
+                    columns[rv.nonzero()[:, 1]].mean() - 3:
+                logits[i] = logits[i] / 40.0
+        return logits
+
+    def __init__(self, view):
+        super().__init__()
+        self.shows_x = view in ("axial", "coronal")
+
+
+def _mirrored_scan(truth: sitk.Image, frame: sitk.Image):
+    """The toy scan with the patient's left and right swapped: its labels mirrored in physical space."""
+    from heartmodel.phantom.from_labels import mirror_left_right
+
+    mirrored = mirror_left_right(truth)
+    classes = sitk.GetArrayFromImage(classes_from_mmwhs(mirrored)).astype(np.float32)
+    encoded = sitk.GetImageFromArray(classes / (L.N_CLASSES - 1) * 2.0 - 1.0)
+    encoded.CopyInformation(mirrored)
+    return mirrored, sitk.Resample(encoded, network_grid(frame, 128), sitk.Transform(), sitk.sitkNearestNeighbor, -1.0)
+
+
+@pytest.mark.parametrize("locate", [32, 0])
+def test_a_mirrored_heart_is_segmented_through_its_mirror_and_its_labels_come_back_in_place(locate, caplog):
+    import logging
+
+    from heartmodel.sidedness import right_offset_mm
+
+    truth, frame, _ = _toy_heart_scan(widen=2)
+    mirrored, network = _mirrored_scan(truth, frame)
+    labels = sitk.GetArrayViewFromImage(mirrored)
+    assert right_offset_mm(labels == L.LV, labels == L.RV, mirrored) > 20.0      # the LV now on the right
+    results = {}
+    for arm, oracle, above in (("mirror", NormalHeartOracle, 0.0), ("never", NormalHeartOracle, None),
+                               ("sure", lambda view: IntensityOracle(), None)):
+        models = [ViewModel(v, oracle(v), 48) for v in VIEWS]
+        params = InferParams(input_size=0, roi_locate_size=locate, roi_margin_mm=10.0, roi_min_voxel_mm=0.0,
+                             mirror_above_mm=above)
+        keep = {}
+        caplog.clear()
+        with caplog.at_level(logging.INFO, logger="heartmodel.segmentation.infer"):
+            out = segment_frame(network, frame, models, params, keep=keep)
+        assert out.GetSize() == frame.GetSize() and out.GetDirection() == frame.GetDirection()
+        results[arm] = (keep["mirrored"], sitk.GetArrayFromImage(out), caplog.text)
+    mirrored_used, labels_out, text = results["mirror"]
+    assert mirrored_used and "surer of the scan's left-right mirror" in text
+    assert not results["never"][0] and "mirror" not in results["never"][2]
+    # the mirror's labels, mirrored back, are exactly those of an oracle sure of either side
+    np.testing.assert_array_equal(labels_out, results["sure"][1])
+    assert (results["never"][1] != labels_out).any()             # the unsure networks' own labels differ
+    a, b = labels_out, labels
+    for value in (L.LV, L.LA, L.RV):      # in place on the mirrored truth (the toy's thin aorta is coarse at 48³)
+        assert 2 * ((a == value) & (b == value)).sum() / ((a == value).sum() + (b == value).sum()) > 0.85
+
+
+def test_a_normal_heart_is_never_segmented_through_its_mirror(caplog):
+    import logging
+
+    truth, frame, network = _toy_heart_scan(widen=2)
+    models = [ViewModel(v, NormalHeartOracle(v), 48) for v in VIEWS]
+    params = InferParams(input_size=0, roi_locate_size=32, roi_margin_mm=10.0, roi_min_voxel_mm=0.0)
+    keep = {}
+    with caplog.at_level(logging.INFO, logger="heartmodel.segmentation.infer"):
+        segment_frame(network, frame, models, params, keep=keep)
+    assert not keep["mirrored"] and "mirror" not in caplog.text
+
+
+def test_the_mirror_is_kept_only_where_the_networks_are_surer_of_it(caplog):
+    import logging
+
+    from heartmodel.segmentation.infer import heart_confidence, mirror_if_surer
+
+    grid = sitk.Image([20, 10, 10], sitk.sitkUInt8)
+    grid.SetSpacing([2.0, 2.0, 2.0])
+    winner = np.zeros((10, 10, 20), np.int64)
+    winner[2:8, 2:8, 2:8] = L.class_index("LV")          # low x: the patient's right
+    winner[2:8, 2:8, 12:18] = L.class_index("RV")
+
+    def probs_of(winner, share):
+        probs = torch.full((L.N_CLASSES,) + winner.shape, (1 - share) / (L.N_CLASSES - 1))
+        probs.scatter_(0, torch.from_numpy(winner)[None], share)
+        return probs
+
+    assert heart_confidence(probs_of(winner, 0.6), winner) == pytest.approx(0.6)
+    assert heart_confidence(probs_of(winner, 0.6) * 3.0, winner) == pytest.approx(0.6)   # a share, whatever the priors
+    for own, mirror, kept in ((0.6, 0.9, True), (0.9, 0.6, False)):
+        calls = []
+
+        def segment(mirrored):
+            calls.append(mirrored)
+            return probs_of(winner, mirror if mirrored else own), winner
+
+        with caplog.at_level(logging.INFO, logger="heartmodel.segmentation.infer"):
+            probs, _, used = mirror_if_surer(segment, grid, 0.0)
+        assert calls == [False, True] and used is kept
+        assert heart_confidence(probs, winner) == pytest.approx(max(own, mirror) if kept else own)
+        calls.clear()
+        assert mirror_if_surer(segment, grid, None)[2] is False and calls == [False]
+        assert mirror_if_surer(segment, grid, 25.0)[2] is False and calls == [False, False]   # 20 mm right only
+    normal = winner[:, :, ::-1].copy()
+    calls.clear()
+    assert mirror_if_surer(lambda m: (calls.append(m), (probs_of(normal, 0.5), normal))[1], grid, 0.0)[2] is False
+    assert calls == [False]

@@ -15,7 +15,8 @@ the grid's direction):
 
 Two measures warn rather than fail. Where the labels hold an RV, the LV lies to the patient's
 left of it (`lv_right_of_rv_mm`, in LPS physical space): the other way round is a header whose
-left and right are swapped (the networks then see a mirrored heart) or a dextrocardia.
+left and right are swapped or a dextrocardia (the segmentation stage has then segmented the
+scan's mirror where its networks were surer of it: `segmentation.infer.mirror_if_surer`).
 Given the image, it also measures how far the LV blood pool stands out from its wall
 (`blood_pool_contrast`): a scan without blood-pool contrast (a non-contrast CT) still gets a
 plausible-looking LV from the networks, which cannot be told from the myocardium; that is a
@@ -33,6 +34,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import StageError
 from ..labels import AO, LA, LV, LV_MYO, RV
+from ..sidedness import right_offset_mm
 from .masks import bounding_box, largest_component
 
 _MAX_PCA_POINTS = 200_000  # principal axes from a regular subsample of at most this many voxels
@@ -159,11 +161,4 @@ def lv_right_of_rv_mm(label_map) -> float | None:
     """How far (mm) the LV blood pool's centre lies to the patient's right (LPS -x) of the RV's, negative in a
     normal heart; None without both. `label_map`: a SimpleITK MM-WHS label image (its direction counts)."""
     labels = sitk.GetArrayViewFromImage(label_map)
-    centres = []
-    for value in (LV, RV):
-        index = np.argwhere(labels == value)
-        if len(index) < 50:
-            return None
-        centre = index[:: max(1, len(index) // _MAX_PCA_POINTS)].mean(axis=0)[::-1]     # (x, y, z) order
-        centres.append(label_map.TransformContinuousIndexToPhysicalPoint(centre.tolist()))
-    return float(centres[1][0] - centres[0][0])
+    return right_offset_mm(labels == LV, labels == RV, label_map)

@@ -158,3 +158,15 @@ def _with_grid(mask: np.ndarray, ref: sitk.Image) -> sitk.Image:
     image = sitk.GetImageFromArray(mask.astype(np.uint8))
     image.CopyInformation(ref)
     return image
+
+
+def mirror_left_right(label: sitk.Image) -> sitk.Image:
+    """The same map mirrored about the plane through its centre across the array axis nearest the
+    patient's left-right (LPS x) axis: a heart with its sides swapped (dextrocardia-like) on the
+    same grid, for testing scans the networks were not trained on."""
+    direction = np.asarray(label.GetDirection(), float).reshape(3, 3)
+    axis = int(np.argmax(np.abs(direction[0])))          # the index axis along which x varies most
+    array = sitk.GetArrayFromImage(label)
+    mirrored = sitk.GetImageFromArray(np.flip(array, axis=2 - axis).copy())   # numpy axes are (z, y, x)
+    mirrored.CopyInformation(label)
+    return mirrored

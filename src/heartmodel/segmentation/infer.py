@@ -28,6 +28,7 @@ import torch.nn.functional as F
 
 from .. import labels as L
 from ..errors import StageError
+from ..sidedness import right_offset_mm
 from .dataset import VIEWS
 from .labelmap_import import LABEL_PIXEL_TYPE
 from .train import WEIGHTS_NAME, load_weights
@@ -66,6 +67,10 @@ class InferParams:
     # time series: each frame's probabilities + this x each neighbour's in the cycle (`fuse_over_time`,
     # the `fuse_segmentation` rule); 0: off
     temporal_fusion: float = 0.0
+    # a pass that puts the LV's centre more than this (mm) to the patient's right of the RV's is run
+    # again on the scan's left-right mirror, kept if the networks are surer of it (`mirror_if_surer`;
+    # None: never). The networks saw only normal hearts (model card)
+    mirror_above_mm: float | None = 0.0
 
     @classmethod
     def from_config(cls, section: dict) -> "InferParams":
@@ -331,11 +336,13 @@ def segment_network_volume(network: sitk.Image, models: list[ViewModel], params:
                            keep: dict | None = None, modality: str | None = None) -> sitk.Image:
     """MM-WHS labels (UInt16) on a fine grid over the network cube (or the heart's cube within
     it, `roi_locate_size`), in patient (LPS) axes (`network_probabilities`). `keep`: given, the
-    probabilities, the cube they lie on and the network volume's spacing are put in it
-    ("probabilities", "grid", "fine_spacing"; `labels_on_cube` makes these labels of them)."""
-    probs, winner, grid, fine_spacing = network_probabilities(network, models, params, frame, renormalise, modality)
+    probabilities, the cube they lie on, the network volume's spacing and whether the scan's mirror
+    gave them are put in it ("probabilities", "grid", "fine_spacing", "mirrored"; `labels_on_cube`
+    makes these labels of them)."""
+    probs, winner, grid, fine_spacing, mirrored = network_probabilities(network, models, params, frame, renormalise,
+                                                                         modality)
     if keep is not None:
-        keep.update(probabilities=probs, grid=grid, fine_spacing=fine_spacing)
+        keep.update(probabilities=probs, grid=grid, fine_spacing=fine_spacing, mirrored=mirrored)
     return labels_on_cube(probs, grid, fine_spacing, winner)
 
 
@@ -378,7 +385,8 @@ def network_probabilities(network: sitk.Image, models: list[ViewModel], params: 
                           frame: sitk.Image | None = None,
                           renormalise: Callable[[sitk.Image], sitk.Image] | None = None,
                           modality: str | None = None):
-    """(probabilities, their filtered argmax, the cube they lie on, the network volume's spacing):
+    """(probabilities, their filtered argmax, the cube they lie on, the network volume's spacing,
+    whether the scan's left-right mirror gave them (`mirror_if_surer`)):
     the networks' mean softmax (C, z, y, x) over the network cube (or the heart's cube within it,
     `roi_locate_size`), in patient (LPS) axes, and the component filter's winners (numpy).
 
@@ -402,6 +410,7 @@ def network_probabilities(network: sitk.Image, models: list[ViewModel], params: 
             raise StageError(f"segmentation.{key} {value} is not a multiple of {divisor}, "
                              "which the networks' down-sampling levels need")
     weights = class_weights(params, modality), boundary_weights(params, modality)
+    mirrored, side_chosen = False, False   # side: the scan or its mirror (`mirror_if_surer`), by a first pass
     oblique = _rotation_deg(oriented.GetDirection())
     resliced = oblique > params.reslice_above_deg
     if resliced:
@@ -414,7 +423,10 @@ def network_probabilities(network: sitk.Image, models: list[ViewModel], params: 
         grid = whole
     elif params.roi_locate_size > 0:
         located = _cube_geometry(whole, params.roi_locate_size)
-        _, winner = _segment_cube(oriented, located, models, params, frame, sample=resliced, weights=weights)
+        _, winner, mirrored = mirror_if_surer(
+            lambda mirror: _segment_cube(oriented, located, models, params, frame, sample=resliced, weights=weights,
+                                         mirrored=mirror), located, params.mirror_above_mm)
+        side_chosen = True
         grid = _heart_cube(located, winner, params.roi_margin_mm, input_size, params.roi_min_voxel_mm)
         if grid is None:
             log.info("the %d³ first pass found no heart: the whole cube is segmented", params.roi_locate_size)
@@ -432,18 +444,63 @@ def network_probabilities(network: sitk.Image, models: list[ViewModel], params: 
                 log.info("the scan is normalised by its intensities inside that cube for the second pass")
     else:
         grid = whole
-    probs, winner = _segment_cube(oriented, grid, models, params, frame, sample=resliced or grid is not whole,
-                                  weights=weights)
-    return probs, winner, grid, oriented.GetSpacing()[0]
+
+    def segment(mirror):
+        return _segment_cube(oriented, grid, models, params, frame, sample=resliced or grid is not whole,
+                             weights=weights, mirrored=mirror)
+
+    if side_chosen:
+        probs, winner = segment(mirrored)
+    else:
+        probs, winner, mirrored = mirror_if_surer(segment, grid, params.mirror_above_mm)
+    return probs, winner, grid, oriented.GetSpacing()[0], mirrored
+
+
+def heart_confidence(probs: torch.Tensor, winner: np.ndarray) -> float:
+    """The networks' mean share of the winning class (its probability over all, after the priors)
+    over the voxels labelled as heart; 0 if there are none."""
+    heart = torch.from_numpy(winner != 0)
+    if not heart.any():
+        return 0.0
+    share = probs.max(0).values / probs.sum(0).clamp_min(1e-12)
+    return float(share[heart].mean())
+
+
+def mirror_if_surer(segment: Callable[[bool], tuple[torch.Tensor, np.ndarray]], grid: sitk.Image,
+                    above_mm: float | None) -> tuple[torch.Tensor, np.ndarray, bool]:
+    """`segment(mirrored)`'s (probabilities, winners) on `grid`, and whether the scan's mirror gave them.
+
+    Where the scan's own pass puts the LV's centre more than `above_mm` to the patient's right of the
+    RV's (a dextrocardia, or a header whose left and right are swapped), the mirror is segmented too
+    and kept if the networks are surer of it (`heart_confidence`): trained on normal hearts, they
+    segment a mirrored one badly but its mirror well (model card). Both are on `grid` either way."""
+    probs, winner = segment(False)
+    if above_mm is None:
+        return probs, winner, False
+    right = right_offset_mm(winner == L.class_index("LV"), winner == L.class_index("RV"), grid)
+    if right is None or right <= above_mm:
+        return probs, winner, False
+    mirror_probs, mirror_winner = segment(True)
+    own, mirror = heart_confidence(probs, winner), heart_confidence(mirror_probs, mirror_winner)
+    if mirror <= own:
+        log.info("the LV lies %.0f mm to the patient's right of the RV; the networks are no surer of the scan's "
+                 "mirror (confidence %.3f against %.3f): the scan's own labels are kept", right, mirror, own)
+        return probs, winner, False
+    log.warning("the networks put the LV %.0f mm to the patient's right of the RV and are surer of the scan's "
+                "left-right mirror (confidence %.3f against %.3f): the mirror was segmented and its labels "
+                "mirrored back (a dextrocardia, or a header whose left and right are swapped; "
+                "segmentation.mirror_above_mm)", right, mirror, own)
+    return mirror_probs, mirror_winner, True
 
 
 def _segment_cube(oriented: sitk.Image, grid: sitk.Image, models: list[ViewModel], params: InferParams,
                   frame: sitk.Image | None, sample: bool,
-                  weights: tuple = (None, [])) -> tuple[torch.Tensor, np.ndarray]:
+                  weights: tuple = (None, []), mirrored: bool = False) -> tuple[torch.Tensor, np.ndarray]:
     """Filtered mean softmax of the networks on `grid`, a cube in the oriented volume (`weights`:
     per class, `class_weights`, then per pair, `boundary_weights`), and its argmax. `sample`: the
     volume is sampled (linear) on it; else `grid` is the oriented volume's own cube and it is
-    area-averaged."""
+    area-averaged. `mirrored`: the networks see the cube mirrored left to right (its x axis, the
+    patient's left in LPS) and their probabilities are mirrored back onto `grid`."""
     n = oriented.GetSize()[0]
     if not sample:
         volume = torch.from_numpy(sitk.GetArrayFromImage(oriented).astype(np.float32, copy=False))
@@ -457,7 +514,12 @@ def _segment_cube(oriented: sitk.Image, grid: sitk.Image, models: list[ViewModel
         volume = torch.from_numpy(sitk.GetArrayFromImage(sitk.Resample(
             oriented, grid, sitk.Transform(), sitk.sitkLinear, -1.0, sitk.sitkFloat32)))
     scanned = None if frame is None else torch.from_numpy(_scanned_voxels(frame, grid))
+    if mirrored:
+        volume = volume.flip(-1)
+        scanned = None if scanned is None else scanned.flip(-1)
     probs = predict_probabilities(volume, models, params, scanned)
+    if mirrored:
+        probs = probs.flip(-1).contiguous()
     per_class, pairs = weights
     if per_class is not None:
         probs = probs * per_class[:, None, None, None]
