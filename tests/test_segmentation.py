@@ -711,7 +711,8 @@ def _mirrored_scan(truth: sitk.Image, frame: sitk.Image):
     return mirrored, sitk.Resample(encoded, network_grid(frame, 128), sitk.Transform(), sitk.sitkNearestNeighbor, -1.0)
 
 
-@pytest.mark.parametrize("locate", [32, 0])
+# 32: decided by the first pass; 16: too coarse to find the RV, so the second pass decides; 0: one pass only
+@pytest.mark.parametrize("locate", [32, 16, 0])
 def test_a_mirrored_heart_is_segmented_through_its_mirror_and_its_labels_come_back_in_place(locate, caplog):
     import logging
 
@@ -735,9 +736,14 @@ def test_a_mirrored_heart_is_segmented_through_its_mirror_and_its_labels_come_ba
         results[arm] = (keep["mirrored"], sitk.GetArrayFromImage(out), caplog.text)
     mirrored_used, labels_out, text = results["mirror"]
     assert mirrored_used and "surer of the scan's left-right mirror" in text
+    assert ("the first pass cannot tell the heart's side" in text) == (locate == 16)
     assert not results["never"][0] and "mirror" not in results["never"][2]
-    # the mirror's labels, mirrored back, are exactly those of an oracle sure of either side
-    np.testing.assert_array_equal(labels_out, results["sure"][1])
+    # the mirror's labels, mirrored back, are those of an oracle sure of either side: exactly, where both
+    # place the heart's cube alike (at 16³ the unsure first pass places it a little differently)
+    if locate == 16:
+        assert (labels_out != results["sure"][1]).mean() < 1e-4
+    else:
+        np.testing.assert_array_equal(labels_out, results["sure"][1])
     assert (results["never"][1] != labels_out).any()             # the unsure networks' own labels differ
     a, b = labels_out, labels
     for value in (L.LV, L.LA, L.RV):      # in place on the mirrored truth (the toy's thin aorta is coarse at 48³)
@@ -782,8 +788,8 @@ def test_the_mirror_is_kept_only_where_the_networks_are_surer_of_it(caplog):
             return probs_of(winner, mirror if mirrored else own), winner
 
         with caplog.at_level(logging.INFO, logger="heartmodel.segmentation.infer"):
-            probs, _, used = mirror_if_surer(segment, grid, 0.0)
-        assert calls == [False, True] and used is kept
+            probs, _, used, decided = mirror_if_surer(segment, grid, 0.0)
+        assert calls == [False, True] and used is kept and decided
         assert heart_confidence(probs, winner) == pytest.approx(max(own, mirror) if kept else own)
         calls.clear()
         assert mirror_if_surer(segment, grid, None)[2] is False and calls == [False]
@@ -791,4 +797,9 @@ def test_the_mirror_is_kept_only_where_the_networks_are_surer_of_it(caplog):
     normal = winner[:, :, ::-1].copy()
     calls.clear()
     assert mirror_if_surer(lambda m: (calls.append(m), (probs_of(normal, 0.5), normal))[1], grid, 0.0)[2] is False
+    assert calls == [False]
+    no_rv = np.where(winner == L.class_index("RV"), 0, winner)          # the side cannot be told: undecided
+    calls.clear()
+    assert mirror_if_surer(lambda m: (calls.append(m), (probs_of(no_rv, 0.5), no_rv))[1], grid, 0.0)[2:] == (False,
+                                                                                                         False)
     assert calls == [False]

@@ -423,10 +423,11 @@ def network_probabilities(network: sitk.Image, models: list[ViewModel], params: 
         grid = whole
     elif params.roi_locate_size > 0:
         located = _cube_geometry(whole, params.roi_locate_size)
-        _, winner, mirrored = mirror_if_surer(
+        _, winner, mirrored, side_chosen = mirror_if_surer(
             lambda mirror: _segment_cube(oriented, located, models, params, frame, sample=resliced, weights=weights,
                                          mirrored=mirror), located, params.mirror_above_mm)
-        side_chosen = True
+        if not side_chosen:   # e.g. no RV at the first pass's coarse voxels (a chest-wide field of view)
+            log.info("the first pass cannot tell the heart's side: the second pass will")
         grid = _heart_cube(located, winner, params.roi_margin_mm, input_size, params.roi_min_voxel_mm)
         if grid is None:
             log.info("the %d³ first pass found no heart: the whole cube is segmented", params.roi_locate_size)
@@ -452,7 +453,7 @@ def network_probabilities(network: sitk.Image, models: list[ViewModel], params: 
     if side_chosen:
         probs, winner = segment(mirrored)
     else:
-        probs, winner, mirrored = mirror_if_surer(segment, grid, params.mirror_above_mm)
+        probs, winner, mirrored, _ = mirror_if_surer(segment, grid, params.mirror_above_mm)
     return probs, winner, grid, oriented.GetSpacing()[0], mirrored
 
 
@@ -467,8 +468,9 @@ def heart_confidence(probs: torch.Tensor, winner: np.ndarray) -> float:
 
 
 def mirror_if_surer(segment: Callable[[bool], tuple[torch.Tensor, np.ndarray]], grid: sitk.Image,
-                    above_mm: float | None) -> tuple[torch.Tensor, np.ndarray, bool]:
-    """`segment(mirrored)`'s (probabilities, winners) on `grid`, and whether the scan's mirror gave them.
+                    above_mm: float | None) -> tuple[torch.Tensor, np.ndarray, bool, bool]:
+    """`segment(mirrored)`'s (probabilities, winners) on `grid`, whether the scan's mirror gave them, and
+    whether the side was decided (False where the scan's own pass has too little LV or RV to measure it).
 
     Where the scan's own pass puts the LV's centre more than `above_mm` to the patient's right of the
     RV's (a dextrocardia, or a header whose left and right are swapped), the mirror is segmented too
@@ -476,21 +478,21 @@ def mirror_if_surer(segment: Callable[[bool], tuple[torch.Tensor, np.ndarray]], 
     segment a mirrored one badly but its mirror well (model card). Both are on `grid` either way."""
     probs, winner = segment(False)
     if above_mm is None:
-        return probs, winner, False
+        return probs, winner, False, True
     right = right_offset_mm(winner == L.class_index("LV"), winner == L.class_index("RV"), grid)
     if right is None or right <= above_mm:
-        return probs, winner, False
+        return probs, winner, False, right is not None
     mirror_probs, mirror_winner = segment(True)
     own, mirror = heart_confidence(probs, winner), heart_confidence(mirror_probs, mirror_winner)
     if mirror <= own:
         log.info("the LV lies %.0f mm to the patient's right of the RV; the networks are no surer of the scan's "
                  "mirror (confidence %.3f against %.3f): the scan's own labels are kept", right, mirror, own)
-        return probs, winner, False
+        return probs, winner, False, True
     log.warning("the networks put the LV %.0f mm to the patient's right of the RV and are surer of the scan's "
                 "left-right mirror (confidence %.3f against %.3f): the mirror was segmented and its labels "
                 "mirrored back (a dextrocardia, or a header whose left and right are swapped; "
                 "segmentation.mirror_above_mm)", right, mirror, own)
-    return mirror_probs, mirror_winner, True
+    return mirror_probs, mirror_winner, True, True
 
 
 def _segment_cube(oriented: sitk.Image, grid: sitk.Image, models: list[ViewModel], params: InferParams,
