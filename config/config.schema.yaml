@@ -86,7 +86,13 @@ properties:
       roi_locate_size: {type: integer, minimum: 0}
       roi_margin_mm: {type: number, minimum: 0}
       roi_min_voxel_mm: {type: number, minimum: 0}
-      mirror_above_mm: {type: [number, "null"]}
+      pose_check:
+        type: [object, "null"]
+        additionalProperties: false
+        properties:
+          lv_right_of_rv_mm: {type: [number, "null"]}
+          la_in_front_of_lv_mm: {type: [number, "null"]}
+          la_below_lv_mm: {type: [number, "null"]}
       temporal_fusion: {type: number, minimum: 0, exclusiveMaximum: 0.5}
       class_prior:
         type: object

@@ -53,7 +53,7 @@ segmentation:
   roi_min_voxel_mm: 1.2           # ... and its voxels no smaller than this (the networks were trained on 0.9-2.0 mm)
   class_prior: {CT: {LA: 1.492}}  # modality -> {structure: weight}: probabilities x weight before the argmax (config/README)
   boundary_prior: {CT: {LV/Ao: 4.48, LV/LA: 1.49}, MR: {LV/Ao: 4.48}}  # modality -> {A/B: w}: where A, B are a voxel's two likeliest classes, A's probability x w (config/README)
-  mirror_above_mm: 0.0            # the LV's centre more than this (mm) to the patient's right of the RV's: its mirror is segmented too, kept if the networks are surer (null: never; config/README)
+  pose_check: {lv_right_of_rv_mm: 0.0, la_in_front_of_lv_mm: 0.0, la_below_lv_mm: 0.0}  # labels showing an axis reversed by more than this (mm): the cube flipped back is segmented too, kept if the networks are surer (null: never; config/README)
   temporal_fusion: 0.0            # time series: each frame's probabilities + this x each neighbour's in the cycle before the argmax (0: off; config/README)
   import:                         # label maps given with a case (import_labels rule)
     table: auto                   # auto | mmwhs | mmwhs_1to7 | totalseg_heartchambers_highres | {value: LV/500, ...}

@@ -90,11 +90,12 @@ def main(argv=None) -> int:
     parser.add_argument("--slice-mm", default=None,
                         help="with --label-maps: slice spacing and thickness, LO,HI mm (default: the renderer's "
                              "0.8-2.0, sampled at the slice centre); given, each slice averages across itself")
-    parser.add_argument("--mirror", action="store_true",
-                        help="with --label-maps: mirror each map left to right before rendering (a heart with "
-                             "its sides swapped, as in a dextrocardia or a header with left and right swapped)")
-    parser.add_argument("--mirror-above-mm", default="config",
-                        help="segmentation.mirror_above_mm: 'config' (config/config.yaml's), 'none' or mm")
+    parser.add_argument("--flip", default="",
+                        help="with --label-maps: flip each map along these patient axes before rendering, e.g. x "
+                             "(its sides swapped: a dextrocardia, or a header with left and right swapped) or z "
+                             "(slices stacked in reverse)")
+    parser.add_argument("--pose-check", default="config",
+                        help="segmentation.pose_check: 'config' (config/config.yaml's), 'none' or a JSON file")
     parser.add_argument("--include", default="*", help="with --label-maps: file-name glob")
     parser.add_argument("--variants", type=int, default=0, help="with --label-maps: deformed anatomies per map")
     parser.add_argument("--class-prior", default="config",
@@ -113,7 +114,7 @@ def main(argv=None) -> int:
     infer = InferParams(input_size=args.input_size, roi_locate_size=args.roi_locate_size,
                         class_prior=read_prior(args.class_prior, "class_prior"),
                         boundary_prior=read_prior(args.boundary_prior, "boundary_prior"),
-                        mirror_above_mm=read_mirror_above(args.mirror_above_mm))
+                        pose_check=read_prior(args.pose_check, "pose_check") or None)
     print(f"class prior: {infer.class_prior or 'none'}; boundary prior: {infer.boundary_prior or 'none'}",
           file=sys.stderr, flush=True)
     percentiles = tuple(float(v) for v in args.mr_percentiles.split(",")) if args.mr_percentiles else None
@@ -155,16 +156,8 @@ def read_config_segmentation() -> dict:
     return yaml.safe_load((ROOT / "config" / "config.yaml").read_text(encoding="utf-8"))["segmentation"]
 
 
-def read_mirror_above(source: str) -> float | None:
-    """`segmentation.mirror_above_mm`: 'config', 'none' or a number."""
-    if source == "config":
-        value = read_config_segmentation().get("mirror_above_mm", InferParams().mirror_above_mm)
-        return None if value is None else float(value)
-    return None if source == "none" else float(source)
-
-
 def read_prior(source: str, key: str) -> dict:
-    """`segmentation.<key>` (class_prior, boundary_prior): 'none', 'config' or a JSON file's."""
+    """`segmentation.<key>` (class_prior, boundary_prior, pose_check): 'none', 'config' or a JSON file's."""
     if source == "none":
         return {}
     if source == "config":
@@ -183,7 +176,7 @@ def segment_and_score(image: sitk.Image, truth: sitk.Image, contrast: str, model
     if dump:
         dump_probabilities(dump, kept, truth, contrast)
     p, t = sitk.GetArrayViewFromImage(pred), sitk.GetArrayViewFromImage(truth)
-    return {"seconds": time.perf_counter() - t0, "mirrored": kept["mirrored"],
+    return {"seconds": time.perf_counter() - t0, "flips": kept["flips"],
             **{s: dice(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES},
             **{f"{s}_volume_ratio": volume_ratio(p, t, L.MMWHS_LABELS[s]) for s in STRUCTURES},
             **{f"{s}_boundary_offset_mm": mean_offset(pred, truth, L.MMWHS_LABELS[s]) for s in OFFSET_STRUCTURES}}
@@ -212,8 +205,7 @@ def label_map_rows(args, models, seeds: list[int], infer: InferParams, preproces
     import fnmatch
 
     from heartmodel.imageio import is_image_file
-    from heartmodel.phantom.from_labels import (LabelRenderParams, grid_overrides, mirror_left_right,
-                                                render_label_map)
+    from heartmodel.phantom.from_labels import LabelRenderParams, flip_patient_axes, grid_overrides, render_label_map
     from heartmodel.segmentation.labelmap_import import read_mmwhs
     from heartmodel.segmentation.shape_augment import augment_mmwhs
 
@@ -223,7 +215,7 @@ def label_map_rows(args, models, seeds: list[int], infer: InferParams, preproces
     paths = sorted(p for p in Path(args.label_maps).iterdir()
                    if is_image_file(p) and fnmatch.fnmatch(p.name, args.include))
     for path in paths:
-        mmwhs = mirror_left_right(read_mmwhs(path)) if args.mirror else read_mmwhs(path)
+        mmwhs = flip_patient_axes(read_mmwhs(path), args.flip) if args.flip else read_mmwhs(path)
         for seed in seeds:
             for variant in range(args.variants + 1):
                 rng = np.random.default_rng([seed, 31337, variant])
@@ -234,12 +226,12 @@ def label_map_rows(args, models, seeds: list[int], infer: InferParams, preproces
                     dump = (Path(args.dump) / f"{path.name.split('.')[0]}_{contrast}_s{seed}_v{variant}.npz"
                             if args.dump else None)
                     row = {"map": path.name, "contrast": contrast, "seed": seed, "variant": variant,
-                           "mirror": args.mirror,
+                           "flip": args.flip,
                            **segment_and_score(image, truth, contrast, models, infer, preprocess, dump)}
                     rows.append(row)
                     print(f"{path.name} {contrast} seed {seed} variant {variant}: "
                           + " ".join(f"{s} {row[s]:.3f}" for s in STRUCTURES) + f"  ({row['seconds']:.1f} s)"
-                          + ("  [its mirror segmented]" if row["mirrored"] else ""),
+                          + (f"  [segmented flipped along {row['flips']}]" if row["flips"] else ""),
                           file=sys.stderr, flush=True)
     return rows
 
@@ -255,7 +247,7 @@ def print_table(rows: list[dict]) -> None:
             v = np.array([r[s] for r in sel])
             cells.append(f"{np.nanmean(v):.3f} (min {np.nanmin(v):.3f})")
         print(f"| {contrast} | {len(sel)} | " + " | ".join(cells) + " |")
-        volume_lines.append(f"{contrast}: the scan's mirror segmented in {sum(r['mirrored'] for r in sel)} of {len(sel)}")
+        volume_lines.append(f"{contrast}: segmented flipped in {sum(bool(r['flips']) for r in sel)} of {len(sel)}")
         ratios = {s: np.array([r[f"{s}_volume_ratio"] for r in sel]) for s in ("LV", "LV_myocardium", "LA", "Ao")}
         volume_lines.append(f"{contrast} volume predicted / true, mean (range): " + ", ".join(
             f"{s} {np.nanmean(v):.3f} ({np.nanmin(v):.3f}-{np.nanmax(v):.3f})" for s, v in ratios.items()))

@@ -78,22 +78,22 @@ def test_grid_overrides_average_only_the_slices_given():
 
 
 @pytest.mark.parametrize("direction", [np.diag([1.0, -1.0, 1.0]), np.array([[0, 1, 0], [-1, 0, 0], [0, 0, 1.0]])])
-def test_mirror_left_right_swaps_the_patients_sides_on_the_same_grid(direction):
-    from heartmodel.phantom.from_labels import mirror_left_right
+@pytest.mark.parametrize("axis", ["x", "z"])
+def test_flip_patient_axes_reverses_one_patient_axis_on_the_same_grid(direction, axis):
+    from heartmodel.heart_pose import centre_mm
+    from heartmodel.phantom.from_labels import flip_patient_axes
     from heartmodel.segmentation.toy import toy_heart_labels
-    from heartmodel.sidedness import right_offset_mm
 
     label = toy_heart_labels(size=(40, 38, 36), spacing=(3.0, 3.2, 3.5), direction=direction)
-    mirrored = mirror_left_right(label)
+    flipped = flip_patient_axes(label, axis)
     for key in ("GetSize", "GetSpacing", "GetOrigin", "GetDirection"):
-        assert getattr(mirrored, key)() == getattr(label, key)()
-    a, b = sitk.GetArrayViewFromImage(label), sitk.GetArrayViewFromImage(mirrored)
+        assert getattr(flipped, key)() == getattr(label, key)()
+    a, b = sitk.GetArrayViewFromImage(label), sitk.GetArrayViewFromImage(flipped)
     assert np.array_equal(np.bincount(a.ravel()), np.bincount(b.ravel()))
-    before = right_offset_mm(a == L.LV, a == L.RV, label)
-    after = right_offset_mm(b == L.LV, b == L.RV, mirrored)
-    assert before < -10.0 and after == pytest.approx(-before, abs=0.5)   # the sides swapped, the distance kept
-    # each structure's centre reflected across x alone: y and z stay
-    for value in (L.LV, L.AO):
-        centre = [np.mean([label.TransformIndexToPhysicalPoint([int(i) for i in idx[::-1]])
-                           for idx in np.argwhere(arr == value)[::50]], axis=0) for arr in (a, b)]
-        assert abs(centre[0][1] - centre[1][1]) < 1.0 and abs(centre[0][2] - centre[1][2]) < 1.0
+    grid_centre = np.asarray(label.TransformContinuousIndexToPhysicalPoint([(n - 1) / 2 for n in label.GetSize()]))
+    k = "xyz".index(axis)
+    for value in (L.LV, L.RV, L.AO):
+        before, after = centre_mm(a == value, label), centre_mm(b == value, flipped)
+        # reflected about the grid's centre along that patient axis, the other two kept
+        assert after[k] - grid_centre[k] == pytest.approx(grid_centre[k] - before[k], abs=1.0)
+        assert np.allclose(np.delete(after, k), np.delete(before, k), atol=1.0)

@@ -7,6 +7,7 @@ import torch
 from torch import nn
 
 from heartmodel import labels as L
+from heartmodel.errors import StageError
 from heartmodel.preprocess import network_grid
 from heartmodel.segmentation.dataset import VIEWS, SampleParams, Source, classes_from_mmwhs, sample_batch, slice_grid
 from heartmodel.segmentation.infer import (InferParams, ViewModel, _view_slices, load_models, segment_frame)
@@ -702,9 +703,9 @@ class NormalHeartOracle(IntensityOracle):
 
 def _mirrored_scan(truth: sitk.Image, frame: sitk.Image):
     """The toy scan with the patient's left and right swapped: its labels mirrored in physical space."""
-    from heartmodel.phantom.from_labels import mirror_left_right
+    from heartmodel.phantom.from_labels import flip_patient_axes
 
-    mirrored = mirror_left_right(truth)
+    mirrored = flip_patient_axes(truth, "x")
     classes = sitk.GetArrayFromImage(classes_from_mmwhs(mirrored)).astype(np.float32)
     encoded = sitk.GetImageFromArray(classes / (L.N_CLASSES - 1) * 2.0 - 1.0)
     encoded.CopyInformation(mirrored)
@@ -716,28 +717,28 @@ def _mirrored_scan(truth: sitk.Image, frame: sitk.Image):
 def test_a_mirrored_heart_is_segmented_through_its_mirror_and_its_labels_come_back_in_place(locate, caplog):
     import logging
 
-    from heartmodel.sidedness import right_offset_mm
+    from heartmodel.heart_pose import right_offset_mm
 
     truth, frame, _ = _toy_heart_scan(widen=2)
     mirrored, network = _mirrored_scan(truth, frame)
     labels = sitk.GetArrayViewFromImage(mirrored)
     assert right_offset_mm(labels == L.LV, labels == L.RV, mirrored) > 20.0      # the LV now on the right
     results = {}
-    for arm, oracle, above in (("mirror", NormalHeartOracle, 0.0), ("never", NormalHeartOracle, None),
+    for arm, oracle, above in (("mirror", NormalHeartOracle, POSE), ("never", NormalHeartOracle, None),
                                ("sure", lambda view: IntensityOracle(), None)):
         models = [ViewModel(v, oracle(v), 48) for v in VIEWS]
         params = InferParams(input_size=0, roi_locate_size=locate, roi_margin_mm=10.0, roi_min_voxel_mm=0.0,
-                             mirror_above_mm=above)
+                             pose_check=above)
         keep = {}
         caplog.clear()
         with caplog.at_level(logging.INFO, logger="heartmodel.segmentation.infer"):
             out = segment_frame(network, frame, models, params, keep=keep)
         assert out.GetSize() == frame.GetSize() and out.GetDirection() == frame.GetDirection()
-        results[arm] = (keep["mirrored"], sitk.GetArrayFromImage(out), caplog.text)
-    mirrored_used, labels_out, text = results["mirror"]
-    assert mirrored_used and "surer of the scan's left-right mirror" in text
-    assert ("the first pass cannot tell the heart's side" in text) == (locate == 16)
-    assert not results["never"][0] and "mirror" not in results["never"][2]
+        results[arm] = (keep["flips"], sitk.GetArrayFromImage(out), caplog.text)
+    flips, labels_out, text = results["mirror"]
+    assert flips == "x" and "surer of the scan flipped left to right" in text
+    assert ("the first pass cannot tell how the heart lies" in text) == (locate == 16)
+    assert not results["never"][0] and "flipped" not in results["never"][2]
     # the mirror's labels, mirrored back, are those of an oracle sure of either side: exactly, where both
     # place the heart's cube alike (at 16³ the unsure first pass places it a little differently)
     if locate == 16:
@@ -759,47 +760,80 @@ def test_a_normal_heart_is_never_segmented_through_its_mirror(caplog):
     keep = {}
     with caplog.at_level(logging.INFO, logger="heartmodel.segmentation.infer"):
         segment_frame(network, frame, models, params, keep=keep)
-    assert not keep["mirrored"] and "mirror" not in caplog.text
+    assert not keep["flips"] and "flipped" not in caplog.text
 
 
-def test_the_mirror_is_kept_only_where_the_networks_are_surer_of_it(caplog):
+POSE = {"lv_right_of_rv_mm": 0.0, "la_in_front_of_lv_mm": 0.0, "la_below_lv_mm": 0.0}
+
+
+def _pose_labels(axes: str = "") -> tuple[np.ndarray, sitk.Image]:
+    """Class blocks of a normal heart (LV left of the RV, the LA behind and above the LV) on a 2 mm grid in
+    patient axes, flipped along `axes`."""
+    grid = sitk.Image([20, 20, 20], sitk.sitkUInt8)
+    grid.SetSpacing([2.0, 2.0, 2.0])
+    winner = np.zeros((20, 20, 20), np.int64)                 # (z, y, x): z up, y to the back, x to the left
+    winner[2:9, 2:9, 12:19] = L.class_index("LV")
+    winner[2:9, 2:9, 2:9] = L.class_index("RV")
+    winner[12:19, 12:19, 12:19] = L.class_index("LA")
+    for axis in axes:
+        winner = np.flip(winner, "zyx".index(axis))
+    return winner.copy(), grid
+
+
+def test_heart_pose_finds_the_reversed_axes_and_says_what_it_cannot_measure():
+    from heartmodel.heart_pose import reversed_axes
+
+    for axes in ("", "x", "y", "z", "xz", "xyz"):
+        winner, grid = _pose_labels(axes)
+        masks = {name: winner == L.class_index(name) for name in ("LV", "RV", "LA")}
+        found, reasons, measured = reversed_axes(masks, grid, POSE)
+        assert found == axes and len(reasons) == len(axes) and measured
+        assert reversed_axes(masks, grid, {})[0] == "" and reversed_axes(masks, grid, {"la_below_lv_mm": None})[0] == ""
+    winner, grid = _pose_labels("y")
+    masks = {name: winner == L.class_index(name) for name in ("LV", "RV", "LA")}
+    assert reversed_axes(masks, grid, {**POSE, "la_in_front_of_lv_mm": 40.0})[0] == ""      # 20 mm in front only
+    assert "the LA lies 20 mm in front of the LV" in reversed_axes(masks, grid, POSE)[1][0]
+    masks["LA"][:] = False                                                            # no LA: two cues unmeasured
+    assert reversed_axes(masks, grid, POSE) == ("", [], False)
+    assert reversed_axes(masks, grid, {"lv_right_of_rv_mm": 0.0})[2]
+
+
+def test_the_flip_is_kept_only_where_the_networks_are_surer_of_it(caplog):
     import logging
 
-    from heartmodel.segmentation.infer import heart_confidence, mirror_if_surer
-
-    grid = sitk.Image([20, 10, 10], sitk.sitkUInt8)
-    grid.SetSpacing([2.0, 2.0, 2.0])
-    winner = np.zeros((10, 10, 20), np.int64)
-    winner[2:8, 2:8, 2:8] = L.class_index("LV")          # low x: the patient's right
-    winner[2:8, 2:8, 12:18] = L.class_index("RV")
+    from heartmodel.segmentation.infer import flip_if_surer, heart_confidence
 
     def probs_of(winner, share):
         probs = torch.full((L.N_CLASSES,) + winner.shape, (1 - share) / (L.N_CLASSES - 1))
         probs.scatter_(0, torch.from_numpy(winner)[None], share)
         return probs
 
+    winner, grid = _pose_labels("z")                      # slices stacked in reverse
     assert heart_confidence(probs_of(winner, 0.6), winner) == pytest.approx(0.6)
     assert heart_confidence(probs_of(winner, 0.6) * 3.0, winner) == pytest.approx(0.6)   # a share, whatever the priors
-    for own, mirror, kept in ((0.6, 0.9, True), (0.9, 0.6, False)):
+    for own, flipped, kept in ((0.6, 0.9, True), (0.9, 0.6, False)):
         calls = []
 
-        def segment(mirrored):
-            calls.append(mirrored)
-            return probs_of(winner, mirror if mirrored else own), winner
+        def segment(flips):
+            calls.append(flips)
+            return probs_of(winner, flipped if flips else own), winner
 
+        caplog.clear()
         with caplog.at_level(logging.INFO, logger="heartmodel.segmentation.infer"):
-            probs, _, used, decided = mirror_if_surer(segment, grid, 0.0)
-        assert calls == [False, True] and used is kept and decided
-        assert heart_confidence(probs, winner) == pytest.approx(max(own, mirror) if kept else own)
+            probs, _, used, decided = flip_if_surer(segment, grid, POSE)
+        assert calls == ["", "z"] and used == ("z" if kept else "") and decided
+        assert ("flipped top to bottom" in caplog.text) and ("the LA lies 20 mm below the LV" in caplog.text)
+        assert heart_confidence(probs, winner) == pytest.approx(max(own, flipped) if kept else own)
         calls.clear()
-        assert mirror_if_surer(segment, grid, None)[2] is False and calls == [False]
-        assert mirror_if_surer(segment, grid, 25.0)[2] is False and calls == [False, False]   # 20 mm right only
-    normal = winner[:, :, ::-1].copy()
+        assert flip_if_surer(segment, grid, None)[2] == "" and calls == [""]
+        assert flip_if_surer(segment, grid, {**POSE, "la_below_lv_mm": 25.0})[2] == "" and calls == ["", ""]
+    normal, grid = _pose_labels()
     calls.clear()
-    assert mirror_if_surer(lambda m: (calls.append(m), (probs_of(normal, 0.5), normal))[1], grid, 0.0)[2] is False
-    assert calls == [False]
-    no_rv = np.where(winner == L.class_index("RV"), 0, winner)          # the side cannot be told: undecided
+    assert flip_if_surer(lambda f: (calls.append(f), (probs_of(normal, 0.5), normal))[1], grid, POSE)[2:] == ("", True)
+    assert calls == [""]
+    no_rv = np.where(normal == L.class_index("RV"), 0, normal)          # the side cannot be told: undecided
     calls.clear()
-    assert mirror_if_surer(lambda m: (calls.append(m), (probs_of(no_rv, 0.5), no_rv))[1], grid, 0.0)[2:] == (False,
-                                                                                                         False)
-    assert calls == [False]
+    assert flip_if_surer(lambda f: (calls.append(f), (probs_of(no_rv, 0.5), no_rv))[1], grid, POSE)[2:] == ("", False)
+    assert calls == [""]
+    with pytest.raises(StageError, match="unknown keys"):
+        flip_if_surer(lambda f: (probs_of(normal, 0.5), normal), grid, {"lv_left_of_rv_mm": 0.0})

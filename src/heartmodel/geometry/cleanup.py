@@ -257,7 +257,7 @@ def _lv_on_the_right(label_map: sitk.Image, params: CleanupParams, record: dict)
     return (f"the LV lies {right:.0f} mm to the patient's right of the RV (cleanup.heart.max_lv_right_of_rv_mm "
             f"{limit:g}): are the image's left and right swapped in its header? (Or a dextrocardia.) The model lies "
             "in the image's space as given; the segmentation stage's log says whether it segmented the mirror "
-            "(segmentation.mirror_above_mm)")
+            "(segmentation.pose_check)")
 
 
 def _low_contrast(labels: np.ndarray, intensities: np.ndarray, params: CleanupParams, record: dict) -> str | None:

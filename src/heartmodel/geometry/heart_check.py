@@ -16,7 +16,7 @@ the grid's direction):
 Two measures warn rather than fail. Where the labels hold an RV, the LV lies to the patient's
 left of it (`lv_right_of_rv_mm`, in LPS physical space): the other way round is a header whose
 left and right are swapped or a dextrocardia (the segmentation stage has then segmented the
-scan's mirror where its networks were surer of it: `segmentation.infer.mirror_if_surer`).
+scan's mirror where its networks were surer of it: `segmentation.infer.flip_if_surer`).
 Given the image, it also measures how far the LV blood pool stands out from its wall
 (`blood_pool_contrast`): a scan without blood-pool contrast (a non-contrast CT) still gets a
 plausible-looking LV from the networks, which cannot be told from the myocardium; that is a
@@ -34,7 +34,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import StageError
 from ..labels import AO, LA, LV, LV_MYO, RV
-from ..sidedness import right_offset_mm
+from ..heart_pose import right_offset_mm
 from .masks import bounding_box, largest_component
 
 _MAX_PCA_POINTS = 200_000  # principal axes from a regular subsample of at most this many voxels

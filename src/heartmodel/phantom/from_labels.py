@@ -160,13 +160,16 @@ def _with_grid(mask: np.ndarray, ref: sitk.Image) -> sitk.Image:
     return image
 
 
-def mirror_left_right(label: sitk.Image) -> sitk.Image:
-    """The same map mirrored about the plane through its centre across the array axis nearest the
-    patient's left-right (LPS x) axis: a heart with its sides swapped (dextrocardia-like) on the
-    same grid, for testing scans the networks were not trained on."""
+def flip_patient_axes(label: sitk.Image, axes: str = "x") -> sitk.Image:
+    """The same map flipped across each array axis nearest one of the patient's `axes` ("x": left-right,
+    "y": front-back, "z": up-down; LPS), about the grid's centre: "x" gives a heart with its sides
+    swapped (dextrocardia-like), "z" one whose slices are stacked in reverse. On the same grid, for
+    testing scans the networks were not trained on."""
     direction = np.asarray(label.GetDirection(), float).reshape(3, 3)
-    axis = int(np.argmax(np.abs(direction[0])))          # the index axis along which x varies most
     array = sitk.GetArrayFromImage(label)
-    mirrored = sitk.GetImageFromArray(np.flip(array, axis=2 - axis).copy())   # numpy axes are (z, y, x)
-    mirrored.CopyInformation(label)
-    return mirrored
+    for axis in axes:
+        index_axis = int(np.argmax(np.abs(direction["xyz".index(axis)])))   # the index axis it varies most along
+        array = np.flip(array, axis=2 - index_axis)                          # numpy axes are (z, y, x)
+    flipped = sitk.GetImageFromArray(array.copy())
+    flipped.CopyInformation(label)
+    return flipped

@@ -28,7 +28,7 @@ import torch.nn.functional as F
 
 from .. import labels as L
 from ..errors import StageError
-from ..sidedness import right_offset_mm
+from ..heart_pose import CUES, reversed_axes
 from .dataset import VIEWS
 from .labelmap_import import LABEL_PIXEL_TYPE
 from .train import WEIGHTS_NAME, load_weights
@@ -67,10 +67,11 @@ class InferParams:
     # time series: each frame's probabilities + this x each neighbour's in the cycle (`fuse_over_time`,
     # the `fuse_segmentation` rule); 0: off
     temporal_fusion: float = 0.0
-    # a pass that puts the LV's centre more than this (mm) to the patient's right of the RV's is run
-    # again on the scan's left-right mirror, kept if the networks are surer of it (`mirror_if_surer`;
-    # None: never). The networks saw only normal hearts (model card)
-    mirror_above_mm: float | None = 0.0
+    # the networks saw only normal hearts (model card): a pass whose labels show an axis reversed by
+    # more than these (mm; `heart_pose.CUES`) is run again on the cube flipped along those axes, kept
+    # if the networks are surer of it (`flip_if_surer`; None: never)
+    pose_check: dict | None = field(default_factory=lambda: {"lv_right_of_rv_mm": 0.0, "la_in_front_of_lv_mm": 0.0,
+                                                             "la_below_lv_mm": 0.0})
 
     @classmethod
     def from_config(cls, section: dict) -> "InferParams":
@@ -336,13 +337,13 @@ def segment_network_volume(network: sitk.Image, models: list[ViewModel], params:
                            keep: dict | None = None, modality: str | None = None) -> sitk.Image:
     """MM-WHS labels (UInt16) on a fine grid over the network cube (or the heart's cube within
     it, `roi_locate_size`), in patient (LPS) axes (`network_probabilities`). `keep`: given, the
-    probabilities, the cube they lie on, the network volume's spacing and whether the scan's mirror
-    gave them are put in it ("probabilities", "grid", "fine_spacing", "mirrored"; `labels_on_cube`
+    probabilities, the cube they lie on, the network volume's spacing and the axes along which the
+    networks saw the cube flipped ("probabilities", "grid", "fine_spacing", "flips"; `labels_on_cube`
     makes these labels of them)."""
-    probs, winner, grid, fine_spacing, mirrored = network_probabilities(network, models, params, frame, renormalise,
-                                                                         modality)
+    probs, winner, grid, fine_spacing, flips = network_probabilities(network, models, params, frame, renormalise,
+                                                                      modality)
     if keep is not None:
-        keep.update(probabilities=probs, grid=grid, fine_spacing=fine_spacing, mirrored=mirrored)
+        keep.update(probabilities=probs, grid=grid, fine_spacing=fine_spacing, flips=flips)
     return labels_on_cube(probs, grid, fine_spacing, winner)
 
 
@@ -386,7 +387,7 @@ def network_probabilities(network: sitk.Image, models: list[ViewModel], params: 
                           renormalise: Callable[[sitk.Image], sitk.Image] | None = None,
                           modality: str | None = None):
     """(probabilities, their filtered argmax, the cube they lie on, the network volume's spacing,
-    whether the scan's left-right mirror gave them (`mirror_if_surer`)):
+    the axes along which the networks saw the cube flipped to give them, e.g. "x" or "" (`flip_if_surer`)):
     the networks' mean softmax (C, z, y, x) over the network cube (or the heart's cube within it,
     `roi_locate_size`), in patient (LPS) axes, and the component filter's winners (numpy).
 
@@ -410,7 +411,7 @@ def network_probabilities(network: sitk.Image, models: list[ViewModel], params: 
             raise StageError(f"segmentation.{key} {value} is not a multiple of {divisor}, "
                              "which the networks' down-sampling levels need")
     weights = class_weights(params, modality), boundary_weights(params, modality)
-    mirrored, side_chosen = False, False   # side: the scan or its mirror (`mirror_if_surer`), by a first pass
+    flips, pose_chosen = "", False   # the scan as it is or flipped (`flip_if_surer`), chosen by a first pass
     oblique = _rotation_deg(oriented.GetDirection())
     resliced = oblique > params.reslice_above_deg
     if resliced:
@@ -423,11 +424,11 @@ def network_probabilities(network: sitk.Image, models: list[ViewModel], params: 
         grid = whole
     elif params.roi_locate_size > 0:
         located = _cube_geometry(whole, params.roi_locate_size)
-        _, winner, mirrored, side_chosen = mirror_if_surer(
-            lambda mirror: _segment_cube(oriented, located, models, params, frame, sample=resliced, weights=weights,
-                                         mirrored=mirror), located, params.mirror_above_mm)
-        if not side_chosen:   # e.g. no RV at the first pass's coarse voxels (a chest-wide field of view)
-            log.info("the first pass cannot tell the heart's side: the second pass will")
+        _, winner, flips, pose_chosen = flip_if_surer(
+            lambda axes: _segment_cube(oriented, located, models, params, frame, sample=resliced, weights=weights,
+                                       flips=axes), located, params.pose_check)
+        if not pose_chosen:   # e.g. no RV or LA at the first pass's coarse voxels (a chest-wide field of view)
+            log.info("the first pass cannot tell how the heart lies: the second pass will")
         grid = _heart_cube(located, winner, params.roi_margin_mm, input_size, params.roi_min_voxel_mm)
         if grid is None:
             log.info("the %d³ first pass found no heart: the whole cube is segmented", params.roi_locate_size)
@@ -446,15 +447,15 @@ def network_probabilities(network: sitk.Image, models: list[ViewModel], params: 
     else:
         grid = whole
 
-    def segment(mirror):
+    def segment(axes):
         return _segment_cube(oriented, grid, models, params, frame, sample=resliced or grid is not whole,
-                             weights=weights, mirrored=mirror)
+                             weights=weights, flips=axes)
 
-    if side_chosen:
-        probs, winner = segment(mirrored)
+    if pose_chosen:
+        probs, winner = segment(flips)
     else:
-        probs, winner, mirrored, _ = mirror_if_surer(segment, grid, params.mirror_above_mm)
-    return probs, winner, grid, oriented.GetSpacing()[0], mirrored
+        probs, winner, flips, _ = flip_if_surer(segment, grid, params.pose_check)
+    return probs, winner, grid, oriented.GetSpacing()[0], flips
 
 
 def heart_confidence(probs: torch.Tensor, winner: np.ndarray) -> float:
@@ -467,42 +468,59 @@ def heart_confidence(probs: torch.Tensor, winner: np.ndarray) -> float:
     return float(share[heart].mean())
 
 
-def mirror_if_surer(segment: Callable[[bool], tuple[torch.Tensor, np.ndarray]], grid: sitk.Image,
-                    above_mm: float | None) -> tuple[torch.Tensor, np.ndarray, bool, bool]:
-    """`segment(mirrored)`'s (probabilities, winners) on `grid`, whether the scan's mirror gave them, and
-    whether the side was decided (False where the scan's own pass has too little LV or RV to measure it).
+_ARRAY_DIM = {"z": 0, "y": 1, "x": 2}
+_FLIP_WORDS = {"x": "left to right", "y": "front to back", "z": "top to bottom"}
 
-    Where the scan's own pass puts the LV's centre more than `above_mm` to the patient's right of the
-    RV's (a dextrocardia, or a header whose left and right are swapped), the mirror is segmented too
-    and kept if the networks are surer of it (`heart_confidence`): trained on normal hearts, they
-    segment a mirrored one badly but its mirror well (model card). Both are on `grid` either way."""
-    probs, winner = segment(False)
-    if above_mm is None:
-        return probs, winner, False, True
-    right = right_offset_mm(winner == L.class_index("LV"), winner == L.class_index("RV"), grid)
-    if right is None or right <= above_mm:
-        return probs, winner, False, right is not None
-    mirror_probs, mirror_winner = segment(True)
-    own, mirror = heart_confidence(probs, winner), heart_confidence(mirror_probs, mirror_winner)
-    if mirror <= own:
-        log.info("the LV lies %.0f mm to the patient's right of the RV; the networks are no surer of the scan's "
-                 "mirror (confidence %.3f against %.3f): the scan's own labels are kept", right, mirror, own)
-        return probs, winner, False, True
-    log.warning("the networks put the LV %.0f mm to the patient's right of the RV and are surer of the scan's "
-                "left-right mirror (confidence %.3f against %.3f): the mirror was segmented and its labels "
-                "mirrored back (a dextrocardia, or a header whose left and right are swapped; "
-                "segmentation.mirror_above_mm)", right, mirror, own)
-    return mirror_probs, mirror_winner, True, True
+
+def flip_if_surer(segment: Callable[[str], tuple[torch.Tensor, np.ndarray]], grid: sitk.Image,
+                  pose_check: dict | None) -> tuple[torch.Tensor, np.ndarray, str, bool]:
+    """`segment(flips)`'s (probabilities, winners) on `grid`, the axes along which the cube was flipped
+    to give them ("" as it is, "x" its left-right mirror...), and whether the heart's pose was decided
+    (False where the scan's own labels lack a structure that a cue of `pose_check` needs).
+
+    Where the scan's own labels show axes reversed (`heart_pose.reversed_axes`: the LV to the patient's
+    right of the RV, the LA in front of or below the LV, each by more than its limit in `pose_check`),
+    the cube flipped along them is segmented too, and kept if the networks are surer of it
+    (`heart_confidence`): trained on normal hearts, they segment a mirrored or reversed one badly and
+    the flip that undoes it well (model card). Every result lies on `grid`."""
+    probs, winner = segment("")
+    if not pose_check:
+        return probs, winner, "", True
+    unknown = set(pose_check) - set(CUES)
+    if unknown:
+        raise StageError(f"segmentation.pose_check: unknown keys {sorted(unknown)} (known: {', '.join(CUES)})")
+    masks = {name: winner == L.class_index(name) for name in ("LV", "RV", "LA")}
+    flips, reasons, measured = reversed_axes(masks, grid, pose_check)
+    if not flips:
+        return probs, winner, "", measured
+    flipped_probs, flipped_winner = segment(flips)
+    own, flipped = heart_confidence(probs, winner), heart_confidence(flipped_probs, flipped_winner)
+    why = " and ".join(reasons)
+    turned = " and ".join(_FLIP_WORDS[axis] for axis in flips)
+    if flipped <= own:
+        log.info("%s; the networks are no surer of the scan flipped %s (confidence %.3f against %.3f): the scan's "
+                 "own labels are kept", why, turned, flipped, own)
+        return probs, winner, "", True
+    log.warning("the networks' labels show %s, and they are surer of the scan flipped %s (confidence %.3f against "
+                "%.3f): the flipped scan was segmented and its labels flipped back (%s; segmentation.pose_check)",
+                why, turned, flipped, own, _flip_reason(flips))
+    return flipped_probs, flipped_winner, flips, True
+
+
+def _flip_reason(flips: str) -> str:
+    if flips == "x":
+        return "a dextrocardia, or a header whose left and right are swapped"
+    return "a header with an axis reversed, e.g. slices stacked in reverse, or a mirrored heart"
 
 
 def _segment_cube(oriented: sitk.Image, grid: sitk.Image, models: list[ViewModel], params: InferParams,
                   frame: sitk.Image | None, sample: bool,
-                  weights: tuple = (None, []), mirrored: bool = False) -> tuple[torch.Tensor, np.ndarray]:
+                  weights: tuple = (None, []), flips: str = "") -> tuple[torch.Tensor, np.ndarray]:
     """Filtered mean softmax of the networks on `grid`, a cube in the oriented volume (`weights`:
     per class, `class_weights`, then per pair, `boundary_weights`), and its argmax. `sample`: the
     volume is sampled (linear) on it; else `grid` is the oriented volume's own cube and it is
-    area-averaged. `mirrored`: the networks see the cube mirrored left to right (its x axis, the
-    patient's left in LPS) and their probabilities are mirrored back onto `grid`."""
+    area-averaged. `flips` (axes of the cube, e.g. "x": left to right; LPS): the networks see the cube
+    flipped along them and their probabilities are flipped back onto `grid`."""
     n = oriented.GetSize()[0]
     if not sample:
         volume = torch.from_numpy(sitk.GetArrayFromImage(oriented).astype(np.float32, copy=False))
@@ -516,12 +534,13 @@ def _segment_cube(oriented: sitk.Image, grid: sitk.Image, models: list[ViewModel
         volume = torch.from_numpy(sitk.GetArrayFromImage(sitk.Resample(
             oriented, grid, sitk.Transform(), sitk.sitkLinear, -1.0, sitk.sitkFloat32)))
     scanned = None if frame is None else torch.from_numpy(_scanned_voxels(frame, grid))
-    if mirrored:
-        volume = volume.flip(-1)
-        scanned = None if scanned is None else scanned.flip(-1)
+    dims = [_ARRAY_DIM[axis] for axis in flips]
+    if dims:
+        volume = volume.flip(dims)
+        scanned = None if scanned is None else scanned.flip(dims)
     probs = predict_probabilities(volume, models, params, scanned)
-    if mirrored:
-        probs = probs.flip(-1).contiguous()
+    if dims:
+        probs = probs.flip([d + 1 for d in dims]).contiguous()
     per_class, pairs = weights
     if per_class is not None:
         probs = probs * per_class[:, None, None, None]
