@@ -20,6 +20,8 @@ _MAX_CENTRE_POINTS = 200_000
 CUES = {"lv_right_of_rv_mm": ("x", ("LV", "RV"), 0, -1.0),
         "la_in_front_of_lv_mm": ("y", ("LA", "LV"), 1, -1.0),
         "la_below_lv_mm": ("z", ("LA", "LV"), 2, -1.0)}
+_WORDS = {"lv_right_of_rv_mm": "to the patient's right of", "la_in_front_of_lv_mm": "in front of",
+          "la_below_lv_mm": "below"}
 
 
 def centre_mm(mask: np.ndarray, grid: sitk.Image) -> np.ndarray | None:
@@ -58,7 +60,3 @@ def reversed_axes(masks: dict[str, np.ndarray], grid: sitk.Image,
             axes += axis
             reasons.append(f"the {a} lies {value:.0f} mm {_WORDS[cue]} the {b}")
     return axes, reasons, measured
-
-
-_WORDS = {"lv_right_of_rv_mm": "to the patient's right of", "la_in_front_of_lv_mm": "in front of",
-          "la_below_lv_mm": "below"}

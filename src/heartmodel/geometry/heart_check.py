@@ -33,8 +33,8 @@ from scipy import ndimage as ndi
 from scipy.spatial import cKDTree
 
 from ..errors import StageError
-from ..labels import AO, LA, LV, LV_MYO, RV
 from ..heart_pose import right_offset_mm
+from ..labels import AO, LA, LV, LV_MYO, RV
 from .masks import bounding_box, largest_component
 
 _MAX_PCA_POINTS = 200_000  # principal axes from a regular subsample of at most this many voxels
