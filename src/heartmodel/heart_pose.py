@@ -15,11 +15,11 @@ import SimpleITK as sitk
 
 MIN_VOXELS = 50          # fewer voxels of a structure: no centre
 _MAX_CENTRE_POINTS = 200_000
-# cue name -> (the axis it tells, the structure pair (a, b), the LPS axis, sign): the cue's value in mm is
-# sign x (centre of a - centre of b) along that axis, > 0 where the axis is reversed
-CUES = {"lv_right_of_rv_mm": ("x", ("LV", "RV"), 0, -1.0),
-        "la_in_front_of_lv_mm": ("y", ("LA", "LV"), 1, -1.0),
-        "la_below_lv_mm": ("z", ("LA", "LV"), 2, -1.0)}
+# cue name -> (the axis it tells, the structure pair (a, b), the LPS axis): the cue's value in mm is
+# centre of b - centre of a along that axis (a lies towards -axis of b), > 0 where the axis is reversed
+CUES = {"lv_right_of_rv_mm": ("x", ("LV", "RV"), 0),
+        "la_in_front_of_lv_mm": ("y", ("LA", "LV"), 1),
+        "la_below_lv_mm": ("z", ("LA", "LV"), 2)}
 _WORDS = {"lv_right_of_rv_mm": "to the patient's right of", "la_in_front_of_lv_mm": "in front of",
           "la_below_lv_mm": "below"}
 
@@ -48,14 +48,14 @@ def reversed_axes(masks: dict[str, np.ndarray], grid: sitk.Image,
     cue (`CUES`) -> mm beyond which it counts (None or absent: not checked)."""
     centres = {name: centre_mm(mask, grid) for name, mask in masks.items()}
     axes, reasons, measured = "", [], True
-    for cue, (axis, (a, b), along, sign) in CUES.items():
+    for cue, (axis, (a, b), along) in CUES.items():
         limit = limits.get(cue)
         if limit is None:
             continue
         if centres.get(a) is None or centres.get(b) is None:
             measured = False
             continue
-        value = sign * float(centres[a][along] - centres[b][along])
+        value = float(centres[b][along] - centres[a][along])
         if value > limit:
             axes += axis
             reasons.append(f"the {a} lies {value:.0f} mm {_WORDS[cue]} the {b}")
