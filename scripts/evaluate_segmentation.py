@@ -151,17 +151,14 @@ def main(argv=None) -> int:
     return 1 if failed else 0
 
 
-def read_config_segmentation() -> dict:
-    import yaml
-    return yaml.safe_load((ROOT / "config" / "config.yaml").read_text(encoding="utf-8"))["segmentation"]
-
-
 def read_prior(source: str, key: str) -> dict:
     """`segmentation.<key>` (class_prior, boundary_prior, pose_check): 'none', 'config' or a JSON file's."""
     if source == "none":
         return {}
     if source == "config":
-        return read_config_segmentation().get(key) or {}
+        import yaml
+        config = yaml.safe_load((ROOT / "config" / "config.yaml").read_text(encoding="utf-8"))
+        return config["segmentation"].get(key) or {}
     return json.loads(Path(source).read_text(encoding="utf-8"))
 
 
